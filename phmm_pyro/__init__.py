@@ -1,0 +1,7 @@
+"""phmm-pyro: language-parameterised motion primitives with parametric time-based HMMs.
+
+Implements and extends Medina, Shelley, Lee, Takano & Hirche, "Towards Interactive Physical
+Robotic Assistance: Parameterizing Motion Primitives Through Natural Language".
+"""
+
+__version__ = "0.1.0"

@@ -1,0 +1,276 @@
+"""Invariant encoding of planar motion: (t, x, y) <-> (t, speed, curvature | heading | rate).
+
+For planar translation the invariant description reduces to the speed profile and the signed
+curvature (De Schutter 2010; the paper's Section V). With ``d_k = p_{k+1} - p_k``:
+
+- speed ``v_k = |d_k| / dt_k`` (``v_{T-1} = 0``: no step follows the last sample);
+- tangent ``e_k = d_k / |d_k|`` while moving (speed above ``moving_fraction`` times the demo's
+  peak speed, and above ``min_speed``), else the previous tangent held (``e_{-1}`` is the reference direction);
+- turning angle ``dphi_k = atan2(e_{k-1} x e_k, e_{k-1} . e_k)``;
+- ``curvature``: ``kappa_k = dphi_k / |d_k|`` while moving, else 0;
+- ``heading``: relative heading ``psi_k = sum_{j <= k} dphi_j`` (rotation- and
+  translation-invariant, first order: errors do not accumulate);
+- ``angular_rate``: ``omega_k = dphi_k / dt_k``.
+
+The reference direction comes from the displacement over the first ``ref_distance`` of travel,
+not from the first tangent, which at rest is noise (DESIGN.md section 4). Positions are smoothed
+(Savitzky-Golay, ``smoothing`` seconds) before differentiation unless ``smoothing=None``.
+
+Decoding integrates from a start pose ``(x0, y0, phi0)``::
+
+    phi_k = phi0 + psi_k,   p_{k+1} = p_k + v_k dt_k [cos phi_k, sin phi_k].
+
+With ``smoothing=None`` and ``moving_fraction=0`` the round trip is exact up to rounding.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+__all__ = [
+    "FEATURES",
+    "InvariantEncoder",
+    "InvariantTrajectory",
+    "encode",
+    "decode",
+    "reference_heading",
+]
+
+FEATURES = ("curvature", "heading", "angular_rate")
+
+
+@dataclass(frozen=True)
+class InvariantTrajectory:
+    """An encoded trajectory.
+
+    Attributes
+    ----------
+    t : ndarray (T,)
+    speed : ndarray (T,)
+        m/s; the last entry is 0.
+    feature : ndarray (T,)
+        Curvature (rad/m), relative heading (rad) or angular rate (rad/s).
+    kind : str
+        Which of :data:`FEATURES` ``feature`` holds.
+    start : ndarray (3,)
+        ``(x0, y0, phi_ref)``: start position (after smoothing) and reference heading.
+    """
+
+    t: np.ndarray
+    speed: np.ndarray
+    feature: np.ndarray
+    kind: str
+    start: np.ndarray
+
+    @property
+    def values(self) -> np.ndarray:
+        """``(T, 2)`` array ``[speed, feature]``: the HMM's observed features."""
+        return np.stack([self.speed, self.feature], axis=1)
+
+
+def _check_kind(kind: str) -> str:
+    if kind not in FEATURES:
+        raise ValueError(f"unknown invariant feature {kind!r}; expected one of {FEATURES}")
+    return kind
+
+
+def _check_path(t, xy):
+    t = np.asarray(t, dtype=np.float64)
+    xy = np.asarray(xy, dtype=np.float64)
+    if t.ndim != 1 or t.shape[0] < 2:
+        raise ValueError(f"expected t of shape (T,) with T >= 2, got {t.shape}")
+    if xy.shape != (t.shape[0], 2):
+        raise ValueError(f"expected xy of shape ({t.shape[0]}, 2), got {xy.shape}")
+    if not (np.isfinite(t).all() and np.isfinite(xy).all()):
+        raise ValueError("t and xy must be finite")
+    if (np.diff(t) <= 0).any():
+        raise ValueError("t must be strictly increasing")
+    return t, xy
+
+
+def smooth_positions(t, xy, window: float | None, polyorder: int = 3) -> np.ndarray:
+    """Savitzky-Golay smoothing with a window of ``window`` seconds (``None``: unchanged)."""
+    if window is None or window <= 0:
+        return xy
+    dt = float(np.median(np.diff(t)))
+    n = int(round(window / dt)) | 1  # odd
+    n = min(n, xy.shape[0] if xy.shape[0] % 2 else xy.shape[0] - 1)
+    if n <= polyorder + 1:
+        return xy
+    return savgol_filter(xy, n, polyorder, axis=0, mode="interp")
+
+
+def reference_heading(xy: np.ndarray, ref_distance: float = 0.03, ref_fraction: float = 0.1):
+    """Heading of the displacement from the start to the first point at least ``d`` away.
+
+    ``d = min(ref_distance, ref_fraction * path length)`` so that small motions (LASA, in
+    metres) still get a meaningful reference. Returns 0 for a path that never moves.
+    """
+    disp = xy - xy[0]
+    dist = np.linalg.norm(disp, axis=1)
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    length = seg.sum()
+    if length <= 1e-9 or dist.max() <= 1e-9:
+        return 0.0
+    d = min(ref_distance, ref_fraction * length)
+    far = np.flatnonzero(dist >= d)
+    j = int(far[0]) if far.size else int(np.argmax(dist))
+    return float(np.arctan2(disp[j, 1], disp[j, 0]))
+
+
+def _curvature_turns(dphi, moving, step, t, smoothing, polyorder):
+    """Turning angles for the derivative features (curvature, angular rate).
+
+    Curvature is a derivative of the heading, which is noise at low speed, so (1) the heading
+    is smoothed over the moving samples before it is differentiated, and (2) the turn that a
+    held tangent accumulates over a run of slow steps is spread over that run in proportion to
+    the distance travelled (constant curvature), instead of landing as a spike on the first
+    moving step. The total turn, and hence the reconstructed heading, is unchanged.
+    """
+    psi = np.cumsum(dphi)
+    mv = np.flatnonzero(moving)
+    if mv.size == 0:
+        return np.zeros_like(dphi)
+    if smoothing:
+        lo, hi = mv[0], mv[-1] + 1
+        psi = psi.copy()
+        psi[lo:hi] = smooth_positions(t[lo:hi], psi[lo:hi, None], smoothing, polyorder)[:, 0]
+        # Held (not moving) steps keep the heading of the last moving one.
+        held = np.maximum.accumulate(np.where(moving, np.arange(len(psi)), -1))
+        psi = np.where(held >= 0, psi[np.maximum(held, 0)], 0.0)
+    turns = np.diff(psi, prepend=0.0)
+    # Segment of each step: the next moving step at or after it (trailing rest: none).
+    nxt = np.full(len(turns), -1)
+    nxt[mv] = mv
+    nxt = np.minimum.accumulate(np.where(nxt >= 0, nxt, len(turns))[::-1])[::-1]
+    inseg = nxt < len(turns)
+    seg_turn = np.bincount(nxt[inseg], weights=turns[inseg], minlength=len(turns))
+    seg_len = np.bincount(nxt[inseg], weights=step[inseg], minlength=len(turns))
+    out = np.zeros_like(turns)
+    share = np.where(seg_len[nxt[inseg]] > 0, step[inseg] / np.where(
+        seg_len[nxt[inseg]] > 0, seg_len[nxt[inseg]], 1.0), 0.0)
+    out[inseg] = seg_turn[nxt[inseg]] * share
+    # A segment with no travel at all keeps its turn on its moving step.
+    zero = inseg & (seg_len[np.where(inseg, nxt, 0)] <= 0) & moving
+    out[zero] = seg_turn[nxt[zero]]
+    return out
+
+
+@dataclass(frozen=True)
+class InvariantEncoder:
+    """Encode/decode trajectories with fixed settings (what a config selects).
+
+    Parameters
+    ----------
+    features : {"curvature", "heading", "angular_rate"}
+    smoothing : float or None
+        Savitzky-Golay window in seconds (``None`` disables smoothing).
+    polyorder : int
+        Savitzky-Golay polynomial order.
+    moving_fraction : float
+        A step counts as moving when its speed exceeds this fraction of the peak speed.
+    ref_distance : float
+        Travel (m) over which the reference heading is measured.
+    min_speed : float
+        Absolute floor (m/s) below which a step never counts as moving (rounding noise).
+    """
+
+    features: str = "heading"
+    smoothing: float | None = 0.5
+    polyorder: int = 3
+    moving_fraction: float = 0.2
+    ref_distance: float = 0.03
+    min_speed: float = 1e-6
+
+    def __post_init__(self):
+        _check_kind(self.features)
+        if not 0 <= self.moving_fraction < 1:
+            raise ValueError(f"moving_fraction must be in [0, 1), got {self.moving_fraction}")
+
+    def encode(self, t, xy) -> InvariantTrajectory:
+        t, xy = _check_path(t, xy)
+        p = smooth_positions(t, xy, self.smoothing, self.polyorder)
+        dt = np.diff(t)
+        d = np.diff(p, axis=0)
+        step = np.linalg.norm(d, axis=1)
+        v = step / dt
+        peak = v.max()
+        moving = v > max(self.moving_fraction * peak, self.min_speed)
+        phi_ref = reference_heading(p, self.ref_distance)
+        e_ref = np.array([np.cos(phi_ref), np.sin(phi_ref)])
+        # Tangent: defined while moving, the previous one held elsewhere (e_{-1} = e_ref).
+        safe = np.where(step > 0, step, 1.0)[:, None]
+        e_raw = d / safe
+        idx = np.where(moving, np.arange(len(v)), -1)
+        idx = np.maximum.accumulate(idx)
+        e = np.where((idx >= 0)[:, None], e_raw[np.maximum(idx, 0)], e_ref)
+        e_prev = np.vstack([e_ref, e[:-1]])
+        cross = e_prev[:, 0] * e[:, 1] - e_prev[:, 1] * e[:, 0]
+        dot = (e_prev * e).sum(axis=1)
+        dphi = np.arctan2(cross, dot)
+        if self.features != "heading":
+            dphi = _curvature_turns(dphi, moving, step, t, self.smoothing, self.polyorder)
+        if self.features == "heading":
+            f = np.cumsum(dphi)
+            f = np.append(f, f[-1])
+        elif self.features == "curvature":
+            f = np.where(step > 0, dphi / safe[:, 0], 0.0)
+            f = np.append(f, 0.0)
+        else:
+            f = np.append(dphi / dt, 0.0)
+        speed = np.append(v, 0.0)
+        return InvariantTrajectory(
+            t=t, speed=speed, feature=f, kind=self.features,
+            start=np.array([p[0, 0], p[0, 1], phi_ref]),
+        )
+
+    def decode(self, t, speed, feature, start=(0.0, 0.0, 0.0)) -> np.ndarray:
+        return decode(t, speed, feature, self.features, start)
+
+
+def encode(t, xy, features: str = "heading", **kwargs) -> InvariantTrajectory:
+    """Functional form of :meth:`InvariantEncoder.encode`."""
+    return InvariantEncoder(features=features, **kwargs).encode(t, xy)
+
+
+def decode(t, speed, feature, features: str = "heading", start=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Integrate an invariant description back to positions, shape (T, 2).
+
+    Parameters
+    ----------
+    t, speed, feature : array (T,)
+        Time (s), speed (m/s, may be slightly negative from regression: clipped at 0) and the
+        feature of kind ``features``; ``speed[k]`` and ``feature[k]`` drive the step k -> k+1.
+    start : (x0, y0, phi0)
+        Start position and reference heading (radians).
+    """
+    _check_kind(features)
+    t = np.asarray(t, dtype=np.float64)
+    speed = np.asarray(speed, dtype=np.float64)
+    feature = np.asarray(feature, dtype=np.float64)
+    if not (t.shape == speed.shape == feature.shape) or t.ndim != 1:
+        raise ValueError(
+            f"expected t, speed, feature of one shape (T,), got {t.shape}, {speed.shape}, "
+            f"{feature.shape}"
+        )
+    if not (np.isfinite(t).all() and np.isfinite(speed).all() and np.isfinite(feature).all()):
+        raise ValueError("decode: t, speed and feature must be finite")
+    x0, y0, phi0 = (float(s) for s in start)
+    dt = np.diff(t)
+    v = np.clip(speed[:-1], 0.0, None)
+    step = v * dt
+    if features == "heading":
+        psi = feature[:-1]
+    elif features == "curvature":
+        psi = np.cumsum(feature[:-1] * step)
+    else:
+        psi = np.cumsum(feature[:-1] * dt)
+    phi = phi0 + psi
+    dxy = step[:, None] * np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    out = np.empty((t.shape[0], 2))
+    out[0] = (x0, y0)
+    out[1:] = out[0] + np.cumsum(dxy, axis=0)
+    return out
