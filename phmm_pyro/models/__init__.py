@@ -1,0 +1,13 @@
+"""Models: the time-based HMM (a Pyro distribution plus its estimator)."""
+
+from .thmm import (
+    THMMParams,
+    TimeBasedHMM,
+    TimeBasedHMMDistribution,
+    fit_thmms,
+    hmm_factors,
+    left_to_right_mask,
+)
+
+__all__ = ["THMMParams", "TimeBasedHMM", "TimeBasedHMMDistribution", "fit_thmms",
+           "hmm_factors", "left_to_right_mask"]

@@ -1,0 +1,238 @@
+"""The ops layer against independent references: brute-force enumeration of every state
+path, a plain sequential log-space recursion, closed-form Gaussian conditioning."""
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from phmm_pyro.ops import (
+    forward_backward,
+    gaussian_condition,
+    gmr,
+    mvn_log_prob,
+    posteriors_discrete_hmm,
+    viterbi,
+)
+
+DT = torch.float64
+
+
+def random_hmm(gen, B, T, N, sparse=False):
+    log_init = torch.log_softmax(torch.randn(N, generator=gen, dtype=DT), -1)
+    trans = torch.rand(B, N, N, generator=gen, dtype=DT)
+    if sparse:  # left-to-right: forbidden transitions are exactly zero
+        trans = torch.triu(trans) * (torch.triu(torch.ones(N, N), 2) == 0)
+        log_init = torch.full((N,), -float("inf"), dtype=DT)
+        log_init[0] = 0.0
+    trans = trans / trans.sum(-1, keepdim=True)
+    factors = 3 * torch.randn(B, T, N, generator=gen, dtype=DT)
+    return log_init, trans.log(), factors
+
+
+def brute_force(log_init, log_trans, factors, length):
+    """Enumerate every path of one sequence: log Z, gamma, summed xi, best path."""
+    N = factors.shape[-1]
+    T = length
+    logz_terms, paths = [], []
+    for path in itertools.product(range(N), repeat=T):
+        lp = log_init[path[0]] + factors[0, path[0]]
+        for t in range(1, T):
+            lp = lp + log_trans[path[t - 1], path[t]] + factors[t, path[t]]
+        logz_terms.append(lp)
+        paths.append(path)
+    lps = torch.stack(logz_terms)
+    logz = torch.logsumexp(lps, 0)
+    post = torch.exp(lps - logz)
+    gamma = torch.zeros(T, N, dtype=DT)
+    xi = torch.zeros(N, N, dtype=DT)
+    for p, path in zip(post, paths, strict=True):
+        for t in range(T):
+            gamma[t, path[t]] += p
+        for t in range(1, T):
+            xi[path[t - 1], path[t]] += p
+    best = paths[int(torch.argmax(lps))]
+    return logz, gamma, xi, best, lps.max()
+
+
+CASES = [(1, 1), (2, 3), (3, 4), (4, 5), (3, 6), (4, 6)]
+
+
+@pytest.mark.parametrize("N,T", CASES)
+@pytest.mark.parametrize("ragged", [False, True])
+@pytest.mark.parametrize("sparse", [False, True])
+@pytest.mark.parametrize("method", [forward_backward, posteriors_discrete_hmm])
+def test_posteriors_match_brute_force(N, T, ragged, sparse, method):
+    gen = torch.Generator().manual_seed(N * 100 + T)
+    B = 4
+    log_init, log_trans, factors = random_hmm(gen, B, T, N, sparse)
+    lengths = torch.tensor([T, max(1, T - 1), max(1, T - 2), 1]) if ragged else None
+    post = method(log_init, log_trans, factors, lengths)
+    paths, best_lp = viterbi(log_init, log_trans, factors, lengths)
+    for b in range(B):
+        n = T if lengths is None else int(lengths[b])
+        logz, gamma, xi, best, best_ref = brute_force(log_init, log_trans[b], factors[b], n)
+        if not torch.isfinite(logz):
+            assert post.log_likelihood[b] == -float("inf")
+            continue
+        torch.testing.assert_close(post.log_likelihood[b], logz, rtol=1e-10, atol=1e-10)
+        torch.testing.assert_close(post.gamma[b, :n], gamma, rtol=1e-9, atol=1e-10)
+        assert torch.all(post.gamma[b, n:] == 0)
+        torch.testing.assert_close(post.xi[b], xi, rtol=1e-9, atol=1e-10)
+        assert tuple(paths[b, :n].tolist()) == best
+        assert torch.all(paths[b, n:] == -1)
+        torch.testing.assert_close(best_lp[b], best_ref, rtol=1e-10, atol=1e-10)
+
+
+def sequential_log_space(log_init, log_trans, factors):
+    """A plain textbook log-space forward-backward of one sequence (independent reference)."""
+    T, N = factors.shape
+    la = torch.empty(T, N, dtype=DT)
+    la[0] = log_init + factors[0]
+    for t in range(1, T):
+        la[t] = torch.logsumexp(la[t - 1][:, None] + log_trans, 0) + factors[t]
+    lb = torch.zeros(T, N, dtype=DT)
+    for t in range(T - 2, -1, -1):
+        lb[t] = torch.logsumexp(log_trans + (factors[t + 1] + lb[t + 1])[None, :], 1)
+    logz = torch.logsumexp(la[-1], 0)
+    gamma = torch.exp(la + lb - logz)
+    lxi = la[:-1, :, None] + log_trans[None] + (factors[1:] + lb[1:])[:, None, :] - logz
+    return logz, gamma, torch.exp(lxi).sum(0)
+
+
+def sharp_emissions(demo_xy, N, gen):
+    """Full-covariance Gaussian emissions fitted to equal time segments, made sharp."""
+    x = torch.as_tensor(demo_xy, dtype=DT)
+    T = x.shape[0]
+    seg = torch.div(torch.arange(T) * N, T, rounding_mode="floor")
+    means = torch.stack([x[seg == i].mean(0) for i in range(N)])
+    covs = torch.stack([torch.cov(x[seg == i].T) + 1e-8 * torch.eye(x.shape[1]) for i in range(N)])
+    return mvn_log_prob(x[:, None, :], means[None], covs[None])
+
+
+def left_to_right(N, stay=0.97):
+    A = torch.zeros(N, N, dtype=DT)
+    for i in range(N):
+        A[i, i] = stay if i < N - 1 else 1.0
+        if i < N - 1:
+            A[i, i + 1] = 1 - stay
+    log_init = torch.full((N,), -float("inf"), dtype=DT)
+    log_init[0] = 0
+    return log_init, A.log()
+
+
+@pytest.mark.parametrize("source", ["lasa", "navigation"])
+def test_long_sequences_match_sequential_log_space(source, navigation):
+    if source == "lasa":
+        from phmm_pyro.data import load_lasa
+
+        demos = load_lasa(["GShape", "Sine"])
+        seqs = [np.column_stack([d.t, d.xy * 1000]) for d in list(demos)[:4]]
+    else:
+        from phmm_pyro.invariants import InvariantEncoder
+
+        enc = InvariantEncoder("heading")
+        seqs = []
+        for d in list(navigation)[::40]:
+            z = enc.encode(d.t, d.xy)
+            seqs.append(np.column_stack([d.t, z.values]))
+    gen = torch.Generator().manual_seed(0)
+    N = 8
+    log_init, log_trans = left_to_right(N)
+    factors = [sharp_emissions(s, N, gen) for s in seqs]
+    T = max(f.shape[0] for f in factors)
+    lengths = torch.tensor([f.shape[0] for f in factors])
+    padded = torch.zeros(len(factors), T, N, dtype=DT)
+    for b, f in enumerate(factors):
+        padded[b, : f.shape[0]] = f
+    spread = max(float(f.max() - f.min()) for f in factors)
+    assert spread > 100  # sharp: per-step log factors span hundreds of nats
+    fast = forward_backward(log_init, log_trans, padded, lengths)
+    pyro_post = posteriors_discrete_hmm(log_init, log_trans, padded, lengths)
+    for b, f in enumerate(factors):
+        n = f.shape[0]
+        logz, gamma, xi = sequential_log_space(log_init, log_trans, f)
+        assert torch.isfinite(logz)
+        for post in (fast, pyro_post):
+            torch.testing.assert_close(post.log_likelihood[b], logz, rtol=1e-10, atol=1e-8)
+            torch.testing.assert_close(post.gamma[b, :n], gamma, rtol=1e-6, atol=1e-8)
+            torch.testing.assert_close(post.xi[b], xi, rtol=1e-6, atol=1e-6)
+            torch.testing.assert_close(post.gamma[b, :n].sum(-1), torch.ones(n, dtype=DT),
+                                       rtol=0, atol=1e-9)
+
+
+def test_impossible_sequence_is_minus_inf_not_nan():
+    log_init, log_trans = left_to_right(3)
+    factors = torch.zeros(2, 4, 3, dtype=DT)
+    factors[0, 2] = -float("inf")  # no state can emit step 2
+    post = forward_backward(log_init, log_trans, factors)
+    assert post.log_likelihood[0] == -float("inf") and torch.isfinite(post.log_likelihood[1])
+    assert not torch.isnan(post.gamma).any() and not torch.isnan(post.xi).any()
+
+
+def test_shape_errors():
+    with pytest.raises(ValueError, match=r"log_trans of shape \(3, 3\)"):
+        forward_backward(torch.zeros(3), torch.zeros(3, 4), torch.zeros(1, 5, 3))
+    with pytest.raises(ValueError, match="lengths must lie"):
+        forward_backward(torch.zeros(3), torch.zeros(3, 3), torch.zeros(1, 5, 3), torch.tensor([6]))
+
+
+# Gaussian conditioning --------------------------------------------------------------------------
+
+
+def random_spd(gen, D):
+    a = torch.randn(D, D, generator=gen, dtype=DT)
+    return a @ a.T + 0.5 * torch.eye(D, dtype=DT)
+
+
+@settings(max_examples=25, deadline=None)
+@given(D=st.integers(2, 5), seed=st.integers(0, 10_000), data=st.data())
+def test_gmr_one_component_equals_closed_form(D, seed, data):
+    gen = torch.Generator().manual_seed(seed)
+    perm = data.draw(st.permutations(range(D)))
+    n_in = data.draw(st.integers(1, D - 1))
+    i, o = list(perm[:n_in]), list(perm[n_in:])
+    mu = torch.randn(D, generator=gen, dtype=DT)
+    S = random_spd(gen, D)
+    x = torch.randn(3, n_in, generator=gen, dtype=DT)
+    res = gmr(torch.ones(1, dtype=DT), mu[None], S[None], i, o, x)
+    # Closed form via the precision matrix (a different route from the Schur complement).
+    P = torch.linalg.inv(S)
+    P_oo, P_oi = P[o][:, o], P[o][:, i]
+    cov = torch.linalg.inv(P_oo)
+    mean = mu[o][None] - (cov @ P_oi @ (x - mu[i][None]).T).T
+    torch.testing.assert_close(res.mean, mean, rtol=1e-9, atol=1e-10)
+    torch.testing.assert_close(res.cov, cov.expand(3, -1, -1), rtol=1e-9, atol=1e-10)
+    torch.testing.assert_close(res.responsibilities, torch.ones(3, 1, dtype=DT))
+
+
+def test_gmr_mixture_moments_match_monte_carlo():
+    gen = torch.Generator().manual_seed(3)
+    K, D = 3, 3
+    w = torch.tensor([0.2, 0.5, 0.3], dtype=DT)
+    mu = torch.randn(K, D, generator=gen, dtype=DT)
+    S = torch.stack([random_spd(gen, D) for _ in range(K)])
+    x_in = torch.tensor([[0.3]], dtype=DT)
+    res = gmr(w, mu, S, [0], [1, 2], x_in)
+    # Exact reference: the conditional is itself a mixture of the conditioned components.
+    cm, cc, lm = gaussian_condition(mu, S, [0], [1, 2], x_in)
+    h = torch.softmax(torch.log(w) + lm[0], 0)
+    mean = (h[:, None] * cm[0]).sum(0)
+    cov = sum(h[k] * (cc[k] + torch.outer(cm[0, k] - mean, cm[0, k] - mean)) for k in range(K))
+    torch.testing.assert_close(res.mean[0], mean)
+    torch.testing.assert_close(res.cov[0], cov)
+    torch.testing.assert_close(res.responsibilities[0], h)
+
+
+def test_mvn_log_prob_matches_torch():
+    gen = torch.Generator().manual_seed(5)
+    S = random_spd(gen, 4)
+    mu = torch.randn(4, generator=gen, dtype=DT)
+    x = torch.randn(10, 4, generator=gen, dtype=DT)
+    ref = torch.distributions.MultivariateNormal(mu, S).log_prob(x)
+    torch.testing.assert_close(mvn_log_prob(x, mu, S), ref)
+    with pytest.raises(ValueError, match="not positive definite"):
+        mvn_log_prob(x, mu, -S)
