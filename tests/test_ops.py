@@ -1,6 +1,7 @@
 """The ops layer against independent references: brute-force enumeration of every state
 path, a plain sequential log-space recursion, closed-form Gaussian conditioning."""
 
+import functools
 import itertools
 
 import numpy as np
@@ -64,7 +65,9 @@ CASES = [(1, 1), (2, 3), (3, 4), (4, 5), (3, 6), (4, 6)]
 @pytest.mark.parametrize("N,T", CASES)
 @pytest.mark.parametrize("ragged", [False, True])
 @pytest.mark.parametrize("sparse", [False, True])
-@pytest.mark.parametrize("method", [forward_backward, posteriors_discrete_hmm])
+@pytest.mark.parametrize("method", [
+    forward_backward, functools.partial(forward_backward, backend="torch"), posteriors_discrete_hmm,
+])
 def test_posteriors_match_brute_force(N, T, ragged, sparse, method):
     gen = torch.Generator().manual_seed(N * 100 + T)
     B = 4
@@ -151,12 +154,13 @@ def test_long_sequences_match_sequential_log_space(source, navigation):
     spread = max(float(f.max() - f.min()) for f in factors)
     assert spread > 100  # sharp: per-step log factors span hundreds of nats
     fast = forward_backward(log_init, log_trans, padded, lengths)
+    fast_torch = forward_backward(log_init, log_trans, padded, lengths, backend="torch")
     pyro_post = posteriors_discrete_hmm(log_init, log_trans, padded, lengths)
     for b, f in enumerate(factors):
         n = f.shape[0]
         logz, gamma, xi = sequential_log_space(log_init, log_trans, f)
         assert torch.isfinite(logz)
-        for post in (fast, pyro_post):
+        for post in (fast, fast_torch, pyro_post):
             torch.testing.assert_close(post.log_likelihood[b], logz, rtol=1e-10, atol=1e-8)
             torch.testing.assert_close(post.gamma[b, :n], gamma, rtol=1e-6, atol=1e-8)
             torch.testing.assert_close(post.xi[b], xi, rtol=1e-6, atol=1e-6)
@@ -168,9 +172,11 @@ def test_impossible_sequence_is_minus_inf_not_nan():
     log_init, log_trans = left_to_right(3)
     factors = torch.zeros(2, 4, 3, dtype=DT)
     factors[0, 2] = -float("inf")  # no state can emit step 2
-    post = forward_backward(log_init, log_trans, factors)
-    assert post.log_likelihood[0] == -float("inf") and torch.isfinite(post.log_likelihood[1])
-    assert not torch.isnan(post.gamma).any() and not torch.isnan(post.xi).any()
+    for backend in ("numpy", "torch"):
+        post = forward_backward(log_init, log_trans, factors, backend=backend)
+        assert post.log_likelihood[0] == -float("inf")
+        assert torch.isfinite(post.log_likelihood[1])
+        assert not torch.isnan(post.gamma).any() and not torch.isnan(post.xi).any()
 
 
 def test_shape_errors():

@@ -89,28 +89,47 @@ def left_to_right_mask(n_states: int, device=None) -> torch.Tensor:
 # Emissions and factors -----------------------------------------------------------------------
 
 
-def _chol_terms(covs):
-    chol = safe_cholesky(covs, "tHMM state covariance")
-    eye = torch.eye(covs.shape[-1], dtype=covs.dtype, device=covs.device).expand_as(covs)
-    chol_inv = torch.linalg.solve_triangular(chol, eye, upper=False)
+def quadratic_features(x: torch.Tensor) -> torch.Tensor:
+    """``[1, x, vec(x x^T)]`` of shape (..., 1 + D + D^2).
+
+    Every Gaussian log-density is linear in these features, so the emissions of all states
+    of all models are one batched matrix product, and the M-step's sufficient statistics
+    (counts, sums, scatter) are one more.
+    """
+    ones = torch.ones(*x.shape[:-1], 1, dtype=x.dtype, device=x.device)
+    return torch.cat([ones, x, (x[..., :, None] * x[..., None, :]).flatten(-2)], -1)
+
+
+def emission_weights(params: THMMParams, shift: torch.Tensor) -> torch.Tensor:
+    """Weights W with ``log w_ik + log N(x | mu_ik, S_ik) = quadratic_features(x - shift) . W``.
+
+    ``params`` has leading dimension G, ``shift`` (G, D); returns (G, N*K, 1 + D + D^2).
+    Centring by ``shift`` (any point near the data) keeps the expansion well conditioned.
+    """
+    G, N, K, D = params.means.shape
+    chol = safe_cholesky(params.covs, "tHMM state covariance")
+    prec = torch.cholesky_inverse(chol)  # (G,N,K,D,D)
     logdet = 2 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
-    return chol_inv, logdet
+    mu = params.means - shift[:, None, None, :]
+    pmu = (prec @ mu[..., None])[..., 0]
+    const = (torch.log(params.weights) - 0.5 * (logdet + D * math.log(2 * math.pi))
+             - 0.5 * (mu * pmu).sum(-1))
+    W = torch.cat([const[..., None], pmu, -0.5 * prec.flatten(-2)], -1)
+    return W.reshape(G, N * K, -1)
 
 
-def component_log_prob(params: THMMParams, x: torch.Tensor) -> torch.Tensor:
+def component_log_prob(params: THMMParams, x: torch.Tensor, shift=None) -> torch.Tensor:
     """``log w_ik + log N(x_t | mu_ik, S_ik)`` for each sequence, step, state, component.
 
     ``params`` has a leading batch dimension B matching ``x`` of shape (B, T, D); returns
-    (B, T, N, K).
+    (B, T, N, K). ``shift`` (B, D) defaults to the mean of each model's state means.
     """
-    chol_inv, logdet = _chol_terms(params.covs)  # (B,N,K,D,D), (B,N,K)
-    D = x.shape[-1]
-    diff = x[:, :, None, None, :] - params.means[:, None]  # (B,T,N,K,D)
-    z = torch.einsum("bnkij,btnkj->btnki", chol_inv, diff)
-    maha = (z * z).sum(-1)
-    log_norm = -0.5 * (logdet + D * math.log(2 * math.pi))  # (B,N,K)
-    logw = torch.log(params.weights)
-    return logw[:, None] + log_norm[:, None] - 0.5 * maha
+    B, N, K, D = params.means.shape
+    if shift is None:
+        shift = params.means.mean((1, 2))
+    W = emission_weights(params, shift)  # (B, NK, Q)
+    phi = quadratic_features(x - shift[:, None, :])  # (B, T, Q)
+    return torch.bmm(phi, W.transpose(1, 2)).reshape(*x.shape[:2], N, K)
 
 
 def hmm_factors(params: THMMParams, x, lengths, end_state: bool = True, comp_lp=None):
@@ -134,7 +153,7 @@ def hmm_factors(params: THMMParams, x, lengths, end_state: bool = True, comp_lp=
     N = params.n_states
     if comp_lp is None:
         comp_lp = component_log_prob(params, x)
-    log_factors = torch.logsumexp(comp_lp, -1)
+    log_factors = comp_lp[..., 0] if comp_lp.shape[-1] == 1 else torch.logsumexp(comp_lp, -1)
     steps = torch.arange(T, device=x.device)
     active = steps[None, :] < lengths[:, None]
     log_factors = torch.where(active[..., None], log_factors, torch.zeros_like(log_factors))
@@ -325,25 +344,35 @@ class _Stats(NamedTuple):
     seq_log_lik: torch.Tensor  # (B,) in packed order
 
 
-def _e_step(params, packed, n_groups, end_state, max_elements, need_stats=True, shift=None):
+def _e_step(params, packed, n_groups, end_state, max_elements, need_stats=True, shift=None,
+            phi_cache=None):
     G = n_groups
     N, K, D = params.means.shape[-3:]
     dev = packed.x.device
-    zeros = dict(dtype=DTYPE, device=dev)
-    ll_g = torch.zeros(G, **zeros)
-    xi_g = torch.zeros(G, N, N, **zeros)
-    n_g = torch.zeros(G, N, K, **zeros)
-    sx_g = torch.zeros(G, N, K, D, **zeros)
-    sxx_g = torch.zeros(G, N, K, D, D, **zeros)
-    seq_ll = torch.zeros(len(packed.lengths), **zeros)
+    if shift is None:
+        shift = params.means.mean((1, 2))
+    W = emission_weights(params, shift)  # (G, NK, Q)
+    Q = W.shape[-1]
+    S = torch.zeros(G, N * K, Q, dtype=DTYPE, device=dev)
+    ll_g = torch.zeros(G, dtype=DTYPE, device=dev)
+    xi_g = torch.zeros(G, N, N, dtype=DTYPE, device=dev)
+    seq_ll = torch.zeros(len(packed.lengths), dtype=DTYPE, device=dev)
     nseq_g = torch.bincount(packed.group, minlength=G).to(DTYPE)
-    for s, e in _chunks(packed.lengths, max_elements):
+    for i, (s, e) in enumerate(_chunks(packed.lengths, max_elements)):
         lens = packed.lengths[s:e]
         T = int(lens[0])
-        x = packed.x[s:e, :T]
         g = packed.group[s:e]
-        p = params.index(g)
-        log_init, log_trans, log_factors, offset, comp = hmm_factors(p, x, lens, end_state)
+        x = packed.x[s:e, :T]
+        if phi_cache is not None and i in phi_cache:
+            phi = phi_cache[i]
+        else:
+            phi = quadratic_features(x - shift[g][:, None, :])  # (b, T, Q)
+            if phi_cache is not None and phi_cache.get("budget", 0) >= phi.numel():
+                phi_cache["budget"] -= phi.numel()
+                phi_cache[i] = phi
+        comp = torch.bmm(phi, W[g].transpose(1, 2)).reshape(e - s, T, N, K)
+        log_init, log_trans, log_factors, offset, comp = hmm_factors(
+            params.index(g), x, lens, end_state, comp_lp=comp)
         post = forward_backward(log_init, log_trans, log_factors, lens)
         ll = post.log_likelihood + offset
         seq_ll[s:e] = ll
@@ -352,12 +381,12 @@ def _e_step(params, packed, n_groups, end_state, max_elements, need_stats=True, 
         ll_g.index_add_(0, g, ll)
         xi_g.index_add_(0, g, post.xi)
         # Responsibilities of the components within each state (zero past the end via gamma).
-        r = post.gamma[..., None] * torch.softmax(comp, -1)  # (b,T,N,K)
-        n_g.index_add_(0, g, r.sum(1))
-        xc = x - shift[g][:, None, :]  # centred: no cancellation in the scatter
-        sx_g.index_add_(0, g, torch.einsum("btnk,btd->bnkd", r, xc))
-        sxx_g.index_add_(0, g, torch.einsum("btnk,btd,bte->bnkde", r, xc, xc))
-    return _Stats(ll_g, nseq_g, xi_g, n_g, sx_g, sxx_g, seq_ll)
+        r = post.gamma[..., None] if K == 1 else post.gamma[..., None] * torch.softmax(comp, -1)
+        # Counts, sums and scatter about the shift in one product: r^T [1, x, x x^T].
+        S.index_add_(0, g, torch.bmm(r.reshape(e - s, T, N * K).transpose(1, 2), phi))
+    S = S.reshape(G, N, K, Q)
+    return _Stats(ll_g, nseq_g, xi_g, S[..., 0], S[..., 1:1 + D],
+                  S[..., 1 + D:].reshape(G, N, K, D, D), seq_ll)
 
 
 def _m_step(params, stats, prior, mask, end_state):
@@ -448,9 +477,13 @@ def run_em(packed, n_groups, n_states, n_components, prior, end_state=True, max_
         0, packed.group, packed.lengths.to(DTYPE))
     history = [[] for _ in range(n_groups)]
     converged = [False] * n_groups
+    # The data do not change across iterations: keep their quadratic features (up to a
+    # memory budget of 32M numbers, 256 MB; beyond it they are recomputed per chunk).
+    phi_cache = {"budget": 32_000_000}
     it = 0
     for it in range(1, max_iter + 1):
-        stats = _e_step(params, packed, n_groups, end_state, max_elements, shift=prior.shift)
+        stats = _e_step(params, packed, n_groups, end_state, max_elements, shift=prior.shift,
+                        phi_cache=phi_cache)
         if not torch.isfinite(stats.seq_log_lik).all():
             bad = int(torch.nonzero(~torch.isfinite(stats.seq_log_lik))[0])
             raise FloatingPointError(
@@ -471,7 +504,8 @@ def run_em(packed, n_groups, n_states, n_components, prior, end_state=True, max_
     else:
         # The last M-step was not followed by an evaluation; keep the evaluated parameters
         # consistent with the history by scoring once more.
-        stats = _e_step(params, packed, n_groups, end_state, max_elements, shift=prior.shift)
+        stats = _e_step(params, packed, n_groups, end_state, max_elements, shift=prior.shift,
+                        phi_cache=phi_cache)
         log_post = stats.log_lik + _log_prior(params, prior, mask, end_state)
         for g in range(n_groups):
             history[g].append(float(log_post[g]))

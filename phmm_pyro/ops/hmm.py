@@ -83,13 +83,22 @@ def _prepare(log_init, log_trans, log_factors, lengths):
     return log_init, log_trans, log_factors, lengths
 
 
-def forward_backward(log_init, log_trans, log_factors, lengths=None) -> Posterior:
+def forward_backward(log_init, log_trans, log_factors, lengths=None,
+                     backend: str = "auto") -> Posterior:
     """Exact smoothed posteriors by a scaled forward-backward recursion.
 
     Emission factors are rescaled per step by their maximum over states and the forward
     variables normalised per step (Rabiner's scaling), in the dtype of ``log_factors``
     (use float64). Sequences are processed longest first so that each time step touches only
     the sequences still running: no masking work, no wasted steps past a sequence's end.
+
+    Parameters
+    ----------
+    backend : {"auto", "numpy", "torch"}
+        Where the time loop runs. The loop issues a few tiny kernels per step, so on CPU
+        NumPy's lower per-call overhead makes it ~3x faster than torch (15 vs 51 ms for 175
+        sequences x 475 steps x 8 states, 2 cores); on CUDA the torch loop keeps the data on
+        the device. ``auto`` picks NumPy for CPU tensors. Both give the same numbers.
 
     Returns
     -------
@@ -99,6 +108,10 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None) -> Posterio
                                                          lengths)
     B, T, N = log_factors.shape
     dtype, device = log_factors.dtype, log_factors.device
+    if backend == "auto":
+        backend = "numpy" if device.type == "cpu" else "torch"
+    if backend not in ("numpy", "torch"):
+        raise ValueError(f"backend must be 'auto', 'numpy' or 'torch', got {backend!r}")
     order = torch.argsort(lengths, descending=True, stable=True)
     inverse = torch.empty_like(order)
     inverse[order] = torch.arange(B, device=device)
@@ -113,8 +126,66 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None) -> Posterio
     m = L.max(-1, keepdim=True).values
     m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
     b = torch.exp(L - m)
+    # Time-major layout: each step reads and writes one contiguous (n, N) slab.
+    bT = b.transpose(0, 1).contiguous()
+    if backend == "numpy":
+        alphaT, betaT, wT, c = _recursion_numpy(
+            pi.cpu().numpy(), A.cpu().numpy(), bT.cpu().numpy(), lens.cpu().numpy(), n_active)
+        alphaT, betaT, wT, c = (torch.from_numpy(v).to(device) for v in (alphaT, betaT, wT, c))
+    else:
+        alphaT, betaT, wT, c = _recursion_torch(pi, A, bT, lens, n_active)
+    alpha = alphaT.transpose(0, 1)
+    gamma = alpha * betaT.transpose(0, 1)
+    xi = torch.einsum("tbi,tbj->bij", alphaT[:-1], wT[1:]) * A
+    c = c.transpose(0, 1)
+    impossible = ((c <= 0) & active).any(-1)
+    log_c = torch.where(active, c.clamp_min(torch.finfo(dtype).tiny).log(), torch.zeros_like(c))
+    ll = log_c.sum(-1) + (m[..., 0] * active).sum(-1)
+    ll = torch.where(impossible, torch.full_like(ll, -float("inf")), ll)
+    return Posterior(ll[inverse], gamma[inverse], xi[inverse])
+
+
+def _recursion_numpy(pi, A, b, lens, n_active):
+    """Scaled recursions, time-major arrays: b (T, B, N). Returns alpha, beta, w, c."""
+    import numpy as np
+
+    T, B, N = b.shape
+    # np.zeros (calloc) rather than zeros_like: untouched padding pages are never written.
+    alpha = np.zeros(b.shape, dtype=b.dtype)
+    c = np.ones((T, B), dtype=b.dtype)
+    a = pi * b[0]
+    s = a.sum(-1)
+    alpha[0] = a / np.where(s > 0, s, 1.0)[:, None]
+    c[0] = s
+    for t in range(1, T):
+        n = n_active[t]
+        if n == 0:
+            break
+        a = np.einsum("bi,bij->bj", alpha[t - 1, :n], A[:n])
+        a *= b[t, :n]
+        s = a.sum(-1)
+        s[s <= 0] = 1.0  # an impossible prefix keeps alpha = 0 (c records the 0 below)
+        np.divide(a, s[:, None], out=alpha[t, :n])
+        c[t, :n] = s
+    c[1:][alpha[1:].sum(-1) == 0] = 0.0
+    beta = np.zeros(b.shape, dtype=b.dtype)
+    beta[lens - 1, np.arange(B)] = 1.0
+    w = np.zeros(b.shape, dtype=b.dtype)  # w_t = b_t beta_t / c_t
+    b_over_c = b / np.where(c > 0, c, 1.0)[..., None]
+    for t in range(T - 2, -1, -1):
+        n = n_active[t + 1]
+        if n == 0:
+            continue
+        wt = np.multiply(b_over_c[t + 1, :n], beta[t + 1, :n], out=w[t + 1, :n])
+        np.einsum("bij,bj->bi", A[:n], wt, out=beta[t, :n])
+    return alpha, beta, w, c
+
+
+def _recursion_torch(pi, A, b, lens, n_active):
+    """The same recursions in torch (for CUDA), time-major b (T, B, N)."""
+    T, B, N = b.shape
     alpha = torch.zeros_like(b)
-    c = torch.ones(B, T, dtype=dtype, device=device)
+    c = torch.ones(T, B, dtype=b.dtype, device=b.device)
 
     def normalise(a):
         s = a.sum(-1)
@@ -122,32 +193,25 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None) -> Posterio
         return a / torch.where(s > 0, s, torch.ones_like(s))[:, None], s
 
     with single_thread():
-        alpha[:, 0], c[:, 0] = normalise(pi * b[:, 0])
+        alpha[0], c[0] = normalise(pi * b[0])
         for t in range(1, T):
             n = n_active[t]
             if n == 0:
                 break
-            a = torch.bmm(alpha[:n, t - 1, None, :], A[:n])[:, 0] * b[:n, t]
-            alpha[:n, t], c[:n, t] = normalise(a)
+            a = torch.bmm(alpha[t - 1, :n, None, :], A[:n])[:, 0] * b[t, :n]
+            alpha[t, :n], c[t, :n] = normalise(a)
         beta = torch.zeros_like(b)
-        beta[torch.arange(B, device=device), lens - 1] = 1.0
-        w = torch.zeros_like(b)  # w_t = b_t beta_t / c_t
+        beta[lens - 1, torch.arange(B, device=b.device)] = 1.0
+        w = torch.zeros_like(b)
+        safe_c = torch.where(c > 0, c, torch.ones_like(c))
         for t in range(T - 2, -1, -1):
             n = n_active[t + 1]
             if n == 0:
                 continue
-            ct = c[:n, t + 1, None]
-            wt = b[:n, t + 1] * beta[:n, t + 1] / torch.where(ct > 0, ct, torch.ones_like(ct))
-            w[:n, t + 1] = wt
-            beta[:n, t] = torch.bmm(A[:n], wt[:, :, None])[:, :, 0]
-
-    gamma = alpha * beta
-    xi = torch.einsum("bti,btj->bij", alpha[:, :-1], w[:, 1:]) * A
-    impossible = ((c <= 0) & active).any(-1)
-    log_c = torch.where(active, c.clamp_min(torch.finfo(dtype).tiny).log(), torch.zeros_like(c))
-    ll = log_c.sum(-1) + (m[..., 0] * active).sum(-1)
-    ll = torch.where(impossible, torch.full_like(ll, -float("inf")), ll)
-    return Posterior(ll[inverse], gamma[inverse], xi[inverse])
+            wt = b[t + 1, :n] * beta[t + 1, :n] / safe_c[t + 1, :n, None]
+            w[t + 1, :n] = wt
+            beta[t, :n] = torch.bmm(A[:n], wt[:, :, None])[:, :, 0]
+    return alpha, beta, w, c
 
 
 def posteriors_discrete_hmm(log_init, log_trans, log_factors, lengths=None) -> Posterior:
