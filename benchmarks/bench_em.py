@@ -37,7 +37,7 @@ from omegaconf import OmegaConf
 
 from phmm_pyro.data import load_lasa, make_navigation_dataset
 from phmm_pyro.invariants import InvariantEncoder
-from phmm_pyro.models import TimeBasedHMM, fit_thmms
+from phmm_pyro.models import ConvergenceWarning, TimeBasedHMM, fit_thmms
 from phmm_pyro.models.thmm import _initial_params, _pack, left_to_right_mask
 
 N_STATES = 8
@@ -89,7 +89,7 @@ def run_phmm(seqs, n_iter, device):
     fit_thmms({k: v[:2] for k, v in seqs.items()}, template=tmpl)  # warm-up
     start = time.perf_counter()
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
+        warnings.simplefilter("ignore", ConvergenceWarning)
         models = fit_thmms(seqs, template=tmpl)
     if device != "cpu":
         torch.cuda.synchronize()
@@ -203,7 +203,7 @@ def scaling_child(spec):
                         device=device, max_elements=1_000_000)
     start = time.perf_counter()
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
+        warnings.simplefilter("ignore", ConvergenceWarning)
         fit_thmms({"x": seqs}, template=tmpl)
     elapsed = (time.perf_counter() - start) / n_iter
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # MiB on Linux

@@ -3,6 +3,7 @@ path, a plain sequential log-space recursion, closed-form Gaussian conditioning.
 
 import functools
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -242,3 +243,30 @@ def test_mvn_log_prob_matches_torch():
     torch.testing.assert_close(mvn_log_prob(x, mu, S), ref)
     with pytest.raises(ValueError, match="not positive definite"):
         mvn_log_prob(x, mu, -S)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_underflowing_steps_stay_exact(backend):
+    """A sequence far from every state the chain can be in: the scaled forward mass
+    underflows (~1e-300); the step is rescaled in log space and the sequence's posteriors
+    are recomputed in log space, so everything still equals the textbook recursion."""
+    N, T = 3, 7
+    log_init = torch.tensor([0.0, -math.inf, -math.inf], dtype=DT)
+    leave = 1e-152
+    A = torch.tensor([[1 - leave, leave, 0], [0, 1 - leave, leave], [0, 0, 1]], dtype=DT)
+    factors = torch.full((2, T, N), -800.0, dtype=DT)
+    factors[:, :4, 0] = 0.0
+    factors[:, 4:, 2] = 0.0  # jumps to state 2 after 4 steps: probability ~1e-304
+    factors[1] = 3 * torch.randn(T, N, generator=torch.Generator().manual_seed(1), dtype=DT)
+    lengths = torch.tensor([T, T - 1])
+    post = forward_backward(log_init, A.log(), factors, lengths, backend=backend)
+    for b in range(2):
+        n = int(lengths[b])
+        logz, gamma, xi = sequential_log_space(log_init, A.log(), factors[b, :n])
+        torch.testing.assert_close(post.log_likelihood[b], logz, rtol=1e-12, atol=1e-9)
+        torch.testing.assert_close(post.gamma[b, :n], gamma, rtol=1e-9, atol=1e-12)
+        torch.testing.assert_close(post.xi[b], xi, rtol=1e-9, atol=1e-12)
+    only_ll = forward_backward(log_init, A.log(), factors, lengths, backend=backend,
+                               posteriors=False)
+    torch.testing.assert_close(only_ll.log_likelihood, post.log_likelihood)
+    assert only_ll.gamma is None

@@ -12,7 +12,7 @@ import torch
 from phmm_pyro import TimeBasedHMM, fit_thmms
 from phmm_pyro.data import load_lasa
 from phmm_pyro.invariants import InvariantEncoder
-from phmm_pyro.models import left_to_right_mask
+from phmm_pyro.models import ConvergenceWarning, left_to_right_mask
 from phmm_pyro.ops import mvn_log_prob
 
 
@@ -37,7 +37,7 @@ def fitted(turn_left):
 
 def quiet_fit(model, seqs):
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
+        warnings.simplefilter("ignore", ConvergenceWarning)
         return model.fit(seqs)
 
 
@@ -148,7 +148,9 @@ def test_mle_expected_duration_equals_mean_training_duration(turn_left):
 
 def test_batched_fit_equals_separate_fits(navigation):
     seqs = {p: demo_sequences(navigation, p)[:6] for p in ("turn left", "go straight")}
-    both = fit_thmms(seqs, n_states=4, max_iter=8, tol=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        both = fit_thmms(seqs, n_states=4, max_iter=8, tol=0)
     for name, s in seqs.items():
         alone = quiet_fit(TimeBasedHMM(n_states=4, max_iter=8, tol=0), s)
         for a, b in zip(both[name].params_, alone.params_, strict=True):
@@ -255,7 +257,7 @@ def test_lasa_leave_one_out_recognition():
     for k in range(7):
         train = {s: [x for i, x in enumerate(v) if i != k] for s, v in seqs.items()}
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
+            warnings.simplefilter("ignore", ConvergenceWarning)
             models = fit_thmms(train, n_states=8, time_axis="phase", max_iter=30)
         for s, v in seqs.items():
             scores = {name: m.score(v[k]) for name, m in models.items()}

@@ -1,6 +1,7 @@
 """Models: the time-based HMM (a Pyro distribution plus its estimator)."""
 
 from .thmm import (
+    ConvergenceWarning,
     THMMParams,
     TimeBasedHMM,
     TimeBasedHMMDistribution,
@@ -9,5 +10,5 @@ from .thmm import (
     left_to_right_mask,
 )
 
-__all__ = ["THMMParams", "TimeBasedHMM", "TimeBasedHMMDistribution", "fit_thmms",
+__all__ = ["ConvergenceWarning", "THMMParams", "TimeBasedHMM", "TimeBasedHMMDistribution", "fit_thmms",
            "hmm_factors", "left_to_right_mask"]

@@ -34,6 +34,7 @@ from pyro.distributions import TorchDistribution, constraints
 from ..ops import forward_backward, gmr, posteriors_discrete_hmm, safe_cholesky, viterbi
 
 __all__ = [
+    "ConvergenceWarning",
     "THMMParams",
     "TimeBasedHMM",
     "TimeBasedHMMDistribution",
@@ -43,6 +44,11 @@ __all__ = [
 ]
 
 TIME_AXES = ("absolute", "phase")
+
+
+class ConvergenceWarning(UserWarning):
+    """EM stopped at ``max_iter`` before reaching ``tol``."""
+
 DTYPE = torch.float64
 
 
@@ -373,7 +379,7 @@ def _e_step(params, packed, n_groups, end_state, max_elements, need_stats=True, 
         comp = torch.bmm(phi, W[g].transpose(1, 2)).reshape(e - s, T, N, K)
         log_init, log_trans, log_factors, offset, comp = hmm_factors(
             params.index(g), x, lens, end_state, comp_lp=comp)
-        post = forward_backward(log_init, log_trans, log_factors, lens)
+        post = forward_backward(log_init, log_trans, log_factors, lens, posteriors=need_stats)
         ll = post.log_likelihood + offset
         seq_ll[s:e] = ll
         if not need_stats:
@@ -632,7 +638,7 @@ class TimeBasedHMM:
         self.n_samples_ = np.array([a.shape[0] for a in raw])
         self.n_features_in_ = raw[0].shape[1] - 1
         if not converged:
-            warnings.warn(f"EM did not converge in {n_iter} iterations", RuntimeWarning,
+            warnings.warn(f"EM did not converge in {n_iter} iterations", ConvergenceWarning,
                           stacklevel=3)
         return self
 

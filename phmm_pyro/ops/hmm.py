@@ -14,6 +14,7 @@ Shapes: B sequences, T steps, N states. ``log_init`` (N,) or (B, N); ``log_trans
 from __future__ import annotations
 
 import contextlib
+import math
 from typing import NamedTuple
 
 import torch
@@ -84,7 +85,7 @@ def _prepare(log_init, log_trans, log_factors, lengths):
 
 
 def forward_backward(log_init, log_trans, log_factors, lengths=None,
-                     backend: str = "auto") -> Posterior:
+                     backend: str = "auto", posteriors: bool = True) -> Posterior:
     """Exact smoothed posteriors by a scaled forward-backward recursion.
 
     Emission factors are rescaled per step by their maximum over states and the forward
@@ -99,6 +100,8 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
         NumPy's lower per-call overhead makes it ~3x faster than torch (15 vs 51 ms for 175
         sequences x 475 steps x 8 states, 2 cores); on CUDA the torch loop keeps the data on
         the device. ``auto`` picks NumPy for CPU tensors. Both give the same numbers.
+    posteriors : bool
+        ``False`` runs the forward pass only (``gamma`` and ``xi`` are then ``None``).
 
     Returns
     -------
@@ -123,92 +126,150 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
     active = steps[None, :] < lens[:, None]  # (B, T)
     n_active = active.sum(0).tolist()  # sequences still running at each step (a prefix)
 
-    m = L.max(-1, keepdim=True).values
-    m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
-    b = torch.exp(L - m)
     # Time-major layout: each step reads and writes one contiguous (n, N) slab.
-    bT = b.transpose(0, 1).contiguous()
+    LT = L.transpose(0, 1).contiguous()
+    m = LT.max(-1).values  # (T, B) per-step shift of the emission factors
+    m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
+    bT = torch.exp(LT - m[..., None])
     if backend == "numpy":
-        alphaT, betaT, wT, c = _recursion_numpy(
-            pi.cpu().numpy(), A.cpu().numpy(), bT.cpu().numpy(), lens.cpu().numpy(), n_active)
-        alphaT, betaT, wT, c = (torch.from_numpy(v).to(device) for v in (alphaT, betaT, wT, c))
+        out = _recursion_numpy(pi.cpu().numpy(), A.cpu().numpy(), bT.cpu().numpy(),
+                               lens.cpu().numpy(), n_active, posteriors)
+        alphaT, betaT, wT, c = (None if v is None else torch.from_numpy(v).to(device)
+                                for v in out)
     else:
-        alphaT, betaT, wT, c = _recursion_torch(pi, A, bT, lens, n_active)
-    alpha = alphaT.transpose(0, 1)
-    gamma = alpha * betaT.transpose(0, 1)
-    xi = torch.einsum("tbi,tbj->bij", alphaT[:-1], wT[1:]) * A
-    c = c.transpose(0, 1)
-    impossible = ((c <= 0) & active).any(-1)
-    log_c = torch.where(active, c.clamp_min(torch.finfo(dtype).tiny).log(), torch.zeros_like(c))
-    ll = log_c.sum(-1) + (m[..., 0] * active).sum(-1)
-    ll = torch.where(impossible, torch.full_like(ll, -float("inf")), ll)
-    return Posterior(ll[inverse], gamma[inverse], xi[inverse])
+        alphaT, betaT, wT, c = _recursion_torch(pi, A, bT, lens, n_active, posteriors)
+    cB = c.transpose(0, 1)
+    # Sequences whose scaled forward mass collapsed at some step (c below _UNDERFLOW, zero or
+    # NaN): partial paths the scaled recursion dropped earlier (relative weight below
+    # ~1e-308) may then matter, so they are recomputed exactly in log space. This happens
+    # when a sequence is scored under a model it does not fit (another primitive's).
+    flagged = ~((cB > _UNDERFLOW) | ~active).all(-1)
+    log_c = torch.where(active, cB.clamp_min(torch.finfo(dtype).tiny).log(),
+                        torch.zeros_like(cB))
+    ll = log_c.sum(-1) + (m.transpose(0, 1) * active).sum(-1)
+    gamma = xi = None
+    if posteriors:
+        gamma = alphaT.transpose(0, 1) * betaT.transpose(0, 1)
+        xi = torch.einsum("tbi,tbj->bij", alphaT[:-1], wT[1:]) * A
+    if bool(flagged.any()):
+        rows = torch.nonzero(flagged)[:, 0]
+        ll_fb, g, x = _log_space_posteriors(log_init[order][rows], log_trans[order][rows],
+                                            L[rows], lens[rows], posteriors)
+        ll[rows] = ll_fb
+        if posteriors:
+            gamma[rows], xi[rows] = g, x
+    if posteriors:
+        # One reduction finds any inf/NaN (they propagate into the sum).
+        if not bool(torch.isfinite(gamma.sum() + xi.sum())):
+            raise FloatingPointError("forward-backward: non-finite posteriors")
+        gamma, xi = gamma[inverse], xi[inverse]
+    return Posterior(ll[inverse], gamma, xi)
 
 
-def _recursion_numpy(pi, A, b, lens, n_active):
-    """Scaled recursions, time-major arrays: b (T, B, N). Returns alpha, beta, w, c."""
+# A step whose scaled forward mass falls below this flags its sequence for the exact
+# log-space recursion (see forward_backward).
+_UNDERFLOW = 1e-100
+
+
+def _log_space_posteriors(log_init, log_trans, L, lens, posteriors=True):
+    """Textbook log-space forward-backward (slower, exact): the fallback for the rare
+    sequences the scaled recursion flags. Returns log Z (B,), gamma (B, T, N) and summed
+    xi (B, N, N) (both ``None`` without ``posteriors``)."""
+    B, T, N = L.shape
+    steps = torch.arange(T, device=L.device)
+    active = steps[None, :] < lens[:, None]
+    la = torch.full_like(L, -math.inf)
+    la[:, 0] = log_init + L[:, 0]
+    for t in range(1, T):
+        nxt = torch.logsumexp(la[:, t - 1, :, None] + log_trans, 1) + L[:, t]
+        la[:, t] = torch.where(active[:, t, None], nxt, la[:, t - 1])
+    logz = torch.logsumexp(la[torch.arange(B), lens - 1], -1)
+    if not posteriors:
+        return logz, None, None
+    lb = torch.zeros_like(L)
+    for t in range(T - 2, -1, -1):
+        prev = torch.logsumexp(log_trans + (L[:, t + 1] + lb[:, t + 1])[:, None, :], -1)
+        lb[:, t] = torch.where(active[:, t + 1, None], prev, lb[:, t + 1])
+    possible = torch.isfinite(logz)
+    logz_safe = torch.where(possible, logz, torch.zeros_like(logz))
+    gamma = torch.exp(la + lb - logz_safe[:, None, None]) * (active & possible[:, None])[..., None]
+    lxi = (la[:, :-1, :, None] + log_trans[:, None] + (L[:, 1:] + lb[:, 1:])[:, :, None, :]
+           - logz_safe[:, None, None, None])
+    xi = (torch.exp(lxi) * (active[:, 1:] & possible[:, None])[..., None, None]).sum(1)
+    return logz, gamma, xi
+
+
+def _recursion_numpy(pi, A, b, lens, n_active, posteriors=True):
+    """Scaled recursions on time-major arrays ``b`` (T, B, N) (emission factors divided by
+    their per-step maximum). Returns alpha, beta, w (= b beta / c) and c.
+
+    No checks run inside the loop (it is overhead-bound): a step whose forward mass
+    underflows yields c ~ 0 (or NaN) for that sequence only, and the caller recomputes such
+    sequences in log space.
+    """
     import numpy as np
 
     T, B, N = b.shape
     # np.zeros (calloc) rather than zeros_like: untouched padding pages are never written.
     alpha = np.zeros(b.shape, dtype=b.dtype)
     c = np.ones((T, B), dtype=b.dtype)
-    a = pi * b[0]
-    s = a.sum(-1)
-    alpha[0] = a / np.where(s > 0, s, 1.0)[:, None]
-    c[0] = s
-    for t in range(1, T):
-        n = n_active[t]
-        if n == 0:
-            break
-        a = np.einsum("bi,bij->bj", alpha[t - 1, :n], A[:n])
-        a *= b[t, :n]
+    with np.errstate(all="ignore"):
+        a = pi * b[0]
         s = a.sum(-1)
-        s[s <= 0] = 1.0  # an impossible prefix keeps alpha = 0 (c records the 0 below)
-        np.divide(a, s[:, None], out=alpha[t, :n])
-        c[t, :n] = s
-    c[1:][alpha[1:].sum(-1) == 0] = 0.0
-    beta = np.zeros(b.shape, dtype=b.dtype)
-    beta[lens - 1, np.arange(B)] = 1.0
-    w = np.zeros(b.shape, dtype=b.dtype)  # w_t = b_t beta_t / c_t
-    b_over_c = b / np.where(c > 0, c, 1.0)[..., None]
-    for t in range(T - 2, -1, -1):
-        n = n_active[t + 1]
-        if n == 0:
-            continue
-        wt = np.multiply(b_over_c[t + 1, :n], beta[t + 1, :n], out=w[t + 1, :n])
-        np.einsum("bij,bj->bi", A[:n], wt, out=beta[t, :n])
+        np.divide(a, s[:, None], out=alpha[0])
+        c[0] = s
+        for t in range(1, T):
+            n = n_active[t]
+            if n == 0:
+                break
+            a = np.einsum("bi,bij->bj", alpha[t - 1, :n], A[:n])
+            a *= b[t, :n]
+            s = a.sum(-1)
+            np.divide(a, s[:, None], out=alpha[t, :n])
+            c[t, :n] = s
+        if not posteriors:
+            return alpha, None, None, c
+        beta = np.zeros(b.shape, dtype=b.dtype)
+        beta[lens - 1, np.arange(B)] = 1.0
+        w = np.zeros(b.shape, dtype=b.dtype)
+        b_over_c = b / c[..., None]
+        for t in range(T - 2, -1, -1):
+            n = n_active[t + 1]
+            if n == 0:
+                continue
+            wt = np.multiply(b_over_c[t + 1, :n], beta[t + 1, :n], out=w[t + 1, :n])
+            np.einsum("bij,bj->bi", A[:n], wt, out=beta[t, :n])
     return alpha, beta, w, c
 
 
-def _recursion_torch(pi, A, b, lens, n_active):
-    """The same recursions in torch (for CUDA), time-major b (T, B, N)."""
+def _recursion_torch(pi, A, b, lens, n_active, posteriors=True):
+    """The same recursions in torch (for CUDA); see :func:`_recursion_numpy`."""
     T, B, N = b.shape
     alpha = torch.zeros_like(b)
     c = torch.ones(T, B, dtype=b.dtype, device=b.device)
-
-    def normalise(a):
-        s = a.sum(-1)
-        # An impossible prefix (all factors zero) keeps alpha = 0 and records c = 0.
-        return a / torch.where(s > 0, s, torch.ones_like(s))[:, None], s
-
     with single_thread():
-        alpha[0], c[0] = normalise(pi * b[0])
+        a = pi * b[0]
+        c[0] = a.sum(-1)
+        alpha[0] = a / c[0, :, None]
         for t in range(1, T):
             n = n_active[t]
             if n == 0:
                 break
             a = torch.bmm(alpha[t - 1, :n, None, :], A[:n])[:, 0] * b[t, :n]
-            alpha[t, :n], c[t, :n] = normalise(a)
+            s = a.sum(-1)
+            alpha[t, :n] = a / s[:, None]
+            c[t, :n] = s
+        if not posteriors:
+            return alpha, None, None, c
         beta = torch.zeros_like(b)
         beta[lens - 1, torch.arange(B, device=b.device)] = 1.0
         w = torch.zeros_like(b)
-        safe_c = torch.where(c > 0, c, torch.ones_like(c))
+        b_over_c = b / c[..., None]
         for t in range(T - 2, -1, -1):
             n = n_active[t + 1]
             if n == 0:
                 continue
-            wt = b[t + 1, :n] * beta[t + 1, :n] / safe_c[t + 1, :n, None]
+            wt = b_over_c[t + 1, :n] * beta[t + 1, :n]
             w[t + 1, :n] = wt
             beta[t, :n] = torch.bmm(A[:n], wt[:, :, None])[:, :, 0]
     return alpha, beta, w, c
