@@ -379,6 +379,8 @@ def _e_step(params, packed, n_groups, end_state, max_elements, need_stats=True, 
         comp = torch.bmm(phi, W[g].transpose(1, 2)).reshape(e - s, T, N, K)
         log_init, log_trans, log_factors, offset, comp = hmm_factors(
             params.index(g), x, lens, end_state, comp_lp=comp)
+        if G == 1:
+            log_trans = log_trans[0]  # one matrix for all: BLAS products in the recursion
         post = forward_backward(log_init, log_trans, log_factors, lens, posteriors=need_stats)
         ll = post.log_likelihood + offset
         seq_ll[s:e] = ll

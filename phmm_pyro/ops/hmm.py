@@ -107,6 +107,9 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
     -------
     Posterior
     """
+    # One transition matrix for every sequence: each step is a BLAS matrix product instead of
+    # a batch of small ones (and A is not re-read per sequence).
+    shared = log_trans.dim() == 2
     log_init, log_trans, log_factors, lengths = _prepare(log_init, log_trans, log_factors,
                                                          lengths)
     B, T, N = log_factors.shape
@@ -131,13 +134,14 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
     m = LT.max(-1).values  # (T, B) per-step shift of the emission factors
     m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
     bT = torch.exp(LT - m[..., None])
+    A_loop = A[:1] if shared else A
     if backend == "numpy":
-        out = _recursion_numpy(pi.cpu().numpy(), A.cpu().numpy(), bT.cpu().numpy(),
+        out = _recursion_numpy(pi.cpu().numpy(), A_loop.cpu().numpy(), bT.cpu().numpy(),
                                lens.cpu().numpy(), n_active, posteriors)
         alphaT, betaT, wT, c = (None if v is None else torch.from_numpy(v).to(device)
                                 for v in out)
     else:
-        alphaT, betaT, wT, c = _recursion_torch(pi, A, bT, lens, n_active, posteriors)
+        alphaT, betaT, wT, c = _recursion_torch(pi, A_loop, bT, lens, n_active, posteriors)
     cB = c.transpose(0, 1)
     # Sequences whose scaled forward mass collapsed at some step (c below _UNDERFLOW, zero or
     # NaN): partial paths the scaled recursion dropped earlier (relative weight below
@@ -210,6 +214,8 @@ def _recursion_numpy(pi, A, b, lens, n_active, posteriors=True):
     import numpy as np
 
     T, B, N = b.shape
+    shared = A.shape[0] == 1 and B > 1  # one matrix for all sequences: (1, N, N)
+    A0, A0T = A[0], np.ascontiguousarray(A[0].T)
     # np.zeros (calloc) rather than zeros_like: untouched padding pages are never written.
     alpha = np.zeros(b.shape, dtype=b.dtype)
     c = np.ones((T, B), dtype=b.dtype)
@@ -222,7 +228,8 @@ def _recursion_numpy(pi, A, b, lens, n_active, posteriors=True):
             n = n_active[t]
             if n == 0:
                 break
-            a = np.einsum("bi,bij->bj", alpha[t - 1, :n], A[:n])
+            a = alpha[t - 1, :n] @ A0 if shared else np.einsum("bi,bij->bj", alpha[t - 1, :n],
+                                                                A[:n])
             a *= b[t, :n]
             s = a.sum(-1)
             np.divide(a, s[:, None], out=alpha[t, :n])
@@ -238,13 +245,18 @@ def _recursion_numpy(pi, A, b, lens, n_active, posteriors=True):
             if n == 0:
                 continue
             wt = np.multiply(b_over_c[t + 1, :n], beta[t + 1, :n], out=w[t + 1, :n])
-            np.einsum("bij,bj->bi", A[:n], wt, out=beta[t, :n])
+            if shared:
+                np.matmul(wt, A0T, out=beta[t, :n])
+            else:
+                np.einsum("bij,bj->bi", A[:n], wt, out=beta[t, :n])
     return alpha, beta, w, c
 
 
 def _recursion_torch(pi, A, b, lens, n_active, posteriors=True):
     """The same recursions in torch (for CUDA); see :func:`_recursion_numpy`."""
     T, B, N = b.shape
+    shared = A.shape[0] == 1 and B > 1
+    A0 = A[0]
     alpha = torch.zeros_like(b)
     c = torch.ones(T, B, dtype=b.dtype, device=b.device)
     with single_thread():
@@ -255,7 +267,8 @@ def _recursion_torch(pi, A, b, lens, n_active, posteriors=True):
             n = n_active[t]
             if n == 0:
                 break
-            a = torch.bmm(alpha[t - 1, :n, None, :], A[:n])[:, 0] * b[t, :n]
+            prev = alpha[t - 1, :n]
+            a = (prev @ A0 if shared else torch.bmm(prev[:, None, :], A[:n])[:, 0]) * b[t, :n]
             s = a.sum(-1)
             alpha[t, :n] = a / s[:, None]
             c[t, :n] = s
@@ -271,7 +284,7 @@ def _recursion_torch(pi, A, b, lens, n_active, posteriors=True):
                 continue
             wt = b_over_c[t + 1, :n] * beta[t + 1, :n]
             w[t + 1, :n] = wt
-            beta[t, :n] = torch.bmm(A[:n], wt[:, :, None])[:, :, 0]
+            beta[t, :n] = wt @ A0.T if shared else torch.bmm(A[:n], wt[:, :, None])[:, :, 0]
     return alpha, beta, w, c
 
 

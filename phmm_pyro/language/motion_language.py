@@ -1,0 +1,226 @@
+"""Motion-language models: P(words | motion symbol), and sentence -> symbol recognition.
+
+:class:`MotionLanguageModel` (Takano & Nakamura): motion symbols -> latent states -> words,
+``P(w | lambda) = sum_s P(w | s) P(s | lambda)``, trained by EM on (symbol, sentence) pairs
+(an asymmetric pLSA), with several seeded restarts. :class:`NaiveBayesLanguageModel` is the
+ablation without the latent layer: ``P(w | lambda)`` estimated directly with add-alpha
+smoothing. Both share one interface:
+
+- ``fit(symbols, sentences)``;
+- ``word_log_prob()`` -> (n_symbols, V) array of ``log P(w | lambda)``;
+- ``recognize(sentence)`` -> :class:`Recognition` with the symbols ranked by posterior
+  ``P(lambda | words) ~ P(lambda) prod_k P(w_k | lambda)`` over the known words.
+
+Unknown words are reported in the result, never silently dropped; a sentence with no
+known word raises ``ValueError``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import logsumexp
+
+from .tokenize import Vocabulary, tokenize
+
+__all__ = ["LANGUAGE_MODELS", "MotionLanguageModel", "NaiveBayesLanguageModel", "Recognition",
+           "make_language_model"]
+
+
+@dataclass(frozen=True)
+class Recognition:
+    """Result of sentence -> symbol recognition.
+
+    Attributes
+    ----------
+    symbols : tuple of str
+        All symbols, most probable first.
+    probabilities : ndarray
+        Their posterior probabilities (sum to one), same order.
+    tokens : tuple of str
+        The sentence's tokens.
+    unknown_words : tuple of str
+        Tokens not in the vocabulary (ignored by the recognition, reported here).
+    """
+
+    symbols: tuple
+    probabilities: np.ndarray
+    tokens: tuple
+    unknown_words: tuple
+
+    @property
+    def best(self) -> str:
+        return self.symbols[0]
+
+    @property
+    def probability(self) -> float:
+        return float(self.probabilities[0])
+
+
+class _LanguageModelBase:
+    def _check_pairs(self, symbols, sentences):
+        symbols, sentences = list(symbols), list(sentences)
+        if len(symbols) != len(sentences) or not symbols:
+            raise ValueError(f"expected equally many symbols and sentences (> 0), got "
+                             f"{len(symbols)} and {len(sentences)}")
+        self.symbols_ = tuple(dict.fromkeys(symbols))
+        self.vocabulary_ = Vocabulary.from_sentences(sentences)
+        sym_idx = {s: i for i, s in enumerate(self.symbols_)}
+        counts = np.zeros((len(self.symbols_), len(self.vocabulary_)))
+        for sym, sen in zip(symbols, sentences, strict=True):
+            for w in tokenize(sen):
+                counts[sym_idx[sym], self.vocabulary_.index[w]] += 1
+        prior = np.bincount([sym_idx[s] for s in symbols], minlength=len(self.symbols_))
+        self.log_prior_ = np.log(prior / prior.sum())
+        return counts
+
+    def _check_fitted(self):
+        if not hasattr(self, "log_pw_"):
+            raise RuntimeError(f"this {type(self).__name__} is not fitted yet; call fit first")
+
+    def word_log_prob(self) -> np.ndarray:
+        """``log P(w | lambda)``, shape (n_symbols, V)."""
+        self._check_fitted()
+        return self.log_pw_
+
+    def score_tokens(self, tokens: Sequence[str]) -> np.ndarray:
+        """``log P(lambda) + sum_k log P(w_k | lambda)`` over known tokens, per symbol."""
+        self._check_fitted()
+        idx = [self.vocabulary_.index[t] for t in tokens if t in self.vocabulary_]
+        return self.log_prior_ + self.log_pw_[:, idx].sum(1)
+
+    def recognize(self, sentence) -> Recognition:
+        """Rank the motion symbols for a sentence."""
+        self._check_fitted()
+        tokens = tokenize(sentence)
+        unknown = [t for t in tokens if t not in self.vocabulary_]
+        if len(unknown) == len(tokens):
+            raise ValueError(f"no known word in {sentence!r} (unknown: {unknown}); the "
+                             f"vocabulary is {list(self.vocabulary_.words)}")
+        scores = self.score_tokens(tokens)
+        post = np.exp(scores - logsumexp(scores))
+        order = np.argsort(-post, kind="stable")
+        return Recognition(tuple(self.symbols_[i] for i in order), post[order], tuple(tokens),
+                           tuple(unknown))
+
+
+class NaiveBayesLanguageModel(_LanguageModelBase):
+    """``P(w | lambda)`` with add-alpha smoothing, no latent layer (the ablation).
+
+    Parameters
+    ----------
+    alpha : float
+        Pseudo-count per (symbol, word).
+    """
+
+    def __init__(self, alpha: float = 0.1):
+        if not alpha > 0:
+            raise ValueError(f"alpha must be > 0, got {alpha!r}")
+        self.alpha = alpha
+
+    def fit(self, symbols, sentences):
+        counts = self._check_pairs(symbols, sentences)
+        num = counts + self.alpha
+        self.log_pw_ = np.log(num / num.sum(1, keepdims=True))
+        return self
+
+    def to_dict(self) -> dict:
+        self._check_fitted()
+        return {"kind": "naive", "alpha": self.alpha, "symbols": list(self.symbols_),
+                "vocabulary": self.vocabulary_.to_dict(), "log_prior": self.log_prior_.tolist(),
+                "log_pw": self.log_pw_.tolist()}
+
+
+class MotionLanguageModel(_LanguageModelBase):
+    """Motion symbols -> latent states -> words, by EM with restarts (Takano & Nakamura).
+
+    Parameters
+    ----------
+    n_latent : int
+        Number of latent states s.
+    n_restarts : int
+        EM runs from seeded random starts; the one with the highest log-likelihood is kept.
+    max_iter, tol : EM stopping (relative log-likelihood gain).
+    smoothing : float
+        Floor mixed into ``P(w | s)`` after training (``(1 - e) P + e / V``), so that a word
+        never seen with a symbol is improbable rather than impossible.
+    seed : int
+
+    Attributes
+    ----------
+    p_word_given_latent_ : (n_latent, V)
+    p_latent_given_symbol_ : (n_symbols, n_latent)
+    history_ : list of float
+        Log-likelihood per iteration of the kept restart (non-decreasing).
+    log_likelihoods_ : list of float
+        Final log-likelihood of every restart.
+    """
+
+    def __init__(self, n_latent: int = 8, n_restarts: int = 5, max_iter: int = 500,
+                 tol: float = 1e-10, smoothing: float = 1e-3, seed: int = 0):
+        if n_latent < 1 or n_restarts < 1:
+            raise ValueError("n_latent and n_restarts must be >= 1")
+        self.n_latent = n_latent
+        self.n_restarts = n_restarts
+        self.max_iter = max_iter
+        self.tol = tol
+        self.smoothing = smoothing
+        self.seed = seed
+
+    @staticmethod
+    def _em(counts, n_latent, rng, max_iter, tol):
+        L, V = counts.shape
+        pws = rng.dirichlet(np.ones(V), size=n_latent)  # P(w | s)
+        psl = rng.dirichlet(np.ones(n_latent), size=L)  # P(s | lambda)
+        history = []
+        tiny = 1e-300
+        for _ in range(max_iter):
+            pwl = psl @ pws  # (L, V)
+            ll = float((counts * np.log(np.maximum(pwl, tiny))).sum())
+            history.append(ll)
+            if len(history) > 1 and history[-1] - history[-2] <= tol * abs(history[-2]):
+                break
+            # E: q(s | lambda, w) = P(w|s) P(s|lambda) / P(w|lambda); M: expected counts.
+            ratio = counts / np.maximum(pwl, tiny)  # (L, V)
+            n_sw = pws * (psl.T @ ratio)  # (S, V): sum_lambda n q
+            n_ls = psl * (ratio @ pws.T)  # (L, S): sum_w n q
+            pws = n_sw / np.maximum(n_sw.sum(1, keepdims=True), tiny)
+            psl = n_ls / np.maximum(n_ls.sum(1, keepdims=True), tiny)
+        return pws, psl, history
+
+    def fit(self, symbols, sentences):
+        counts = self._check_pairs(symbols, sentences)
+        best = None
+        self.log_likelihoods_ = []
+        for r in range(self.n_restarts):
+            rng = np.random.default_rng([self.seed, r])
+            pws, psl, hist = self._em(counts, self.n_latent, rng, self.max_iter, self.tol)
+            self.log_likelihoods_.append(hist[-1])
+            if best is None or hist[-1] > best[2][-1]:
+                best = (pws, psl, hist)
+        pws, psl, self.history_ = best
+        V = counts.shape[1]
+        pws = (1 - self.smoothing) * pws + self.smoothing / V
+        self.p_word_given_latent_ = pws
+        self.p_latent_given_symbol_ = psl
+        self.log_pw_ = np.log(psl @ pws)
+        return self
+
+    def to_dict(self) -> dict:
+        self._check_fitted()
+        return {"kind": "latent", "n_latent": self.n_latent, "symbols": list(self.symbols_),
+                "vocabulary": self.vocabulary_.to_dict(), "log_prior": self.log_prior_.tolist(),
+                "log_pw": self.log_pw_.tolist()}
+
+
+LANGUAGE_MODELS = {"latent": MotionLanguageModel, "naive": NaiveBayesLanguageModel}
+
+
+def make_language_model(kind: str = "latent", **kwargs):
+    """A motion-language model by name (``latent`` or ``naive``)."""
+    if kind not in LANGUAGE_MODELS:
+        raise ValueError(f"unknown language model {kind!r}; expected one of "
+                         f"{sorted(LANGUAGE_MODELS)}")
+    return LANGUAGE_MODELS[kind](**kwargs)

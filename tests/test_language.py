@@ -1,0 +1,134 @@
+import itertools
+
+import numpy as np
+import pytest
+
+from phmm_pyro.data import PRIMITIVES
+from phmm_pyro.language import (
+    BigramModel,
+    MotionLanguageModel,
+    NaiveBayesLanguageModel,
+    Vocabulary,
+    make_language_model,
+    tokenize,
+)
+
+
+@pytest.fixture(scope="module")
+def pairs(navigation):
+    return [d.primitive for d in navigation], [d.sentence for d in navigation]
+
+
+def test_tokenize():
+    assert tokenize("Go behind the box, LEFT!  slow.") == ["go", "behind", "the", "box", "left",
+                                                           "slow"]
+    with pytest.raises(ValueError, match="empty sentence"):
+        tokenize("   ")
+    with pytest.raises(ValueError, match="empty sentence"):
+        tokenize("?!")
+    with pytest.raises(TypeError, match="must be text"):
+        tokenize(42)
+    with pytest.raises(TypeError, match="must be text"):
+        tokenize(["go", "left"])
+
+
+def test_vocabulary_and_word_vector(pairs):
+    vocab = Vocabulary.from_sentences(pairs[1])
+    assert set(vocab.words) == {"go", "straight", "turn", "right", "left", "to", "the", "of",
+                                "box", "behind", "fast", "slow"}
+    v, unknown = vocab.encode("go behind the box left, quickly")
+    assert unknown == ["quickly"]
+    assert vocab.decode(v) == sorted(["go", "behind", "the", "box", "left"])
+    assert v.sum() == 5 and set(np.unique(v)) == {0.0, 1.0}
+    assert Vocabulary.from_dict(vocab.to_dict()) == vocab
+
+
+@pytest.mark.parametrize("kind", ["latent", "naive"])
+def test_recognition_on_training_sentences_and_variants(pairs, kind):
+    model = make_language_model(kind).fit(*pairs)
+    for sym, sen in set(zip(*pairs, strict=True)):
+        r = model.recognize(sen)
+        assert r.best == sym, (sen, r.symbols[:2], r.probabilities[:2])
+        assert r.probabilities.sum() == pytest.approx(1.0, abs=1e-12)
+        assert np.all(np.diff(r.probabilities) <= 0)
+    variants = {
+        "go slow behind the box left": "go behind the box left",
+        "fast turn left": "turn left",
+        "slow go straight": "go straight",
+        "behind the box right go fast": "go behind the box right",
+        "go fast to the right of the box": "go to the right of the box",
+        "left of the box go to slow": "go to the left of the box",
+        "right turn": "turn right",
+    }
+    for sentence, sym in variants.items():
+        assert model.recognize(sentence).best == sym, sentence
+    # every word order of a training sentence
+    for perm in itertools.permutations("go to the left of the box".split()):
+        assert model.recognize(" ".join(perm)).best == "go to the left of the box"
+
+
+@pytest.mark.parametrize("kind", ["latent", "naive"])
+def test_unknown_words_reported_and_errors(pairs, kind):
+    model = make_language_model(kind).fit(*pairs)
+    r = model.recognize("please turn left now")
+    assert r.best == "turn left" and r.unknown_words == ("please", "now")
+    with pytest.raises(ValueError, match="empty sentence"):
+        model.recognize("")
+    with pytest.raises(ValueError, match="no known word"):
+        model.recognize("fly upwards")
+    with pytest.raises(TypeError, match="must be text"):
+        model.recognize(None)
+    with pytest.raises(ValueError, match="unknown language model"):
+        make_language_model("transformer")
+
+
+def test_motion_language_em_monotone_and_seeded(pairs):
+    a = MotionLanguageModel(n_latent=6, n_restarts=3, seed=4).fit(*pairs)
+    h = np.array(a.history_)
+    assert len(h) > 5 and np.all(np.diff(h) >= -1e-9 * np.abs(h[1:]))
+    assert max(a.log_likelihoods_) == pytest.approx(h[-1])
+    b = MotionLanguageModel(n_latent=6, n_restarts=3, seed=4).fit(*pairs)
+    np.testing.assert_array_equal(a.word_log_prob(), b.word_log_prob())
+    c = MotionLanguageModel(n_latent=6, n_restarts=3, seed=5).fit(*pairs)
+    assert not np.array_equal(a.word_log_prob(), c.word_log_prob())
+    # a distribution over words for every symbol
+    np.testing.assert_allclose(np.exp(a.word_log_prob()).sum(1), 1.0)
+    np.testing.assert_allclose(a.p_latent_given_symbol_.sum(1), 1.0)
+
+
+def test_naive_bayes_closed_form(pairs):
+    model = NaiveBayesLanguageModel(alpha=0.5).fit(*pairs)
+    j = model.symbols_.index("turn left")
+    n_turn_left = sum(1 for s in pairs[0] if s == "turn left")
+    # 'turn' appears once in each of the 25 'turn left' sentences
+    words_total = sum(len(tokenize(sen)) for sym, sen in zip(*pairs, strict=True)
+                      if sym == "turn left")
+    expected = (n_turn_left + 0.5) / (words_total + 0.5 * len(model.vocabulary_))
+    assert np.exp(model.word_log_prob()[j, model.vocabulary_.index["turn"]]) == \
+        pytest.approx(expected)
+
+
+def test_bigram_prefers_training_sentences_over_shuffles(pairs, rng):
+    bigram = BigramModel(alpha=0.1).fit(pairs[1])
+    for sentence in sorted(set(pairs[1])):
+        words = tokenize(sentence)
+        lp = bigram.log_prob(sentence)
+        assert np.isfinite(lp)
+        for _ in range(20):
+            shuffled = list(rng.permutation(words))
+            if shuffled == words:
+                continue
+            assert bigram.log_prob(" ".join(shuffled)) < lp, (sentence, shuffled)
+
+
+def test_bigram_is_a_distribution(pairs):
+    bigram = BigramModel(alpha=0.3).fit(pairs[1])
+    np.testing.assert_allclose(np.exp(bigram.log_prob_).sum(1), 1.0)
+    # unknown words are scored through <unk>, never -inf
+    assert np.isfinite(bigram.log_prob("zig zag"))
+    again = BigramModel.from_dict(bigram.to_dict())
+    assert again.log_prob("turn left fast") == bigram.log_prob("turn left fast")
+
+
+def test_all_primitives_named(pairs):
+    assert set(pairs[0]) == set(PRIMITIVES)
