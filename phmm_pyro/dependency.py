@@ -1,0 +1,282 @@
+"""Dependency models f(theta): how the words and the environment change a tHMM's parameters.
+
+One interface (DESIGN.md section 6)::
+
+    model.fit(theta, f, groups=None)      # theta (S, P), f (S, M), groups: label per sample
+    model.predict(theta, given=None)      # E[f | theta] (Q, M); ``given``: indices of the
+                                          # components of theta that are known, the others
+                                          # are marginalised (the paper's Fig. 8 queries)
+
+- :class:`GMMDependency` (``gmm``, the paper): a Gaussian mixture over the joint
+  ``[f, theta]``, then Gaussian mixture regression on theta. Dimensions are standardised and
+  every covariance is regularised (``reg`` times the identity in standardised units): f has
+  ~80 dimensions, there are ~150 samples, and binary word features make blocks of the
+  covariance singular.
+- :class:`LinearDependency` (``linear``): ridge regression ``f = W theta + b`` (the linear PHMM
+  of Wilson & Bobick). Marginal queries replace the unknown components by their conditional
+  mean given the known ones (a Gaussian fit of the training theta), which is exact for a
+  linear model.
+- :class:`NoDependency` (``none``): ``f = 0``, the plain tHMM (the lower bound).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from .ops import gaussian_condition, gmr
+
+__all__ = ["DEPENDENCY_MODELS", "GMMDependency", "LinearDependency", "NoDependency",
+           "make_dependency"]
+
+
+def _as2d(x, what):
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim == 1:
+        x = x[None]
+    if x.ndim != 2:
+        raise ValueError(f"expected {what} of shape (n, d), got {x.shape}")
+    if not np.isfinite(x).all():
+        raise ValueError(f"{what} contains NaN or inf")
+    return x
+
+
+class _Base:
+    def _check_fit(self, theta, f):
+        theta, f = _as2d(theta, "theta"), _as2d(f, "f")
+        if theta.shape[0] != f.shape[0]:
+            raise ValueError(f"theta has {theta.shape[0]} samples, f has {f.shape[0]}")
+        self.n_theta_, self.n_f_ = theta.shape[1], f.shape[1]
+        self.theta_min_, self.theta_max_ = theta.min(0), theta.max(0)
+        return theta, f
+
+    def _check_query(self, theta, given):
+        if not hasattr(self, "n_theta_"):
+            raise RuntimeError(f"this {type(self).__name__} is not fitted yet; call fit first")
+        theta = _as2d(theta, "theta")
+        if theta.shape[1] != self.n_theta_:
+            raise ValueError(f"expected theta with {self.n_theta_} components, got "
+                             f"{theta.shape[1]}")
+        if given is None:
+            given = list(range(self.n_theta_))
+        given = sorted({int(i) for i in given})
+        if given and (given[0] < 0 or given[-1] >= self.n_theta_):
+            raise ValueError(f"given indices must lie in [0, {self.n_theta_}), got {given}")
+        return theta, given
+
+    def responsibilities(self, theta, given=None):
+        """Mixture responsibilities of a query (only the GMM has them)."""
+        return None
+
+
+class NoDependency(_Base):
+    """``f(theta) = 0``: the parameterised model is the trained tHMM."""
+
+    def fit(self, theta, f, groups=None):
+        self._check_fit(theta, f)
+        return self
+
+    def predict(self, theta, given=None):
+        theta, _ = self._check_query(theta, given)
+        return np.zeros((theta.shape[0], self.n_f_))
+
+
+class LinearDependency(_Base):
+    """Ridge regression on standardised theta.
+
+    Parameters
+    ----------
+    alpha : float
+        Ridge penalty (on standardised inputs).
+    """
+
+    def __init__(self, alpha: float = 1e-3):
+        if alpha < 0:
+            raise ValueError(f"alpha must be >= 0, got {alpha}")
+        self.alpha = alpha
+
+    def fit(self, theta, f, groups=None):
+        theta, f = self._check_fit(theta, f)
+        self.mean_, self.std_ = theta.mean(0), theta.std(0)
+        self.std_[self.std_ < 1e-12] = 1.0
+        z = (theta - self.mean_) / self.std_
+        self.f_mean_ = f.mean(0)
+        P = z.shape[1]
+        gram = z.T @ z + self.alpha * np.eye(P)
+        self.coef_ = np.linalg.solve(gram, z.T @ (f - self.f_mean_))  # (P, M)
+        # A Gaussian over theta for marginal queries.
+        self.theta_cov_ = np.cov(theta.T, bias=True).reshape(P, P) + 1e-6 * np.diag(
+            self.std_ ** 2)
+        return self
+
+    def predict(self, theta, given=None):
+        theta, given = self._check_query(theta, given)
+        if len(given) < self.n_theta_:
+            theta = self._fill_unknown(theta, given)
+        z = (theta - self.mean_) / self.std_
+        return self.f_mean_ + z @ self.coef_
+
+    def _fill_unknown(self, theta, given):
+        rest = [i for i in range(self.n_theta_) if i not in given]
+        out = theta.copy()
+        if not given:
+            out[:, rest] = self.mean_[rest]
+            return out
+        cm, _, _ = gaussian_condition(
+            torch.as_tensor(self.mean_)[None], torch.as_tensor(self.theta_cov_)[None],
+            given, rest, torch.as_tensor(theta[:, given]))
+        out[:, rest] = cm[:, 0].numpy()
+        return out
+
+
+class GMMDependency(_Base):
+    """A Gaussian mixture over ``[f, theta]`` with GMR conditioning on theta (the paper).
+
+    Parameters
+    ----------
+    n_components : int
+        Mixture components (paper: 8); capped at the number of samples.
+    reg : float
+        Added to every covariance's diagonal, in standardised units.
+    max_iter, tol : EM stopping.
+    seed : int
+        Seeds the k-means++ initialisation.
+
+    Attributes
+    ----------
+    weights_ (K,), means_ (K, M + P), covs_ (K, M + P, M + P) in standardised units;
+    history_ : log-likelihood per EM iteration; train_resp_ (S, K) responsibilities of the
+    training samples; groups_ their labels (for :meth:`group_weights`).
+    """
+
+    def __init__(self, n_components: int = 8, reg: float = 0.1, max_iter: int = 200,
+                 tol: float = 1e-8, seed: int = 0):
+        if n_components < 1:
+            raise ValueError("n_components must be >= 1")
+        self.n_components = n_components
+        self.reg = reg
+        self.max_iter = max_iter
+        self.tol = tol
+        self.seed = seed
+
+    def fit(self, theta, f, groups=None):
+        theta, f = self._check_fit(theta, f)
+        x = np.concatenate([f, theta], axis=1)
+        self.mean_, self.std_ = x.mean(0), x.std(0)
+        self.std_[self.std_ < 1e-12] = 1.0
+        z = (x - self.mean_) / self.std_
+        S, D = z.shape
+        K = min(self.n_components, S)
+        rng = np.random.default_rng(self.seed)
+        resp = _kmeans_resp(z, K, rng)
+        eye = np.eye(D)
+        history = []
+        for _ in range(self.max_iter):
+            nk = resp.sum(0) + 1e-12
+            w = nk / S
+            mu = (resp.T @ z) / nk[:, None]
+            diff = z[None] - mu[:, None]  # (K, S, D)
+            cov = np.einsum("sk,ksd,kse->kde", resp, diff, diff) / nk[:, None, None]
+            cov = cov + self.reg * eye
+            logp = _log_gauss(z, mu, cov) + np.log(w)  # (S, K)
+            ll = np.logaddexp.reduce(logp, axis=1)
+            history.append(float(ll.sum()))
+            resp = np.exp(logp - ll[:, None])
+            if len(history) > 1 and abs(history[-1] - history[-2]) <= self.tol * abs(history[-2]):
+                break
+        self.weights_, self.means_, self.covs_ = w, mu, cov
+        self.history_ = history
+        self.train_resp_ = resp
+        self.groups_ = None if groups is None else np.asarray(groups)
+        return self
+
+    def _gmr(self, theta, given):
+        M = self.n_f_
+        zin = (theta[:, given] - self.mean_[M + np.array(given, dtype=int)]) / \
+            self.std_[M + np.array(given, dtype=int)]
+        return gmr(torch.as_tensor(self.weights_), torch.as_tensor(self.means_),
+                   torch.as_tensor(self.covs_), [M + i for i in given], list(range(M)),
+                   torch.as_tensor(zin))
+
+    def predict(self, theta, given=None):
+        theta, given = self._check_query(theta, given)
+        if not given:
+            return np.tile(self.mean_[: self.n_f_] + self.std_[: self.n_f_] * (
+                self.weights_ @ self.means_[:, : self.n_f_]), (theta.shape[0], 1))
+        res = self._gmr(theta, given)
+        return self.mean_[: self.n_f_] + self.std_[: self.n_f_] * res.mean.numpy()
+
+    def responsibilities(self, theta, given=None):
+        """GMR responsibilities h_k(theta), shape (Q, K)."""
+        theta, given = self._check_query(theta, given)
+        if not given:
+            return np.tile(self.weights_, (theta.shape[0], 1))
+        return self._gmr(theta, given).responsibilities.numpy()
+
+    def group_weights(self, theta, given=None) -> dict:
+        """Which training groups (primitives) a query leans on.
+
+        ``sum_k h_k(theta) share_k(g)``, where ``share_k(g)`` is group g's fraction of
+        component k's training responsibility. Returns one dict per query, groups sorted by
+        weight.
+        """
+        if self.groups_ is None:
+            raise RuntimeError("fit was called without groups")
+        h = self.responsibilities(theta, given)
+        labels = list(dict.fromkeys(self.groups_.tolist()))
+        share = np.stack([self.train_resp_[self.groups_ == g].sum(0) for g in labels])
+        share = share / np.maximum(share.sum(0, keepdims=True), 1e-300)  # (G, K)
+        out = []
+        for row in h:
+            wts = share @ row
+            order = np.argsort(-wts)
+            out.append({labels[i]: float(wts[i]) for i in order})
+        return out
+
+
+def _log_gauss(z, mu, cov):
+    L = np.linalg.cholesky(cov)  # (K, D, D)
+    diff = z[None] - mu[:, None]  # (K, S, D)
+    sol = np.linalg.solve(L, diff.transpose(0, 2, 1))  # (K, D, S)
+    maha = (sol ** 2).sum(1)  # (K, S)
+    logdet = 2 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(1)
+    D = z.shape[1]
+    return (-0.5 * (maha + logdet[:, None] + D * np.log(2 * np.pi))).T
+
+
+def _kmeans_resp(z, K, rng, n_iter=25):
+    """Hard responsibilities from seeded k-means++ / Lloyd iterations."""
+    S = z.shape[0]
+    centres = [z[rng.integers(S)]]
+    for _ in range(1, K):
+        d2 = np.min(((z[:, None] - np.array(centres)[None]) ** 2).sum(-1), axis=1)
+        p = d2 / d2.sum() if d2.sum() > 0 else np.full(S, 1 / S)
+        centres.append(z[rng.choice(S, p=p)])
+    c = np.array(centres)
+    for _ in range(n_iter):
+        lab = np.argmin(((z[:, None] - c[None]) ** 2).sum(-1), axis=1)
+        for k in range(K):
+            if (lab == k).any():
+                c[k] = z[lab == k].mean(0)
+    lab = np.argmin(((z[:, None] - c[None]) ** 2).sum(-1), axis=1)
+    resp = np.zeros((S, K))
+    resp[np.arange(S), lab] = 1.0
+    return resp
+
+
+DEPENDENCY_MODELS = {"gmm": GMMDependency, "linear": LinearDependency, "none": NoDependency}
+
+
+def make_dependency(kind: str = "gmm", **kwargs):
+    """A dependency model by name: ``gmm``, ``linear`` or ``none``."""
+    if kind not in DEPENDENCY_MODELS:
+        raise ValueError(f"unknown dependency model {kind!r}; expected one of "
+                         f"{sorted(DEPENDENCY_MODELS)}")
+    return DEPENDENCY_MODELS[kind](**kwargs)
+
+
+def theta_names(vocabulary_words: Sequence[str], env_names: Sequence[str]) -> list[str]:
+    """Names of theta's components: ``word:<w>`` then ``env:<name>``."""
+    return [f"word:{w}" for w in vocabulary_words] + [f"env:{e}" for e in env_names]

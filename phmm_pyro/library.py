@@ -1,0 +1,144 @@
+"""From demonstrations to generated motions: a library of parametric primitives.
+
+:func:`fit_library` encodes every demonstration invariantly, fits one tHMM per primitive in
+one batched EM, adapts each to its demos (the PHMM samples of f), and fits the dependency
+model (shared or per primitive). :meth:`PrimitiveLibrary.generate` turns a primitive and a
+theta into a task-space trajectory, decoded from the primitive's mean start pose.
+
+theta = [binary word vector over the vocabulary, environment features] (DESIGN.md s. 6-7).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from .data import DemonstrationSet
+from .dependency import theta_names
+from .invariants import InvariantEncoder
+from .language import Vocabulary
+from .models import TimeBasedHMM, fit_thmms
+from .phmm import ADAPTABLE, Parameterisation, ParametricHMM, fit_dependency
+
+__all__ = ["GeneratedMotion", "PrimitiveLibrary", "fit_library"]
+
+
+@dataclass
+class GeneratedMotion:
+    """A generated motion in task space.
+
+    ``trajectory`` is a DataFrame with columns t, x, y, speed and the invariant feature;
+    ``parameterisation`` holds the tHMM parameters used and the extrapolation flags.
+    """
+
+    primitive: str
+    trajectory: pd.DataFrame
+    duration: float
+    parameterisation: Parameterisation
+
+    @property
+    def xy(self) -> np.ndarray:
+        return self.trajectory[["x", "y"]].to_numpy()
+
+    @property
+    def extrapolated(self) -> list:
+        return self.parameterisation.extrapolated[0]
+
+
+class PrimitiveLibrary:
+    """Parametric primitives sharing one vocabulary, environment and invariant encoder."""
+
+    def __init__(self, phmms: Mapping[str, ParametricHMM], encoder: InvariantEncoder,
+                 vocabulary: Vocabulary, env_names: Sequence[str], starts: Mapping,
+                 dependency_kind: str, sharing: str, holdout: Sequence[str]):
+        self.phmms = dict(phmms)
+        self.encoder = encoder
+        self.vocabulary = vocabulary
+        self.env_names = tuple(env_names)
+        self.starts = {k: np.asarray(v, dtype=np.float64) for k, v in starts.items()}
+        self.dependency_kind = dependency_kind
+        self.sharing = sharing
+        self.holdout = tuple(holdout)
+
+    @property
+    def primitives(self) -> tuple:
+        return tuple(self.phmms)
+
+    @property
+    def theta_names(self) -> list[str]:
+        return theta_names(self.vocabulary.words, self.env_names)
+
+    def theta(self, sentence: str, env: Mapping[str, float]) -> tuple[np.ndarray, list[str]]:
+        """theta for a sentence and environment, and the sentence's unknown words."""
+        words, unknown = self.vocabulary.encode(sentence)
+        missing = [e for e in self.env_names if e not in env]
+        if missing:
+            raise ValueError(f"missing environment feature(s) {missing}; expected "
+                             f"{list(self.env_names)}")
+        extra = [e for e in env if e not in self.env_names]
+        if extra:
+            raise ValueError(f"unknown environment feature(s) {extra}; expected "
+                             f"{list(self.env_names)}")
+        vals = np.array([float(env[e]) for e in self.env_names])
+        if not np.isfinite(vals).all():
+            raise ValueError(f"environment features must be finite, got {dict(env)}")
+        return np.concatenate([words, vals]), unknown
+
+    def index_of(self, name: str) -> int:
+        try:
+            return self.theta_names.index(name)
+        except ValueError:
+            raise KeyError(f"no theta component {name!r}; have {self.theta_names}") from None
+
+    def generate(self, primitive: str, theta, given=None, duration=None) -> GeneratedMotion:
+        """Generate ``primitive`` for one theta (P,); ``given``: known components only."""
+        if primitive not in self.phmms:
+            raise KeyError(f"unknown primitive {primitive!r}; have {list(self.phmms)}")
+        phmm = self.phmms[primitive]
+        t, mean, _, par = phmm.generate(theta, given=given, duration=duration)
+        speed, feature = mean[:, 0], mean[:, 1]
+        xy = self.encoder.decode(t, speed, feature, self.starts[primitive])
+        traj = pd.DataFrame({"t": t, "x": xy[:, 0], "y": xy[:, 1], "speed": speed,
+                             self.encoder.features: feature})
+        return GeneratedMotion(primitive, traj, float(t[-1]), par)
+
+
+def _circular_mean(angles):
+    return float(np.arctan2(np.mean(np.sin(angles)), np.mean(np.cos(angles))))
+
+
+def fit_library(dataset: DemonstrationSet, features: str = "heading", n_states: int = 8,
+                time_axis: str = "phase", dependency: str = "gmm", sharing: str = "shared",
+                holdout: Sequence[str] = (), adapt: Sequence[str] = ADAPTABLE,
+                encoder_kwargs: Mapping | None = None, thmm_kwargs: Mapping | None = None,
+                phmm_kwargs: Mapping | None = None, dependency_kwargs: Mapping | None = None,
+                vocabulary: Vocabulary | None = None) -> PrimitiveLibrary:
+    """Fit the whole motion side of the system from demonstrations."""
+    encoder = InvariantEncoder(features=features, **(encoder_kwargs or {}))
+    vocabulary = vocabulary or Vocabulary.from_sentences(dataset.sentences)
+    seqs, thetas, starts = {}, {}, {}
+    for name in dataset.primitives:
+        demos = dataset.by_primitive(name)
+        s, th, st = [], [], []
+        for d in demos:
+            z = encoder.encode(d.t, d.xy)
+            s.append(np.column_stack([d.t, z.values]))
+            words, _ = vocabulary.encode(d.sentence)
+            th.append(np.concatenate([words, [d.env[e] for e in dataset.env_names]]))
+            st.append(z.start)
+        seqs[name], thetas[name] = s, np.array(th)
+        st = np.array(st)
+        starts[name] = np.array([st[:, 0].mean(), st[:, 1].mean(), _circular_mean(st[:, 2])])
+    template = TimeBasedHMM(n_states=n_states, time_axis=time_axis, **(thmm_kwargs or {}))
+    thmms = fit_thmms(seqs, template=template)
+    names = theta_names(vocabulary.words, dataset.env_names)
+    phmms = {}
+    for name in dataset.primitives:
+        p = ParametricHMM(thmms[name], adapt=adapt, theta_names=names, **(phmm_kwargs or {}))
+        phmms[name] = p.fit_samples(seqs[name], thetas[name])
+    fit_dependency(phmms, dependency, sharing, holdout, **(dependency_kwargs or {}))
+    return PrimitiveLibrary(phmms, encoder, vocabulary, dataset.env_names, starts, dependency,
+                            sharing, holdout)
