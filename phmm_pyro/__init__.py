@@ -7,5 +7,7 @@ Robotic Assistance: Parameterizing Motion Primitives Through Natural Language".
 __version__ = "0.1.0"
 
 from .models import THMMParams, TimeBasedHMM, TimeBasedHMMDistribution, fit_thmms  # noqa: E402
+from .phmm import ParametricHMM  # noqa: E402
 
-__all__ = ["TimeBasedHMM", "TimeBasedHMMDistribution", "THMMParams", "fit_thmms"]
+__all__ = ["ParametricHMM", "TimeBasedHMM", "TimeBasedHMMDistribution", "THMMParams",
+           "fit_thmms"]
