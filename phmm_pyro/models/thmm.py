@@ -670,6 +670,22 @@ class TimeBasedHMM:
         out[packed.order] = stats.seq_log_lik.cpu().numpy()
         return out
 
+    def score_under(self, sequence, params: THMMParams) -> np.ndarray:
+        """Log-likelihood of one sequence under Q parameter sets (leading dimension Q), in
+        one batched pass: e.g. a PHMM's models for many candidate thetas."""
+        self._check_fitted()
+        arrays, _ = self._prepare(sequence)
+        if len(arrays) != 1:
+            raise ValueError("score_under takes one sequence")
+        Q = params.trans.shape[0]
+        dev = self.params_.means.device
+        packed = _pack(arrays * Q, np.arange(Q), dev)
+        stats = _e_step(params.to(dev), packed, Q, self.end_state, self.max_elements,
+                        need_stats=False)
+        out = np.empty(Q)
+        out[packed.order] = stats.seq_log_lik.cpu().numpy()
+        return out
+
     def score(self, sequence) -> float:
         """Log-likelihood of one (T, 1+F) sequence (or the sum over a list of them)."""
         return float(self.score_samples(sequence).sum())

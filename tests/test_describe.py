@@ -1,0 +1,69 @@
+"""Motion -> sentence on held-out generated demonstrations (different seed from training)."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from phmm_pyro.data import make_navigation_dataset
+from phmm_pyro.describe import describe_motion
+from phmm_pyro.language import BigramModel, MotionLanguageModel, tokenize
+from phmm_pyro.library import fit_library
+from phmm_pyro.models import ConvergenceWarning
+
+
+@pytest.fixture(scope="module")
+def system(navigation):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        lib = fit_library(navigation, dependency="gmm", sharing="per_primitive")
+    mlm = MotionLanguageModel().fit([d.primitive for d in navigation], navigation.sentences)
+    bigram = BigramModel().fit(navigation.sentences)
+    sentences = {p: [d.sentence for d in navigation.by_primitive(p)]
+                 for p in navigation.primitives}
+    return lib, mlm, bigram, sentences
+
+
+def adverb_of(words):
+    found = [w for w in words if w in ("fast", "slow")]
+    return found[0] if found else None
+
+
+def test_describe_held_out_demonstrations(system):
+    lib, mlm, bigram, sentences = system
+    test = make_navigation_dataset(seed=11, n_per_primitive=9)
+    grid = np.arange(0.5, 3.51, 0.25)
+    right_p = right_a = 0
+    box_err = []
+    for d in test:
+        r = describe_motion(lib, mlm, bigram, d.t, d.xy, unknown={"box_size": grid},
+                            training_sentences=sentences)
+        words = tokenize(r.sentence)
+        assert set(words) <= set(mlm.vocabulary_.words)
+        assert sum(r.probabilities.values()) == pytest.approx(1.0)
+        right_p += r.primitive == d.primitive
+        right_a += adverb_of(words) == adverb_of(tokenize(d.sentence))
+        box_err.append(abs(r.env["box_size"] - d.env["box_size"]))
+    n = len(test)
+    print(f"motion -> sentence on {n} held-out demos: primitive {right_p / n:.1%}, adverb "
+          f"{right_a / n:.1%}, box size error mean {np.mean(box_err):.2f} median "
+          f"{np.median(box_err):.2f}")
+    assert right_p / n >= 0.95
+    assert right_a / n >= 0.90
+
+
+def test_describe_known_environment_and_errors(system, navigation):
+    lib, mlm, bigram, sentences = system
+    d = navigation.by_primitive("turn left")[7]
+    r = describe_motion(lib, mlm, bigram, d.t, d.xy, env={"box_size": 2.0},
+                        training_sentences=sentences)
+    assert r.primitive == "turn left" and r.env == {"box_size": 2.0}
+    assert mlm.recognize(r.sentence).best == "turn left"
+    with pytest.raises(ValueError, match="neither given nor to be estimated"):
+        describe_motion(lib, mlm, bigram, d.t, d.xy, training_sentences=sentences)
+    with pytest.raises(ValueError, match="unknown environment feature"):
+        describe_motion(lib, mlm, bigram, d.t, d.xy, env={"box_size": 2.0, "height": 1.0},
+                        training_sentences=sentences)
+    with pytest.raises(ValueError, match="finite"):
+        describe_motion(lib, mlm, bigram, d.t, d.xy, env={"box_size": float("nan")},
+                        training_sentences=sentences)
