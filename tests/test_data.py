@@ -235,3 +235,12 @@ def test_lasa_loads_offline():
     assert d.t[0] == 0 and np.all(np.diff(d.t) > 0)
     # millimetres -> metres: shapes are a few centimetres across
     assert 0.01 < np.ptp(d.xy, axis=0).max() < 0.5
+
+
+def test_lasa_resampled_to_a_common_rate():
+    lasa = load_lasa(["Angle"], rate=50.0)
+    for d in lasa:
+        np.testing.assert_allclose(np.diff(d.t), 0.02, atol=1e-9)
+    native = load_lasa(["Angle"])
+    np.testing.assert_allclose([d.duration for d in lasa], [d.duration for d in native],
+                               atol=0.02)

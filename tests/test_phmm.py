@@ -171,3 +171,23 @@ def test_per_primitive_seen_primitive_close_to_ground_truth(navigation):
     print(f"per-primitive GMM, 'go to the left of the box' in range: {pos:.2f}% position, "
           f"{dur:.2f}% duration")
     assert pos < 5.0 and dur < 10.0
+
+
+def test_lasa_duration_as_continuous_theta():
+    """Real data: with each demo's duration as theta, the PHMM predicts a held-out demo's
+    duration better than the plain tHMM (leave-one-demo-out; the benchmark reports all 30
+    shapes)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from lasa_duration import leave_one_out, with_duration_theta
+
+    from phmm_pyro.data import load_lasa
+
+    data = with_duration_theta(load_lasa(["GShape", "Sine"], rate=50.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        table = leave_one_out(data, data.primitives)
+    print(table.round(2).to_string(index=False))
+    assert (table.phmm_duration_error_pct < table.thmm_duration_error_pct).all()
