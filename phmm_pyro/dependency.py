@@ -74,6 +74,8 @@ class _Base:
 class NoDependency(_Base):
     """``f(theta) = 0``: the parameterised model is the trained tHMM."""
 
+    kind = "none"
+
     def fit(self, theta, f, groups=None):
         self._check_fit(theta, f)
         return self
@@ -91,6 +93,8 @@ class LinearDependency(_Base):
     alpha : float
         Ridge penalty (on standardised inputs).
     """
+
+    kind = "linear"
 
     def __init__(self, alpha: float = 1e-3):
         if alpha < 0:
@@ -150,6 +154,8 @@ class GMMDependency(_Base):
     history_ : log-likelihood per EM iteration; train_resp_ (S, K) responsibilities of the
     training samples; groups_ their labels (for :meth:`group_weights`).
     """
+
+    kind = "gmm"
 
     def __init__(self, n_components: int = 8, reg: float = 0.1, max_iter: int = 200,
                  tol: float = 1e-8, seed: int = 0):

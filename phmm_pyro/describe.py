@@ -78,13 +78,20 @@ def _env_grid(lib, env, unknown_grid):
 
 
 def _beam(bigram: BigramModel, language_model, symbol: int, width: int, max_len: int):
-    """Finished sentences by beam search on ``log P_bigram(s) + log P(symbol | s)``.
+    """Finished sentences by beam search on
+    ``log P_bigram(s) + log P(symbol | s) + sum_k PMI(w_k, symbol)``.
 
     The posterior of the intended symbol given the words (rather than the words' likelihood,
     which favours the shortest sentence) rewards naming what distinguishes the primitive and
-    nothing that points elsewhere; the bigram makes it read as a sentence.
+    nothing that points elsewhere; the pointwise mutual information of each word with the
+    symbol rewards the words that go with it ("box" for a detour) even where the bigram,
+    which sees one word back, would drop them; the bigram makes it read as a sentence.
     """
     vocab = language_model.vocabulary_
+    # Pointwise mutual information of each word with the symbol: log P(w|s) - log P(w).
+    lpw = language_model.word_log_prob()
+    marginal = logsumexp(lpw + language_model.log_prior_[:, None], axis=0)
+    pmi = lpw[symbol] - marginal
 
     def recog(tokens):
         sc = language_model.score_tokens(tokens)
@@ -98,7 +105,7 @@ def _beam(bigram: BigramModel, language_model, symbol: int, width: int, max_len:
             prev = tokens[-1] if tokens else BOS
             for w in vocab.words:
                 new = tokens + (w,)
-                nxt.append((new, lm + bigram.transition(prev, w)))
+                nxt.append((new, lm + bigram.transition(prev, w) + pmi[vocab.index[w]]))
         scored = [(tok, lm, lm + recog(tok)) for tok, lm in nxt]
         scored.sort(key=lambda x: -x[2])
         beams = [(tok, lm) for tok, lm, _ in scored[:width]]

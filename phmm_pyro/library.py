@@ -110,14 +110,25 @@ def _circular_mean(angles):
     return float(np.arctan2(np.mean(np.sin(angles)), np.mean(np.cos(angles))))
 
 
-def fit_library(dataset: DemonstrationSet, features: str = "heading", n_states: int = 8,
-                time_axis: str = "phase", dependency: str = "gmm", sharing: str = "shared",
+def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "heading",
+                n_states: int = 8, time_axis: str = "phase", dependency="gmm",
+                sharing: str = "shared",
                 holdout: Sequence[str] = (), adapt: Sequence[str] = ADAPTABLE,
                 encoder_kwargs: Mapping | None = None, thmm_kwargs: Mapping | None = None,
                 phmm_kwargs: Mapping | None = None, dependency_kwargs: Mapping | None = None,
                 vocabulary: Vocabulary | None = None) -> PrimitiveLibrary:
-    """Fit the whole motion side of the system from demonstrations."""
-    encoder = InvariantEncoder(features=features, **(encoder_kwargs or {}))
+    """Fit the whole motion side of the system from demonstrations.
+
+    ``features`` is a feature name or a configured :class:`InvariantEncoder`;
+    ``dependency`` a model name (``gmm``, ``linear``, ``none``) or a factory returning a new
+    unfitted dependency model (e.g. a ``functools.partial`` from a config).
+    """
+    if isinstance(features, InvariantEncoder):
+        if encoder_kwargs:
+            raise TypeError("pass encoder settings in the InvariantEncoder, not encoder_kwargs")
+        encoder = features
+    else:
+        encoder = InvariantEncoder(features=features, **(encoder_kwargs or {}))
     vocabulary = vocabulary or Vocabulary.from_sentences(dataset.sentences)
     seqs, thetas, starts = {}, {}, {}
     for name in dataset.primitives:
@@ -140,5 +151,8 @@ def fit_library(dataset: DemonstrationSet, features: str = "heading", n_states: 
         p = ParametricHMM(thmms[name], adapt=adapt, theta_names=names, **(phmm_kwargs or {}))
         phmms[name] = p.fit_samples(seqs[name], thetas[name])
     fit_dependency(phmms, dependency, sharing, holdout, **(dependency_kwargs or {}))
-    return PrimitiveLibrary(phmms, encoder, vocabulary, dataset.env_names, starts, dependency,
+    kind = dependency if isinstance(dependency, str) else getattr(
+        next(iter(phmms.values())).dependency, "kind", type(
+            next(iter(phmms.values())).dependency).__name__)
+    return PrimitiveLibrary(phmms, encoder, vocabulary, dataset.env_names, starts, kind,
                             sharing, holdout)

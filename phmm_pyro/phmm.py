@@ -331,9 +331,12 @@ class ParametricHMM:
         return t, mean, cov, par
 
 
-def fit_dependency(phmms: Mapping[str, ParametricHMM], kind: str = "gmm",
+def fit_dependency(phmms: Mapping[str, ParametricHMM], kind="gmm",
                    sharing: str = "shared", holdout: Sequence[str] = (), **kwargs) -> dict:
     """Fit dependency models for several primitives' PHMMs (with samples already fitted).
+
+    ``kind``: a model name for :func:`phmm_pyro.dependency.make_dependency` (with ``kwargs``)
+    or a factory returning a new unfitted model.
 
     ``sharing="shared"``: one model on the samples of all primitives not in ``holdout``
     (the paper's generalized parameter model), used by every primitive, held-out ones
@@ -342,6 +345,13 @@ def fit_dependency(phmms: Mapping[str, ParametricHMM], kind: str = "gmm",
     """
     from .dependency import make_dependency
 
+    if isinstance(kind, str):
+        def new():
+            return make_dependency(kind, **kwargs)
+    else:
+        if kwargs:
+            raise TypeError("pass either a dependency name with keyword arguments or a factory")
+        new = kind
     if sharing not in ("shared", "per_primitive"):
         raise ValueError(f"sharing must be 'shared' or 'per_primitive', got {sharing!r}")
     unknown = set(holdout) - set(phmms)
@@ -350,8 +360,7 @@ def fit_dependency(phmms: Mapping[str, ParametricHMM], kind: str = "gmm",
     out = {}
     if sharing == "per_primitive":
         for name, p in phmms.items():
-            dep = make_dependency(kind, **kwargs).fit(p.theta_, p.f_,
-                                                      groups=[name] * len(p.f_))
+            dep = new().fit(p.theta_, p.f_, groups=[name] * len(p.f_))
             p.set_dependency(dep)
             out[name] = dep
         return out
@@ -361,7 +370,7 @@ def fit_dependency(phmms: Mapping[str, ParametricHMM], kind: str = "gmm",
     theta = np.concatenate([phmms[n].theta_ for n in train])
     f = np.concatenate([phmms[n].f_ for n in train])
     groups = [n for n in train for _ in range(len(phmms[n].f_))]
-    dep = make_dependency(kind, **kwargs).fit(theta, f, groups=groups)
+    dep = new().fit(theta, f, groups=groups)
     for name, p in phmms.items():
         p.set_dependency(dep)
         out[name] = dep

@@ -85,3 +85,23 @@ def plot_dataset_figure(dataset, path, detour="go behind the box right", turn="t
     ax_speed.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path)
+
+
+def plot_generated(result, env_names, env, path):
+    """A generated motion: the path (with the box when the scenario has one) and speed."""
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 4.5))
+    traj = result.trajectory
+    if "box_size" in env_names and "box_size" in env:
+        add_box(ax, env["box_size"])
+    ax.plot(traj["x"], traj["y"], color="tab:blue", lw=2)
+    ax.plot(traj["x"].iloc[0], traj["y"].iloc[0], "ko", ms=4)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{result.primitive} (p = {result.probability:.2f})")
+    ax2.plot(traj["t"], traj["speed"], color="tab:blue")
+    ax2.set_xlabel("t [s]")
+    ax2.set_ylabel("speed [m/s]")
+    ax2.set_title(f"duration {result.duration:.2f} s")
+    fig.tight_layout()
+    save_figure(fig, path)

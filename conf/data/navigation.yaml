@@ -1,0 +1,3 @@
+_target_: phmm_pyro.data.make_navigation_dataset
+seed: ${seed}
+n_per_primitive: 25

@@ -1,0 +1,2 @@
+_target_: phmm_pyro.dependency.NoDependency
+_partial_: true

@@ -1,0 +1,3 @@
+_target_: phmm_pyro.language.NaiveBayesLanguageModel
+_partial_: true
+alpha: 0.1

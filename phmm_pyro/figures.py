@@ -1,0 +1,128 @@
+"""The paper's figures (Figs. 5-8) with the numbers they show, written as PNG + CSV.
+
+- Fig. 5: the dataset (a detour by box size, a turn by speed);
+- Fig. 6: the held-out primitive generated with no adverb, ``slow`` and ``fast``;
+- Fig. 7: the held-out primitive for box sizes 0.8, 1, 2, 3, 4, 5;
+- Fig. 8: the marginal queries P(f | fast=1, slow=0), (0, 0), (0, 1).
+
+``paper_results.csv`` collects the orderings of DESIGN.md section 8 with their numbers.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ._io import atomic_write
+from .data.navigation import ground_truth
+from .plotting import add_box, plot_dataset_figure, plt, save_figure
+
+__all__ = ["paper_figures"]
+
+HELD_OUT = "go behind the box left"
+BOXES = (0.8, 1.0, 2.0, 3.0, 4.0, 5.0)
+
+
+def _csv(frame, path):
+    with atomic_write(path, "w") as fh:
+        frame.to_csv(fh, index=False)
+    return path
+
+
+def _extent(xy):
+    return float(np.abs(xy[:, 0]).max())
+
+
+def _panel(motions, labels, title, path, box=None, boxes=None):
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 4.5))
+    colours = plt.cm.viridis(np.linspace(0, 0.9, len(motions)))
+    for m, label, c, i in zip(motions, labels, colours, range(len(motions)), strict=True):
+        if boxes is not None:
+            add_box(ax, boxes[i], facecolor="none", edgecolor=c, linestyle="--")
+        ax.plot(m.trajectory["x"], m.trajectory["y"], color=c, lw=2, label=label)
+        ax2.plot(m.trajectory["t"], m.trajectory["speed"], color=c, label=f"{label}: "
+                 f"{m.duration:.2f} s")
+    if box is not None:
+        add_box(ax, box)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax2.set_xlabel("t [s]")
+    ax2.set_ylabel("speed [m/s]")
+    ax2.set_title("speed and execution time")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path)
+    return path
+
+
+def paper_figures(system, out_dir, holdout=(HELD_OUT,), dataset=None) -> list[Path]:
+    """Write the four figures, their CSVs and ``paper_results.csv`` into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    lib = system.library
+    prim = next(iter(holdout)) if holdout else HELD_OUT
+    written = []
+    if dataset is not None:
+        written.append(out / "fig5_dataset.png")
+        plot_dataset_figure(dataset, written[-1])
+        rows = [{"demo_id": d.demo_id, "primitive": d.primitive, "sentence": d.sentence,
+                 "box_size": d.env.get("box_size"), "duration_s": d.duration,
+                 "lateral_extent_m": _extent(d.xy)}
+                for d in dataset if d.primitive in ("go behind the box right", "turn left")]
+        written.append(_csv(pd.DataFrame(rows), out / "fig5_dataset.csv"))
+    # Fig. 6: adverbs at box size 2.
+    adverbs = [(None, "none"), ("slow", "slow"), ("fast", "fast")]
+    m6 = [lib.generate(prim, lib.theta(prim if a is None else f"{prim} {a}",
+                                       {"box_size": 2.0})[0]) for a, _ in adverbs]
+    written.append(_panel(m6, [lab for _, lab in adverbs], f"'{prim}': none / slow / fast",
+                          out / "fig6_adverbs.png", box=2.0))
+    f6 = pd.DataFrame({"adverb": [lab for _, lab in adverbs],
+                       "duration_s": [m.duration for m in m6],
+                       "true_duration_s": [ground_truth(prim, a, 2.0)[0][-1] for a, _ in adverbs],
+                       "lateral_extent_m": [_extent(m.xy) for m in m6]})
+    written.append(_csv(f6, out / "fig6_adverbs.csv"))
+    # Fig. 7: box sizes.
+    m7 = [lib.generate(prim, lib.theta(prim, {"box_size": b})[0]) for b in BOXES]
+    written.append(_panel(m7, [f"box {b:g}" for b in BOXES], f"'{prim}' by box size",
+                          out / "fig7_box_sizes.png", boxes=BOXES))
+    f7 = pd.DataFrame({"box_size": BOXES, "lateral_extent_m": [_extent(m.xy) for m in m7],
+                       "true_lateral_extent_m": [_extent(ground_truth(prim, None, b)[1])
+                                                 for b in BOXES],
+                       "duration_s": [m.duration for m in m7],
+                       "extrapolated": [bool(m.extrapolated) for m in m7]})
+    written.append(_csv(f7, out / "fig7_box_sizes.csv"))
+    # Fig. 8: marginal queries on the adverb words only.
+    fast, slow = lib.index_of("word:fast"), lib.index_of("word:slow")
+    theta, _ = lib.theta(prim, {"box_size": 2.0})
+    queries = [("fast=1, slow=0", 1, 0), ("fast=0, slow=0", 0, 0), ("fast=0, slow=1", 0, 1)]
+    m8 = []
+    for _, vf, vs in queries:
+        q = theta.copy()
+        q[fast], q[slow] = vf, vs
+        m8.append(lib.generate(prim, q, given=[fast, slow]))
+    written.append(_panel(m8, [q[0] for q in queries], f"'{prim}': marginal adverb queries",
+                          out / "fig8_marginal.png", box=2.0))
+    f8 = pd.DataFrame({"query": [q[0] for q in queries],
+                       "duration_s": [m.duration for m in m8],
+                       "lateral_extent_m": [_extent(m.xy) for m in m8]})
+    written.append(_csv(f8, out / "fig8_marginal.csv"))
+    d6, e7, d8 = f6.set_index("adverb").duration_s, f7.lateral_extent_m.to_numpy(), \
+        f8.duration_s.to_numpy()
+    results = pd.DataFrame([
+        {"check": "Fig. 6 durations fast < none < slow",
+         "holds": bool(d6["fast"] < d6["none"] < d6["slow"]),
+         "numbers": f"fast {d6['fast']:.2f} s, none {d6['none']:.2f} s, slow {d6['slow']:.2f} s"},
+        {"check": "Fig. 7 lateral extent increases over box sizes 0.8..5",
+         "holds": bool(np.all(np.diff(e7) > 0)),
+         "numbers": ", ".join(f"{b:g}: {e:.3f} m" for b, e in zip(BOXES, e7, strict=True))},
+        {"check": "Fig. 8 marginal durations fast < none < slow",
+         "holds": bool(d8[0] < d8[1] < d8[2]),
+         "numbers": ", ".join(f"{q[0]}: {d:.2f} s" for q, d in zip(queries, d8, strict=True))},
+    ])
+    written.append(_csv(results, out / "paper_results.csv"))
+    return written
