@@ -80,7 +80,8 @@ def orderings(lib):
     for a in ADVERBS:
         for box in (1.0, 2.0, 3.0, 5.0):
             par = lib.phmms[HELD_OUT].parameters(lib.theta(sentence(HELD_OUT, a),
-                                                           {"box_size": box})[0])
+                                                           {"box_size": box})[0],
+                                                 group_weights=True)
             if par.group_weights:
                 top = list(par.group_weights[0].items())[:3]
                 lean[f"{a}, box {box:g}"] = {k: round(v, 3) for k, v in top}

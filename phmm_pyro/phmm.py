@@ -268,8 +268,12 @@ class ParametricHMM:
         if self.dependency is None:
             raise RuntimeError("this ParametricHMM has no dependency model; call fit")
 
-    def parameters(self, theta, given=None) -> Parameterisation:
-        """Valid tHMM parameters for each query theta (Q, P) (or one theta (P,))."""
+    def parameters(self, theta, given=None, group_weights: bool = False) -> Parameterisation:
+        """Valid tHMM parameters for each query theta (Q, P) (or one theta (P,)).
+
+        ``group_weights=True`` also reports which training primitives the dependency
+        model's responsibilities lean on (GMM dependencies fitted with groups).
+        """
         self._check()
         theta = np.atleast_2d(np.asarray(theta, dtype=np.float64))
         from .dependency import NoDependency
@@ -289,7 +293,7 @@ class ParametricHMM:
         extra = [[names[i] for i in known if theta[q, i] < lo[i] - 1e-12 or
                   theta[q, i] > hi[i] + 1e-12] for q in range(theta.shape[0])]
         gw = None
-        if hasattr(self.dependency, "group_weights") and \
+        if group_weights and hasattr(self.dependency, "group_weights") and \
                 getattr(self.dependency, "groups_", None) is not None:
             gw = self.dependency.group_weights(theta, given)
         return Parameterisation(params, extra, clipped, floored, gw)

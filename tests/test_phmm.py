@@ -146,7 +146,7 @@ def test_paper_experiment_orderings(shared):
 
 def test_group_weights_report_training_primitives(shared):
     theta, _ = shared.theta(HELD_OUT, {"box_size": 2.0})
-    par = shared.phmms[HELD_OUT].parameters(theta)
+    par = shared.phmms[HELD_OUT].parameters(theta, group_weights=True)
     weights = par.group_weights[0]
     assert HELD_OUT not in weights
     assert sum(weights.values()) == pytest.approx(1.0)

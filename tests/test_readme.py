@@ -17,10 +17,47 @@ def test_readme_has_python_examples():
     assert len(python_blocks()) >= 4
 
 
-def test_readme_python_examples_run(tmp_path, monkeypatch):
+def cli_lines():
+    """The command lines of the README's "Command line" section."""
+    text = README.read_text()
+    section = text.split("## Command line", 1)[1].split("\n## ", 1)[0]
+    blocks = re.findall(r"```bash\n(.*?)```", section, flags=re.S)
+    return [ln for b in blocks for ln in b.splitlines() if ln.startswith("python ")]
+
+
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory):
+    """Run the README's command lines in order, in a fresh directory."""
+    import shlex
+    import subprocess
+    import sys
+
+    root = README.parent
+    cwd = tmp_path_factory.mktemp("readme")
+    results = []
+    for line in cli_lines():
+        args = shlex.split(line)
+        args[0] = sys.executable
+        args[1] = str(root / args[1])
+        proc = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=600)
+        results.append((line, proc))
+    return cwd, results
+
+
+def test_readme_cli_examples_run(cli_run):
+    cwd, results = cli_run
+    assert len(results) >= 6
+    for line, proc in results:
+        assert proc.returncode == 0, f"{line}\n{proc.stderr[-2000:]}"
+    assert (cwd / "runs" / "paper" / "paper_results.csv").is_file()
+    assert (cwd / "traj.csv").is_file() and (cwd / "metrics.csv").is_file()
+
+
+def test_readme_python_examples_run(cli_run, monkeypatch):
     from phmm_pyro.data import make_navigation_dataset, save_demonstrations
 
-    monkeypatch.chdir(tmp_path)
+    cwd, _ = cli_run
+    monkeypatch.chdir(cwd)
     save_demonstrations(make_navigation_dataset(seed=0, n_per_primitive=9), "demos.csv")
     namespace = {}
     with warnings.catch_warnings():
