@@ -51,7 +51,12 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
             config=OmegaConf.to_container(cfg, resolve=True))
     fit_s = time.perf_counter() - t1
     t2 = _stage(3, n, "evaluating")
-    metrics = {"n_demonstrations": len(data), "primitives": list(data.primitives),
+    metrics = {"config": {"dependency": instantiate(cfg.dependency)().kind,
+                          "sharing": cfg.sharing.mode, "n_states": int(cfg.n_states),
+                          "features": cfg.features.features, "time_axis": cfg.time_axis.name,
+                          "language": cfg.language._target_.rsplit(".", 1)[-1],
+                          "holdout": list(cfg.holdout), "seed": int(cfg.seed)},
+               "n_demonstrations": len(data), "primitives": list(data.primitives),
                "fit_seconds": fit_s, "load_seconds": t1 - t0}
     sentences = sorted(set(data.sentences))
     recognised = sum(system.language_model.recognize(s).best == p for s, p in

@@ -1,0 +1,148 @@
+"""Collect a sweep into one comparison table (mean +- std over seeds), with baselines.
+
+    python benchmarks/compare.py SWEEP_DIR out=TABLE [baselines=true]
+
+Reads every ``metrics.json`` under SWEEP_DIR (one per Hydra job), groups the runs by
+configuration (everything but the seed) and writes TABLE.csv, TABLE.md and TABLE.png: one
+row per configuration, with mean +- std over seeds of position error (%), end-point error
+(m) and duration error (%) for seen primitives, the held-out primitive and extrapolated box
+sizes. With ``baselines=true`` the same metrics are computed for nearest-demonstration
+retrieval and direct GMR (``phmm_pyro.baselines``) on each seed and feature set of the
+sweep, and added as rows.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from omegaconf import OmegaConf
+
+METRICS = ["position_error_pct", "endpoint_error_m", "duration_error_pct"]
+GROUPS = ["seen", "held_out", "extrapolated"]
+KEYS = ["system", "dependency", "sharing", "n_states", "features", "time_axis", "language"]
+
+
+def load_runs(sweep_dir: Path) -> pd.DataFrame:
+    rows = []
+    for path in sorted(sweep_dir.rglob("metrics.json")):
+        m = json.loads(path.read_text())
+        cfg = m.get("config")
+        if cfg is None or "ground_truth" not in m:
+            raise SystemExit(f"error: {path} has no config or ground-truth metrics (was it "
+                             "written by scripts/train.py with evaluate=true?)")
+        row = {"system": "phmm", **{k: cfg[k] for k in KEYS[1:]}, "seed": cfg["seed"],
+               "holdout": ",".join(cfg["holdout"]), "run": str(path.parent)}
+        for g in m["ground_truth"]:
+            for k in METRICS:
+                row[f"{g['group']}/{k}"] = g[k]
+        rows.append(row)
+    if not rows:
+        raise SystemExit(f"error: no metrics.json under {sweep_dir}")
+    return pd.DataFrame(rows)
+
+
+def baseline_runs(runs: pd.DataFrame) -> pd.DataFrame:
+    from phmm_pyro.baselines import DirectGMR, NearestDemonstration, evaluate_baseline
+    from phmm_pyro.data import make_navigation_dataset
+    from phmm_pyro.evaluation import summarise
+
+    rows = []
+    holdout = [h for h in runs["holdout"].iloc[0].split(",") if h]
+    for seed in sorted(runs["seed"].unique()):
+        data = make_navigation_dataset(seed=int(seed))
+        for features in sorted(runs["features"].unique()):
+            systems = {"nearest demonstration": NearestDemonstration(data),
+                       "direct GMR": DirectGMR(data, features=features, seed=int(seed))}
+            for name, b in systems.items():
+                if name == "nearest demonstration" and features != sorted(
+                        runs["features"].unique())[0]:
+                    continue  # retrieval does not depend on the features
+                summary = summarise(evaluate_baseline(b, holdout=holdout))
+                row = {"system": name, "dependency": "-", "sharing": "-", "n_states": 0,
+                       "features": features if name == "direct GMR" else "-",
+                       "time_axis": "phase" if name == "direct GMR" else "-",
+                       "language": "-", "seed": seed}
+                for g in summary.to_dict(orient="records"):
+                    for k in METRICS:
+                        row[f"{g['group']}/{k}"] = g[k]
+                rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def aggregate(runs: pd.DataFrame) -> pd.DataFrame:
+    cols = [f"{g}/{k}" for g in GROUPS for k in METRICS if f"{g}/{k}" in runs.columns]
+    grouped = runs.groupby(KEYS, sort=False)
+    mean, std = grouped[cols].mean(), grouped[cols].std(ddof=0)
+    out = mean.add_suffix(" mean").join(std.add_suffix(" std"))
+    out["n_seeds"] = grouped.size()
+    return out.reset_index()
+
+
+def to_markdown(table: pd.DataFrame) -> str:
+    cols = [f"{g}/{k}" for g in GROUPS for k in ("position_error_pct", "duration_error_pct")
+            if f"{g}/{k} mean" in table.columns]
+    head = ["system", "dependency", "sharing", "N", "features"] + [
+        c.replace("_error_pct", " %").replace("/", ": ") for c in cols]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for _, r in table.iterrows():
+        cells = [r["system"], r["dependency"], r["sharing"],
+                 str(r["n_states"]) if r["n_states"] else "-", r["features"]]
+        cells += [f"{r[c + ' mean']:.2f} ± {r[c + ' std']:.2f}" for c in cols]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(table: pd.DataFrame, path: Path):
+    from phmm_pyro.plotting import plt, save_figure
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, max(4, 0.28 * len(table) + 1.5)))
+    labels = [f"{r.system} {r.dependency} {r.sharing} N={r.n_states} {r.features}"
+              for r in table.itertuples()]
+    y = np.arange(len(table))
+    for ax, metric in zip(axes, ("position_error_pct", "duration_error_pct"), strict=True):
+        for k, (g, c) in enumerate(zip(GROUPS, ("tab:blue", "tab:orange", "tab:green"),
+                                       strict=True)):
+            col = f"{g}/{metric}"
+            if f"{col} mean" not in table.columns:
+                continue
+            ax.barh(y + 0.27 * (k - 1), table[f"{col} mean"], 0.27,
+                    xerr=table[f"{col} std"], color=c, label=g)
+        ax.set_yticks(y)
+        ax.set_yticklabels(labels if metric == "position_error_pct" else [], fontsize=7)
+        ax.set_xlabel(metric.replace("_", " "))
+        ax.invert_yaxis()
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
+def main():
+    args = [a for a in sys.argv[1:] if "=" not in a]
+    if len(args) != 1:
+        raise SystemExit("usage: python benchmarks/compare.py SWEEP_DIR out=TABLE "
+                         "[baselines=true]")
+    cfg = OmegaConf.merge(OmegaConf.create({"out": "comparison", "baselines": True}),
+                          OmegaConf.from_dotlist([a for a in sys.argv[1:] if "=" in a]))
+    warnings.simplefilter("ignore")
+    runs = load_runs(Path(args[0]))
+    if cfg.baselines:
+        runs = pd.concat([runs, baseline_runs(runs)], ignore_index=True)
+    table = aggregate(runs)
+    out = Path(str(cfg.out))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out.with_suffix(".csv"), index=False)
+    md = to_markdown(table)
+    out.with_suffix(".md").write_text(md)
+    plot(table, out.with_suffix(".png"))
+    print(md)
+    print(f"{len(runs)} runs, {len(table)} configurations; wrote {out.with_suffix('.csv')}, "
+          f"{out.with_suffix('.md')}, {out.with_suffix('.png')}")
+
+
+if __name__ == "__main__":
+    main()
