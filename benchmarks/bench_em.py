@@ -36,6 +36,7 @@ import torch
 from omegaconf import OmegaConf
 
 from phmm_pyro.data import load_lasa, make_navigation_dataset
+from phmm_pyro.evaluation import markdown_table
 from phmm_pyro.invariants import InvariantEncoder
 from phmm_pyro.models import ConvergenceWarning, TimeBasedHMM, fit_thmms
 from phmm_pyro.models.thmm import _initial_params, _pack, left_to_right_mask
@@ -240,20 +241,12 @@ def main():
     table = main_table(cfg)
     table.to_csv(cfg.out, index=False)
     print()
-    print(table.to_markdown(index=False) if _has_tabulate() else table.to_string(index=False))
+    print(markdown_table(table, digits=6))
     print(f"\nwrote {cfg.out}")
     if cfg.scaling:
         sc = scaling_table(cfg)
         sc.to_csv(cfg.scaling_out, index=False)
         print(f"wrote {cfg.scaling_out}")
-
-
-def _has_tabulate():
-    try:
-        import tabulate  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 if __name__ == "__main__":

@@ -77,3 +77,17 @@ def summarise(table):
     out = table.groupby("group")[cols].mean()
     out["n"] = table.groupby("group").size()
     return out.reset_index()
+
+
+def markdown_table(frame, digits: int = 3) -> str:
+    """A DataFrame as a GitHub Markdown table (no extra dependency)."""
+    def cell(v):
+        if isinstance(v, float):
+            return f"{v:.{digits}f}"
+        return str(v)
+
+    cols = list(frame.columns)
+    lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
+    for row in frame.itertuples(index=False):
+        lines.append("| " + " | ".join(cell(v) for v in row) + " |")
+    return "\n".join(lines) + "\n"
