@@ -49,7 +49,13 @@ def test_readme_cli_examples_run(cli_run):
     assert len(results) >= 6
     for line, proc in results:
         assert proc.returncode == 0, f"{line}\n{proc.stderr[-2000:]}"
-    assert (cwd / "runs" / "paper" / "paper_results.csv").is_file()
+    import pandas as pd
+
+    paper = pd.read_csv(cwd / "runs" / "paper" / "paper_results.csv")
+    assert len(paper) == 3 and paper["holds"].all(), paper.to_string()  # DESIGN.md s. 8
+    for fig in ("fig5_dataset", "fig6_adverbs", "fig7_box_sizes", "fig8_marginal"):
+        assert (cwd / "runs" / "paper" / f"{fig}.png").is_file()
+        assert (cwd / "runs" / "paper" / f"{fig}.csv").is_file()
     assert (cwd / "traj.csv").is_file() and (cwd / "metrics.csv").is_file()
 
 
