@@ -80,7 +80,14 @@ def aggregate(runs: pd.DataFrame) -> pd.DataFrame:
     mean, std = grouped[cols].mean(), grouped[cols].std(ddof=0)
     out = mean.add_suffix(" mean").join(std.add_suffix(" std"))
     out["n_seeds"] = grouped.size()
-    return out.reset_index()
+    out = out.reset_index()
+    order = {"phmm": 0, "nearest demonstration": 1, "direct GMR": 2}
+    dep = {"none": 0, "linear": 1, "gmm": 2}
+    return out.sort_values(
+        ["system", "dependency", "sharing", "n_states", "features"],
+        key=lambda c: c.map(order) if c.name == "system" else
+        c.map(dep).fillna(-1) if c.name == "dependency" else c, kind="stable",
+    ).reset_index(drop=True)
 
 
 def to_markdown(table: pd.DataFrame) -> str:
