@@ -151,8 +151,6 @@ def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "h
         p = ParametricHMM(thmms[name], adapt=adapt, theta_names=names, **(phmm_kwargs or {}))
         phmms[name] = p.fit_samples(seqs[name], thetas[name])
     fit_dependency(phmms, dependency, sharing, holdout, **(dependency_kwargs or {}))
-    kind = dependency if isinstance(dependency, str) else getattr(
-        next(iter(phmms.values())).dependency, "kind", type(
-            next(iter(phmms.values())).dependency).__name__)
+    kind = next(iter(phmms.values())).dependency.kind
     return PrimitiveLibrary(phmms, encoder, vocabulary, dataset.env_names, starts, kind,
                             sharing, holdout)
