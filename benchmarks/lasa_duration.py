@@ -22,7 +22,7 @@ from phmm_pyro.evaluation import trajectory_errors
 from phmm_pyro.library import fit_library
 from phmm_pyro.models import ConvergenceWarning
 
-DEFAULTS = {"out": "lasa_duration.csv", "shapes": "all", "rate": 50.0}
+DEFAULTS = {"out": "lasa_duration.csv", "shapes": "all", "rate": 50.0, "baselines": True}
 
 
 def with_duration_theta(data):
@@ -31,8 +31,19 @@ def with_duration_theta(data):
                       {"duration": d.duration}) for d in data])
 
 
-def leave_one_out(data, shapes):
-    rows = {s: {"thmm": [], "phmm": [], "thmm_pos": [], "phmm_pos": []} for s in shapes}
+SYSTEMS = ("thmm", "phmm", "nearest", "direct_gmr")
+
+
+def leave_one_out(data, shapes, baselines: bool = False):
+    """Per shape, the mean duration and position errors (%) of each system on held-out demos.
+
+    ``baselines=True`` adds nearest-demonstration retrieval and direct GMR
+    (:mod:`phmm_pyro.baselines`) with the same theta.
+    """
+    from phmm_pyro.baselines import DirectGMR, NearestDemonstration
+
+    systems = SYSTEMS if baselines else SYSTEMS[:2]
+    rows = {s: {f"{k}{m}": [] for k in systems for m in ("", "_pos")} for s in shapes}
     for k in range(7):
         train = DemonstrationSet([d for d in data if not d.demo_id.endswith(f"-{k}")])
         test = [d for d in data if d.demo_id.endswith(f"-{k}")]
@@ -40,6 +51,10 @@ def leave_one_out(data, shapes):
                                  dependency=dep, sharing="per_primitive",
                                  phmm_kwargs={"duration_bound": 2.0})
                 for dep in ("none", "linear")}
+        others = {}
+        if baselines:
+            others = {"nearest": NearestDemonstration(train),
+                      "direct_gmr": DirectGMR(train, features="heading")}
         for d in test:
             for dep, key in (("none", "thmm"), ("linear", "phmm")):
                 lib = libs[dep]
@@ -48,10 +63,20 @@ def leave_one_out(data, shapes):
                 e = trajectory_errors(m.xy, m.duration, d.xy, d.duration)
                 rows[d.primitive][key].append(e["duration_error_pct"])
                 rows[d.primitive][key + "_pos"].append(e["position_error_pct"])
-    return pd.DataFrame([{"shape": s, **{f"{k}_mean": float(np.mean(v)) for k, v in r.items()}}
-                         for s, r in rows.items()]).rename(columns={
-        "thmm_mean": "thmm_duration_error_pct", "phmm_mean": "phmm_duration_error_pct",
-        "thmm_pos_mean": "thmm_position_error_pct", "phmm_pos_mean": "phmm_position_error_pct"})
+            for key, b in others.items():
+                t, xy, duration = b.generate(d.primitive, b.theta(d.sentence,
+                                                                  {"duration": d.duration}))
+                e = trajectory_errors(xy, duration, d.xy, d.duration)
+                rows[d.primitive][key].append(e["duration_error_pct"])
+                rows[d.primitive][key + "_pos"].append(e["position_error_pct"])
+    out = []
+    for s, r in rows.items():
+        row = {"shape": s}
+        for key in systems:
+            row[f"{key}_duration_error_pct"] = float(np.mean(r[key]))
+            row[f"{key}_position_error_pct"] = float(np.mean(r[key + "_pos"]))
+        out.append(row)
+    return pd.DataFrame(out)
 
 
 def main():
@@ -60,9 +85,11 @@ def main():
     shapes = None if cfg.shapes == "all" else list(cfg.shapes)
     # A common sample rate, so that durations are numbers of samples (see load_lasa).
     data = with_duration_theta(load_lasa(shapes, rate=float(cfg.rate)))
-    table = leave_one_out(data, data.primitives)
+    table = leave_one_out(data, data.primitives, baselines=bool(cfg.baselines))
     table.to_csv(cfg.out, index=False)
     print(table.round(2).to_string(index=False))
+    means = table.drop(columns="shape").mean()
+    print("mean over shapes:\n" + means.round(2).to_string())
     better = (table.phmm_duration_error_pct < table.thmm_duration_error_pct).mean()
     print(f"PHMM predicts the held-out duration better on {better:.0%} of shapes; mean "
           f"{table.phmm_duration_error_pct.mean():.2f}% vs tHMM "
