@@ -840,7 +840,7 @@ def fit_thmms(sequences_by_model: Mapping, template: TimeBasedHMM | None = None,
     arrays, raws, groups = [], [], []
     by_group = []
     for g, name in enumerate(names):
-        where = "sequences" if name is _SINGLE else f"sequences[{name!r}]"
+        where = "sequences" if name == _SINGLE else f"sequences[{name!r}]"
         a, raw = template._prepare(sequences_by_model[name], where=where)
         arrays += a
         raws.append(raw)

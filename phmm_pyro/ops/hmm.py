@@ -345,7 +345,6 @@ def viterbi(log_init, log_trans, log_factors, lengths=None):
     device = log_factors.device
     delta = log_init + log_factors[:, 0]
     back = torch.zeros(B, T, N, dtype=torch.long, device=device)
-    best = delta.clone()
     with single_thread():
         for t in range(1, T):
             scores = delta[:, :, None] + log_trans  # (B, i, j)
@@ -354,8 +353,7 @@ def viterbi(log_init, log_trans, log_factors, lengths=None):
             running = (t < lengths)[:, None]
             delta = torch.where(running, new, delta)
             back[:, t] = torch.where(running, arg, torch.zeros_like(arg))
-        best = delta
-    log_prob, last = best.max(-1)
+    log_prob, last = delta.max(-1)
     paths = torch.full((B, T), -1, dtype=torch.long, device=device)
     state = last
     idx = torch.arange(B, device=device)
