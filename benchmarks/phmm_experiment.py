@@ -29,25 +29,19 @@ import numpy as np
 import pandas as pd
 from omegaconf import OmegaConf
 
-from phmm_pyro.data import ADVERBS, PRIMITIVES, ground_truth, make_navigation_dataset
-from phmm_pyro.evaluation import trajectory_errors
+from phmm_pyro.data import ADVERBS, ground_truth, make_navigation_dataset
+from phmm_pyro.evaluation import evaluate_navigation
 from phmm_pyro.library import fit_library
 from phmm_pyro.models import ConvergenceWarning
 
 HELD_OUT = "go behind the box left"
+METRICS = ["position_error_pct", "endpoint_error_m", "duration_error_pct"]
 DEFAULTS = {"out": "phmm.csv", "seed": 0, "features": "heading", "time_axis": "phase",
             "n_states": 8}
 
 
 def sentence(primitive, adverb):
     return primitive if adverb is None else f"{primitive} {adverb}"
-
-
-def evaluate(lib, primitive, adverb, box):
-    theta, _ = lib.theta(sentence(primitive, adverb), {"box_size": box})
-    m = lib.generate(primitive, theta)
-    t, xy = ground_truth(primitive, adverb, box)
-    return trajectory_errors(m.xy, m.duration, xy, t[-1])
 
 
 def orderings(lib):
@@ -101,33 +95,18 @@ def main():
                               time_axis=cfg.time_axis, dependency=dep, sharing=sharing,
                               holdout=[HELD_OUT] if sharing == "shared" else [])
             fit_s = time.perf_counter() - start
-            groups = {"seen": [], "held_out": [], "extrapolated": []}
-            for p in PRIMITIVES:
-                for a in ADVERBS:
-                    for box in (0.8, 1.0, 2.0, 3.0, 4.0, 5.0):
-                        e = evaluate(lib, p, a, box)
-                        if box not in (1.0, 2.0, 3.0):
-                            groups["extrapolated"].append(e)
-                        elif p == HELD_OUT:
-                            groups["held_out"].append(e)
-                        else:
-                            groups["seen"].append(e)
-            for g, errs in groups.items():
-                row = {"dependency": dep, "sharing": sharing, "group": g, "n": len(errs)}
-                for k in errs[0]:
-                    row[k] = float(np.mean([e[k] for e in errs]))
-                row["position_error_pct_max"] = float(np.max([e["position_error_pct"]
-                                                              for e in errs]))
+            table = evaluate_navigation(lib, holdout=[HELD_OUT])
+            groups = list(table.groupby("group", sort=False))
+            # the held-out primitive alone at extrapolated sizes
+            groups.append(("held_out_extrapolated", table[
+                (table.primitive == HELD_OUT) & (table.group == "extrapolated")]))
+            for g, sub in groups:
+                row = {"dependency": dep, "sharing": sharing, "group": g, "n": len(sub)}
+                for k in METRICS:
+                    row[k] = float(sub[k].mean())
+                row["position_error_pct_max"] = float(sub["position_error_pct"].max())
                 row["fit_seconds"] = fit_s
                 rows.append(row)
-            # the held-out primitive alone at extrapolated sizes
-            errs = [evaluate(lib, HELD_OUT, a, b) for a in ADVERBS for b in (0.8, 4.0, 5.0)]
-            rows.append({"dependency": dep, "sharing": sharing,
-                         "group": "held_out_extrapolated", "n": len(errs),
-                         **{k: float(np.mean([e[k] for e in errs])) for k in errs[0]},
-                         "position_error_pct_max": float(np.max([e["position_error_pct"]
-                                                                 for e in errs])),
-                         "fit_seconds": fit_s})
             extra[f"{dep}/{sharing}"] = orderings(lib)
             print(f"fitted dependency={dep} sharing={sharing} in {fit_s:.1f} s", flush=True)
     table = pd.DataFrame(rows)

@@ -20,9 +20,10 @@ import pandas as pd
 
 from .data import DemonstrationSet
 from .dependency import GMMDependency
-from .evaluation import trajectory_errors
+from .evaluation import evaluate_queries
 from .invariants import InvariantEncoder
 from .language import Vocabulary
+from .library import mean_start_pose
 
 __all__ = ["DirectGMR", "NearestDemonstration", "evaluate_baseline"]
 
@@ -98,10 +99,7 @@ class DirectGMR(_Base):
             D = np.array(dur_rows)
             self.durations[p] = GMMDependency(n_components=3, reg=0.1, seed=seed).fit(
                 D[:, 1:], D[:, :1])
-            st = np.array(starts)
-            self.starts[p] = np.array([st[:, 0].mean(), st[:, 1].mean(),
-                                       np.arctan2(np.sin(st[:, 2]).mean(),
-                                                  np.cos(st[:, 2]).mean())])
+            self.starts[p] = mean_start_pose(starts)
 
     def generate(self, primitive, theta):
         duration = float(max(self.durations[primitive].predict(theta[None])[0, 0], 0.2))
@@ -116,20 +114,9 @@ class DirectGMR(_Base):
 def evaluate_baseline(baseline, holdout: Sequence[str] = (), adverbs=None,
                       boxes=(0.8, 1.0, 2.0, 3.0, 4.0, 5.0)) -> pd.DataFrame:
     """The table of :func:`phmm_pyro.evaluation.evaluate_navigation` for a baseline."""
-    from .data.navigation import ADVERBS, ground_truth
 
-    adverbs = ADVERBS if adverbs is None else adverbs
-    rows = []
-    for p in baseline.dataset.primitives:
-        for a in adverbs:
-            for box in boxes:
-                sentence = p if a is None else f"{p} {a}"
-                t, xy, duration = baseline.generate(p, baseline.theta(sentence,
-                                                                      {"box_size": box}))
-                gt, gxy = ground_truth(p, a, box)
-                group = ("extrapolated" if box not in (1.0, 2.0, 3.0)
-                         else "held_out" if p in holdout else "seen")
-                rows.append({"primitive": p, "adverb": a or "none", "box_size": box,
-                             "group": group, "duration_s": duration,
-                             **trajectory_errors(xy, duration, gxy, gt[-1])})
-    return pd.DataFrame(rows)
+    def generate(primitive, sentence, env):
+        _, xy, duration = baseline.generate(primitive, baseline.theta(sentence, env))
+        return xy, duration
+
+    return evaluate_queries(generate, baseline.dataset.primitives, holdout, adverbs, boxes)

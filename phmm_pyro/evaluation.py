@@ -36,39 +36,52 @@ def trajectory_errors(xy, duration, true_xy, true_duration, n: int = 200) -> dic
     }
 
 
-def evaluate_navigation(library, holdout=(), adverbs=None, boxes=(0.8, 1.0, 2.0, 3.0, 4.0, 5.0),
-                        primitives=None):
+def evaluate_queries(generate, primitives, holdout=(), adverbs=None,
+                     boxes=(0.8, 1.0, 2.0, 3.0, 4.0, 5.0)):
     """Metrics of every (primitive, adverb, box size) against the scenario's ground truth.
 
+    ``generate(primitive, sentence, env) -> (xy, duration)`` is the system under test.
     Returns a DataFrame with one row per query: primitive, adverb, box_size, group
-    (``seen`` / ``held_out`` for box sizes 1-3, ``extrapolated`` otherwise) and the metrics
-    of :func:`trajectory_errors`. Only for libraries trained on the navigation scenario.
+    (``seen`` / ``held_out`` for box sizes 1-3, ``extrapolated`` otherwise), duration_s and
+    the metrics of :func:`trajectory_errors`.
     """
     import pandas as pd
 
     from .data.navigation import ADVERBS, PRIMITIVES, ground_truth
 
     adverbs = ADVERBS if adverbs is None else adverbs
-    primitives = library.primitives if primitives is None else primitives
     foreign = [p for p in primitives if p not in PRIMITIVES]
-    if foreign or "box_size" not in library.env_names:
+    if foreign:
         raise ValueError("ground-truth evaluation needs a model trained on the navigation "
-                         f"scenario; this one has primitives {list(library.primitives)} and "
-                         f"environment {list(library.env_names)}")
+                         f"scenario; these primitives are not in it: {foreign}")
     rows = []
     for p in primitives:
         for a in adverbs:
             for box in boxes:
                 sentence = p if a is None else f"{p} {a}"
-                theta, _ = library.theta(sentence, {"box_size": box})
-                m = library.generate(p, theta)
-                t, xy = ground_truth(p, a, box)
+                xy, duration = generate(p, sentence, {"box_size": box})
+                t, true_xy = ground_truth(p, a, box)
                 group = ("extrapolated" if box not in (1.0, 2.0, 3.0)
                          else "held_out" if p in holdout else "seen")
                 rows.append({"primitive": p, "adverb": a or "none", "box_size": box,
-                             "group": group, "duration_s": m.duration,
-                             **trajectory_errors(m.xy, m.duration, xy, t[-1])})
+                             "group": group, "duration_s": duration,
+                             **trajectory_errors(xy, duration, true_xy, t[-1])})
     return pd.DataFrame(rows)
+
+
+def evaluate_navigation(library, holdout=(), adverbs=None, boxes=(0.8, 1.0, 2.0, 3.0, 4.0, 5.0),
+                        primitives=None):
+    """:func:`evaluate_queries` for a :class:`~phmm_pyro.library.PrimitiveLibrary`."""
+    if "box_size" not in library.env_names:
+        raise ValueError("ground-truth evaluation needs a model trained on the navigation "
+                         f"scenario; this one has environment {list(library.env_names)}")
+
+    def generate(primitive, sentence, env):
+        m = library.generate(primitive, library.theta(sentence, env)[0])
+        return m.xy, m.duration
+
+    return evaluate_queries(generate, library.primitives if primitives is None else primitives,
+                            holdout, adverbs, boxes)
 
 
 def summarise(table):

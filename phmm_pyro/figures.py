@@ -17,7 +17,7 @@ import pandas as pd
 
 from ._io import atomic_write
 from .data.navigation import ground_truth
-from .plotting import add_box, plot_dataset_figure, plt, save_figure
+from .plotting import add_box, label_axes, plot_dataset_figure, plt, save_figure
 
 __all__ = ["paper_figures"]
 
@@ -46,14 +46,8 @@ def _panel(motions, labels, title, path, box=None, boxes=None):
                  f"{m.duration:.2f} s")
     if box is not None:
         add_box(ax, box)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(title)
+    label_axes(ax, ax2, title, "speed and execution time")
     ax.legend(fontsize=8)
-    ax2.set_xlabel("t [s]")
-    ax2.set_ylabel("speed [m/s]")
-    ax2.set_title("speed and execution time")
     ax2.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path)

@@ -23,7 +23,7 @@ from .language import Vocabulary
 from .models import TimeBasedHMM, fit_thmms
 from .phmm import ADAPTABLE, Parameterisation, ParametricHMM, fit_dependency
 
-__all__ = ["GeneratedMotion", "PrimitiveLibrary", "fit_library"]
+__all__ = ["GeneratedMotion", "PrimitiveLibrary", "fit_library", "mean_start_pose"]
 
 
 @dataclass
@@ -38,6 +38,7 @@ class GeneratedMotion:
     trajectory: pd.DataFrame
     duration: float
     parameterisation: Parameterisation
+    index: int = 0  # this motion's query in ``parameterisation`` (batched generation)
 
     @property
     def xy(self) -> np.ndarray:
@@ -45,7 +46,7 @@ class GeneratedMotion:
 
     @property
     def extrapolated(self) -> list:
-        return self.parameterisation.extrapolated[0]
+        return self.parameterisation.extrapolated[self.index]
 
 
 class PrimitiveLibrary:
@@ -95,19 +96,31 @@ class PrimitiveLibrary:
 
     def generate(self, primitive: str, theta, given=None, duration=None) -> GeneratedMotion:
         """Generate ``primitive`` for one theta (P,); ``given``: known components only."""
+        return self.generate_many(primitive, np.asarray(theta)[None], given, duration)[0]
+
+    def generate_many(self, primitive: str, thetas, given=None,
+                      duration=None) -> list[GeneratedMotion]:
+        """Generate ``primitive`` for many thetas (Q, P), parameterised in one batch."""
         if primitive not in self.phmms:
             raise KeyError(f"unknown primitive {primitive!r}; have {list(self.phmms)}")
         phmm = self.phmms[primitive]
-        t, mean, _, par = phmm.generate(theta, given=given, duration=duration)
-        speed, feature = mean[:, 0], mean[:, 1]
-        xy = self.encoder.decode(t, speed, feature, self.starts[primitive])
-        traj = pd.DataFrame({"t": t, "x": xy[:, 0], "y": xy[:, 1], "speed": speed,
-                             self.encoder.features: feature})
-        return GeneratedMotion(primitive, traj, float(t[-1]), par)
+        par = phmm.parameters(thetas, given)
+        out = []
+        for q in range(par.params.trans.shape[0]):
+            t, mean, _ = phmm.thmm.generate(duration=duration, params=par.params.index(q))
+            speed, feature = mean[:, 0], mean[:, 1]
+            xy = self.encoder.decode(t, speed, feature, self.starts[primitive])
+            traj = pd.DataFrame({"t": t, "x": xy[:, 0], "y": xy[:, 1], "speed": speed,
+                                 self.encoder.features: feature})
+            out.append(GeneratedMotion(primitive, traj, float(t[-1]), par, q))
+        return out
 
 
-def _circular_mean(angles):
-    return float(np.arctan2(np.mean(np.sin(angles)), np.mean(np.cos(angles))))
+def mean_start_pose(starts) -> np.ndarray:
+    """Mean of start poses (n, 3) ``(x0, y0, phi0)``; the heading by circular mean."""
+    st = np.asarray(starts, dtype=np.float64)
+    phi = float(np.arctan2(np.mean(np.sin(st[:, 2])), np.mean(np.cos(st[:, 2]))))
+    return np.array([st[:, 0].mean(), st[:, 1].mean(), phi])
 
 
 def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "heading",
@@ -141,8 +154,7 @@ def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "h
             th.append(np.concatenate([words, [d.env[e] for e in dataset.env_names]]))
             st.append(z.start)
         seqs[name], thetas[name] = s, np.array(th)
-        st = np.array(st)
-        starts[name] = np.array([st[:, 0].mean(), st[:, 1].mean(), _circular_mean(st[:, 2])])
+        starts[name] = mean_start_pose(st)
     template = TimeBasedHMM(n_states=n_states, time_axis=time_axis, **(thmm_kwargs or {}))
     thmms = fit_thmms(seqs, template=template)
     names = theta_names(vocabulary.words, dataset.env_names)

@@ -13,7 +13,7 @@ from matplotlib.patches import Rectangle  # noqa: E402
 from ._io import atomic_write  # noqa: E402
 from .data.navigation import box_rectangle  # noqa: E402
 
-__all__ = ["add_box", "plot_dataset_figure", "save_figure"]
+__all__ = ["add_box", "label_axes", "plot_dataset_figure", "plot_generated", "save_figure"]
 
 _ADVERB_COLOURS = {"slow": "tab:blue", None: "tab:green", "fast": "tab:red"}
 _SIZE_COLOURS = {1.0: "tab:green", 2.0: "tab:orange", 3.0: "tab:purple"}
@@ -24,6 +24,21 @@ def add_box(ax, box_size: float, **kwargs):
     cx, cy, side = box_rectangle(box_size)
     style = {"facecolor": "0.85", "edgecolor": "0.3", "zorder": 0} | kwargs
     ax.add_patch(Rectangle((cx - side / 2, cy - side / 2), side, side, **style))
+
+
+def label_axes(path_ax=None, speed_ax=None, path_title=None, speed_title=None):
+    """The library's axis conventions: a path in metres (equal aspect) and speed over time."""
+    if path_ax is not None:
+        path_ax.set_aspect("equal")
+        path_ax.set_xlabel("x [m]")
+        path_ax.set_ylabel("y [m]")
+        if path_title:
+            path_ax.set_title(path_title)
+    if speed_ax is not None:
+        speed_ax.set_xlabel("t [s]")
+        speed_ax.set_ylabel("speed [m/s]")
+        if speed_title:
+            speed_ax.set_title(speed_title)
 
 
 def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> None:
@@ -55,10 +70,7 @@ def plot_dataset_figure(dataset, path, detour="go behind the box right", turn="t
         for i, d in enumerate(demos):
             ax_top.plot(d.xy[:, 0], d.xy[:, 1], color=_SIZE_COLOURS.get(size, "k"), lw=1,
                         label=f"box size {size:g}" if i == 0 else None)
-    ax_top.set_title(f"'{detour}' for box sizes 1, 2 and 3")
-    ax_top.set_aspect("equal")
-    ax_top.set_xlabel("x [m]")
-    ax_top.set_ylabel("y [m]")
+    label_axes(ax_top, path_title=f"'{detour}' for box sizes 1, 2 and 3")
     ax_top.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=8)
 
     ax_path = fig.add_subplot(2, 2, 3)
@@ -74,14 +86,8 @@ def plot_dataset_figure(dataset, path, detour="go behind the box right", turn="t
         ax_path.plot(d.xy[:, 0], d.xy[:, 1], color=colour, lw=1, label=label)
         speed = (((d.xy[1:] - d.xy[:-1]) ** 2).sum(axis=1) ** 0.5) / (d.t[1:] - d.t[:-1])
         ax_speed.plot(d.t[1:], speed, color=colour, lw=0.8, label=label)
-    ax_path.set_title(f"'{turn}': slow, normal, fast")
-    ax_path.set_aspect("equal")
-    ax_path.set_xlabel("x [m]")
-    ax_path.set_ylabel("y [m]")
+    label_axes(ax_path, ax_speed, f"'{turn}': slow, normal, fast", "speed over time")
     ax_path.legend(fontsize=8)
-    ax_speed.set_title("speed over time")
-    ax_speed.set_xlabel("t [s]")
-    ax_speed.set_ylabel("speed [m/s]")
     ax_speed.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path)
@@ -95,13 +101,8 @@ def plot_generated(result, env_names, env, path):
         add_box(ax, env["box_size"])
     ax.plot(traj["x"], traj["y"], color="tab:blue", lw=2)
     ax.plot(traj["x"].iloc[0], traj["y"].iloc[0], "ko", ms=4)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(f"{result.primitive} (p = {result.probability:.2f})")
     ax2.plot(traj["t"], traj["speed"], color="tab:blue")
-    ax2.set_xlabel("t [s]")
-    ax2.set_ylabel("speed [m/s]")
-    ax2.set_title(f"duration {result.duration:.2f} s")
+    label_axes(ax, ax2, f"{result.primitive} (p = {result.probability:.2f})",
+               f"duration {result.duration:.2f} s")
     fig.tight_layout()
     save_figure(fig, path)

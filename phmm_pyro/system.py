@@ -163,12 +163,7 @@ class MotionLanguageSystem:
         recog = self.language_model.recognize(sentence)
         theta, unknown = self.library.theta(sentence, env)
         prim = primitive or recog.best
-        motion = self.library.generate(prim, theta)
-        traj = motion.trajectory[["t", "x", "y", "speed"]].copy()
-        traj["curvature"] = _curvature(traj["t"].to_numpy(), motion.xy)
-        prob = float(recog.probabilities[list(recog.symbols).index(prim)])
-        return GenerationResult(prim, prob, motion.duration, tuple(unknown), traj, theta,
-                                motion.extrapolated, recog)
+        return self._result(recog, self.library.generate(prim, theta), theta, unknown)
 
     def generate_batch(self, queries: Sequence[tuple[str, Mapping[str, float]]]) -> list:
         """Many ``(sentence, env)`` queries; each primitive's parameters in one batch."""
@@ -182,20 +177,19 @@ class MotionLanguageSystem:
         for i, (recog, _, _) in enumerate(prepared):
             by_prim.setdefault(recog.best, []).append(i)
         for prim, idx in by_prim.items():
-            phmm = self.library.phmms[prim]
-            thetas = np.array([prepared[i][1] for i in idx])
-            par = phmm.parameters(thetas)
-            for j, i in enumerate(idx):
+            motions = self.library.generate_many(prim, np.array([prepared[i][1] for i in idx]))
+            for i, motion in zip(idx, motions, strict=True):
                 recog, theta, unknown = prepared[i]
-                t, mean, _ = phmm.thmm.generate(params=par.params.index(j))
-                xy = self.library.encoder.decode(t, mean[:, 0], mean[:, 1],
-                                                 self.library.starts[prim])
-                traj = pd.DataFrame({"t": t, "x": xy[:, 0], "y": xy[:, 1],
-                                     "speed": mean[:, 0], "curvature": _curvature(t, xy)})
-                out[i] = GenerationResult(prim, recog.probability, float(t[-1]),
-                                          tuple(unknown), traj, theta, par.extrapolated[j],
-                                          recog)
+                out[i] = self._result(recog, motion, theta, unknown)
         return out
+
+    @staticmethod
+    def _result(recog, motion, theta, unknown) -> GenerationResult:
+        traj = motion.trajectory[["t", "x", "y", "speed"]].copy()
+        traj["curvature"] = _curvature(traj["t"].to_numpy(), motion.xy)
+        prob = float(recog.probabilities[list(recog.symbols).index(motion.primitive)])
+        return GenerationResult(motion.primitive, prob, motion.duration, tuple(unknown), traj,
+                                theta, motion.extrapolated, recog)
 
     # Motion -> sentence -----------------------------------------------------------------------
     def describe(self, trajectory, env: Mapping[str, float] | None = None,

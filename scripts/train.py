@@ -27,6 +27,7 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
 
     from phmm_pyro import MotionLanguageSystem
     from phmm_pyro._io import atomic_write
+    from phmm_pyro.data import PRIMITIVES
     from phmm_pyro.evaluation import evaluate_navigation, summarise
     from phmm_pyro.models import ConvergenceWarning
 
@@ -64,7 +65,7 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
     metrics["sentence_recognition"] = recognised / len(sentences)
     table = None
     if cfg.evaluate and "box_size" in data.env_names and set(data.primitives) <= set(
-            __import__("phmm_pyro.data", fromlist=["PRIMITIVES"]).PRIMITIVES):
+            PRIMITIVES):
         table = evaluate_navigation(system.library, holdout=list(cfg.holdout))
         summary = summarise(table)
         metrics["ground_truth"] = summary.to_dict(orient="records")

@@ -126,12 +126,6 @@ class NaiveBayesLanguageModel(_LanguageModelBase):
         self.log_pw_ = np.log(num / num.sum(1, keepdims=True))
         return self
 
-    def to_dict(self) -> dict:
-        self._check_fitted()
-        return {"kind": "naive", "alpha": self.alpha, "symbols": list(self.symbols_),
-                "vocabulary": self.vocabulary_.to_dict(), "log_prior": self.log_prior_.tolist(),
-                "log_pw": self.log_pw_.tolist()}
-
 
 class MotionLanguageModel(_LanguageModelBase):
     """Motion symbols -> latent states -> words, by EM with restarts (Takano & Nakamura).
@@ -207,12 +201,6 @@ class MotionLanguageModel(_LanguageModelBase):
         self.p_latent_given_symbol_ = psl
         self.log_pw_ = np.log(psl @ pws)
         return self
-
-    def to_dict(self) -> dict:
-        self._check_fitted()
-        return {"kind": "latent", "n_latent": self.n_latent, "symbols": list(self.symbols_),
-                "vocabulary": self.vocabulary_.to_dict(), "log_prior": self.log_prior_.tolist(),
-                "log_pw": self.log_pw_.tolist()}
 
 
 LANGUAGE_MODELS = {"latent": MotionLanguageModel, "naive": NaiveBayesLanguageModel}

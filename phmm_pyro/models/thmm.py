@@ -690,33 +690,27 @@ class TimeBasedHMM:
         """Log-likelihood of one (T, 1+F) sequence (or the sum over a list of them)."""
         return float(self.score_samples(sequence).sum())
 
+    def _one_sequence_factors(self, sequence):
+        """HMM recursion inputs for one sequence under the fitted model."""
+        x = self.transform(sequence)[None]
+        lengths = torch.tensor([x.shape[1]], device=x.device)
+        params = THMMParams(*(p[None] for p in self.params_))
+        return (*hmm_factors(params, x, lengths, self.end_state)[:4], lengths)
+
     def predict(self, sequence) -> np.ndarray:
         """Most likely state of each sample of one sequence (Viterbi), shape (T,)."""
-        self._check_fitted()
-        arrays, _ = self._prepare(sequence)
-        if len(arrays) != 1:
-            raise ValueError("predict takes one sequence")
-        dev = self.params_.means.device
-        x = torch.as_tensor(arrays[0], dtype=DTYPE, device=dev)[None]
-        lengths = torch.tensor([x.shape[1]], device=dev)
-        params = THMMParams(*(p[None] for p in self.params_))
-        log_init, log_trans, log_factors, _, _ = hmm_factors(params, x, lengths, self.end_state)
+        log_init, log_trans, log_factors, _, lengths = self._one_sequence_factors(sequence)
         paths, _ = viterbi(log_init, log_trans, log_factors, lengths)
         return paths[0].cpu().numpy()
 
     def posterior(self, sequence, method: str = "fast"):
         """Smoothed posteriors of one sequence (``method``: ``fast`` recursion or
         ``discrete_hmm``, through Pyro)."""
-        self._check_fitted()
-        arrays, _ = self._prepare(sequence)
-        dev = self.params_.means.device
-        x = torch.as_tensor(arrays[0], dtype=DTYPE, device=dev)[None]
-        lengths = torch.tensor([x.shape[1]], device=dev)
-        params = THMMParams(*(p[None] for p in self.params_))
-        log_init, log_trans, log_factors, offset, _ = hmm_factors(params, x, lengths,
-                                                                  self.end_state)
-        fn = forward_backward if method == "fast" else posteriors_discrete_hmm
-        post = fn(log_init, log_trans, log_factors, lengths)
+        methods = {"fast": forward_backward, "discrete_hmm": posteriors_discrete_hmm}
+        if method not in methods:
+            raise ValueError(f"method must be one of {sorted(methods)}, got {method!r}")
+        log_init, log_trans, log_factors, offset, lengths = self._one_sequence_factors(sequence)
+        post = methods[method](log_init, log_trans, log_factors, lengths)
         return post._replace(log_likelihood=post.log_likelihood + offset)
 
     def transform(self, sequence) -> torch.Tensor:
@@ -724,7 +718,7 @@ class TimeBasedHMM:
         self._check_fitted()
         arrays, _ = self._prepare(sequence)
         if len(arrays) != 1:
-            raise ValueError("transform takes one sequence")
+            raise ValueError("expected one sequence")
         return torch.as_tensor(arrays[0], dtype=DTYPE, device=self.params_.means.device)
 
     def distribution(self) -> TimeBasedHMMDistribution:
