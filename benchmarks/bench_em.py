@@ -37,9 +37,11 @@ from omegaconf import OmegaConf
 
 from phmm_pyro.data import load_lasa, make_navigation_dataset
 from phmm_pyro.evaluation import markdown_table
+from phmm_pyro.infer.em import initial_params
 from phmm_pyro.invariants import InvariantEncoder
 from phmm_pyro.models import ConvergenceWarning, TimeBasedHMM, fit_thmms
-from phmm_pyro.models.thmm import _initial_params, _pack, left_to_right_mask
+from phmm_pyro.ops.packing import pack
+from phmm_pyro.ops.thmm import left_to_right_mask
 
 N_STATES = 8
 DEFAULTS = {"out": "em.csv", "n_iter": 10, "repeats": 3, "datasets": ["navigation", "lasa"],
@@ -73,13 +75,13 @@ def initial_parameters(tmpl, seqs):
     names = list(seqs)
     arrays, groups, by_group = [], [], []
     for g, n in enumerate(names):
-        a, _ = tmpl._prepare(seqs[n])
+        a, _ = tmpl.prepare(seqs[n])
         arrays += a
         groups += [g] * len(a)
         by_group.append(a)
-    packed = _pack(arrays, groups, torch.device("cpu"))
-    prior = tmpl._prior_for(by_group, torch.device("cpu"))
-    init = _initial_params(packed, len(names), N_STATES, 1, prior, False,
+    packed = pack(arrays, groups, torch.device("cpu"))
+    prior = tmpl.prior_for(by_group, torch.device("cpu"))
+    init = initial_params(packed, len(names), N_STATES, 1, prior, False,
                            left_to_right_mask(N_STATES))
     return {n: (init.index(g).numpy(), prior.psi[g].numpy()) for g, n in enumerate(names)}
 

@@ -38,16 +38,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .models.thmm import (
-    DTYPE,
-    THMMParams,
-    TimeBasedHMM,
-    _e_step,
-    _m_step,
-    _pack,
-    _Prior,
-    left_to_right_mask,
-)
+from .infer.em import Prior as _Prior
+from .infer.em import e_step as _e_step
+from .infer.em import m_step as _m_step
+from .models.thmm import TimeBasedHMM
+from .ops.packing import pack as _pack
+from .ops.thmm import DTYPE, THMMParams, left_to_right_mask
 
 __all__ = ["ADAPTABLE", "ParametricHMM", "Parameterisation", "adapt_to_demos",
            "fit_dependency"]

@@ -14,8 +14,9 @@ import torch
 from .dependency import DEPENDENCY_MODELS, GMMDependency, LinearDependency, NoDependency
 from .invariants import InvariantEncoder
 from .language import BigramModel, MotionLanguageModel, NaiveBayesLanguageModel, Vocabulary
-from .models.thmm import _HYPER, DTYPE, THMMParams, TimeBasedHMM
-from .phmm import ParametricHMM, _Layout
+from .models.thmm import HYPERPARAMETERS, TimeBasedHMM
+from .ops.thmm import DTYPE, THMMParams
+from .phmm import ParametricHMM
 
 __all__ = ["ModelFileError"]
 
@@ -42,7 +43,7 @@ def _get(arrays, key):
 
 
 def thmm_state(m: TimeBasedHMM, prefix: str):
-    hyper = {k: getattr(m, k) for k in _HYPER if k not in ("device", "verbose")}
+    hyper = {k: getattr(m, k) for k in HYPERPARAMETERS if k not in ("device", "verbose")}
     meta = {"hyper": hyper, "dt": m.dt_, "n_features_in": m.n_features_in_,
             "durations": m.durations_.tolist(), "n_samples": m.n_samples_.tolist(),
             "history": list(map(float, m.history_)), "converged": bool(m.converged_),
@@ -53,7 +54,7 @@ def thmm_state(m: TimeBasedHMM, prefix: str):
 
 def thmm_from_state(arrays, meta, prefix: str) -> TimeBasedHMM:
     hyper = dict(meta["hyper"])
-    unknown = set(hyper) - set(_HYPER)
+    unknown = set(hyper) - set(HYPERPARAMETERS)
     if unknown:
         raise ModelFileError(f"unknown tHMM settings {sorted(unknown)}")
     m = TimeBasedHMM(**hyper, device="cpu")
@@ -145,7 +146,7 @@ def phmm_from_state(arrays, meta, prefix: str) -> ParametricHMM:
                       relevance=float(meta["relevance"]),
                       duration_bound=float(meta["duration_bound"]),
                       eig_floor=float(meta["eig_floor"]), theta_names=meta["theta_names"])
-    M = _Layout(thmm.params_, meta["adapt"]).size
+    M = p.layout.size
     f = np.asarray(_get(arrays, f"{prefix}/f"), dtype=np.float64)
     theta = np.asarray(_get(arrays, f"{prefix}/theta"), dtype=np.float64)
     n = f.shape[0]

@@ -1,14 +1,8 @@
-"""Models: the time-based HMM (a Pyro distribution plus its estimator)."""
+"""Models: the time-based HMM estimator (and, re-exported, its parameters and distribution)."""
 
-from .thmm import (
-    ConvergenceWarning,
-    THMMParams,
-    TimeBasedHMM,
-    TimeBasedHMMDistribution,
-    fit_thmms,
-    hmm_factors,
-    left_to_right_mask,
-)
+from ..distributions.thmm import TimeBasedHMMDistribution
+from ..ops.thmm import THMMParams, hmm_factors, left_to_right_mask
+from .thmm import HYPERPARAMETERS, ConvergenceWarning, TimeBasedHMM, fit_thmms
 
-__all__ = ["ConvergenceWarning", "THMMParams", "TimeBasedHMM", "TimeBasedHMMDistribution", "fit_thmms",
-           "hmm_factors", "left_to_right_mask"]
+__all__ = ["HYPERPARAMETERS", "ConvergenceWarning", "THMMParams", "TimeBasedHMM",
+           "TimeBasedHMMDistribution", "fit_thmms", "hmm_factors", "left_to_right_mask"]

@@ -288,7 +288,8 @@ def _recursion_torch(pi, A, b, lens, n_active, posteriors=True):
     return alpha, beta, w, c
 
 
-def posteriors_discrete_hmm(log_init, log_trans, log_factors, lengths=None) -> Posterior:
+def posteriors_discrete_hmm(log_init, log_trans, log_factors, lengths=None,
+                            posteriors: bool = True) -> Posterior:
     """The same posteriors through ``pyro.distributions.DiscreteHMM`` and autograd.
 
     Pyro applies one transition before the first observation, so the textbook model is put
@@ -296,8 +297,9 @@ def posteriors_discrete_hmm(log_init, log_trans, log_factors, lengths=None) -> P
     emission log-factors enter as ``dist.Unit(log_factor=L)``; ``d logZ / dL = gamma`` and the
     gradient with respect to the (normalised) transition logits is ``xi``. Padded steps get
     zero log-factors (the stochastic matrix then sums them out) and are masked afterwards.
-    Slower than :func:`forward_backward` (log-space parallel scan, O(T N^3)); kept as an
-    independent reference and for use inside Pyro models.
+    Slower than :func:`forward_backward` on CPU (log-space parallel scan, O(T N^3) work but
+    logarithmic depth in T); the ``pyro`` E-step backend. ``posteriors=False`` returns the
+    log-likelihood only (no autograd; ``gamma`` and ``xi`` are ``None``).
     """
     import pyro.distributions as dist
 
@@ -306,16 +308,18 @@ def posteriors_discrete_hmm(log_init, log_trans, log_factors, lengths=None) -> P
     B, T, N = log_factors.shape
     steps = torch.arange(T, device=log_factors.device)
     mask = (steps[None, :] < lengths[:, None]).to(log_factors.dtype)  # (B, T)
-    with torch.enable_grad():
-        L = (log_factors.detach() * mask[..., None]).requires_grad_(True)
+    with torch.set_grad_enabled(posteriors):
+        L = (log_factors.detach() * mask[..., None]).requires_grad_(posteriors)
         trans = log_trans.detach()[:, None].expand(B, T, N, N).clone()
         trans[:, 0] = log_init.detach()[:, None, :].expand(B, N, N)
-        trans = trans.requires_grad_(True)
+        trans = trans.requires_grad_(posteriors)
         hmm = dist.DiscreteHMM(
             torch.zeros(B, N, dtype=L.dtype, device=L.device), trans,
             dist.Unit(log_factor=L),
         )
         logz = hmm.log_prob(torch.empty(B, T, 0, dtype=L.dtype, device=L.device))
+        if not posteriors:
+            return Posterior(logz.detach(), None, None)
         # Differentiate with respect to the logits DiscreteHMM actually uses (it renormalises
         # every row; the gradient through that log-softmax would not be xi).
         norm_trans = hmm.transition_logits

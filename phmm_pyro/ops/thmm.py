@@ -1,0 +1,160 @@
+"""Pure tensor maths of the time-based HMM: parameters, Gaussian-mixture emissions, factors.
+
+Nothing here knows about estimators or configs. The tHMM (DESIGN.md section 5) has N
+left-to-right states, each a mixture of K Gaussians over ``o_t = [tau_t, features_t]``; the
+chain starts in state 1 and must end in state N, whose duration is modelled by an exit
+probability ``1 - a_NN`` taken after the final sample. Pyro's ``DiscreteHMM`` renormalises
+every transition row, so the exit is never written into the matrix: the matrix handed to the
+inference has an absorbing last row, and the stay/exit factors of state N enter as per-state
+log-factors instead (exactly: every valid path enters state N once, so a factor ``a_NN`` on
+each of its steps, divided once by ``a_NN``, gives ``a_NN^(d-1)``; the exit ``1 - a_NN`` is a
+factor on the final step, which also masks the other states there).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+
+from .gaussian import safe_cholesky
+
+__all__ = ["DTYPE", "THMMParams", "component_log_prob", "emission_weights", "hmm_factors",
+           "left_to_right_mask", "quadratic_features"]
+
+DTYPE = torch.float64
+
+class THMMParams(NamedTuple):
+    """Parameters of one or many tHMMs (leading batch dimensions ``...``).
+
+    Attributes
+    ----------
+    trans : (..., N, N)
+        Transition probabilities. For a model with an end state, ``trans[..., N-1, N-1]`` is
+        the last state's stay probability and its exit is ``1 - trans[..., N-1, N-1]``.
+    weights : (..., N, K)
+        Mixture weights within each state.
+    means : (..., N, K, D)
+    covs : (..., N, K, D, D)
+    """
+
+    trans: torch.Tensor
+    weights: torch.Tensor
+    means: torch.Tensor
+    covs: torch.Tensor
+
+    @property
+    def n_states(self) -> int:
+        return self.trans.shape[-1]
+
+    def index(self, idx) -> THMMParams:
+        """Select along the leading batch dimension."""
+        return THMMParams(*(p[idx] for p in self))
+
+    def to(self, *args, **kwargs) -> THMMParams:
+        return THMMParams(*(p.to(*args, **kwargs) for p in self))
+
+    def numpy(self) -> dict:
+        return {k: v.detach().cpu().numpy() for k, v in self._asdict().items()}
+
+
+def left_to_right_mask(n_states: int, device=None) -> torch.Tensor:
+    """Boolean (N, N) mask of the allowed transitions: stay, or advance by one."""
+    i = torch.arange(n_states, device=device)
+    return (i[None, :] == i[:, None]) | (i[None, :] == i[:, None] + 1)
+
+
+# Emissions and factors -----------------------------------------------------------------------
+
+
+def quadratic_features(x: torch.Tensor) -> torch.Tensor:
+    """``[1, x, vec(x x^T)]`` of shape (..., 1 + D + D^2).
+
+    Every Gaussian log-density is linear in these features, so the emissions of all states
+    of all models are one batched matrix product, and the M-step's sufficient statistics
+    (counts, sums, scatter) are one more.
+    """
+    ones = torch.ones(*x.shape[:-1], 1, dtype=x.dtype, device=x.device)
+    return torch.cat([ones, x, (x[..., :, None] * x[..., None, :]).flatten(-2)], -1)
+
+
+def emission_weights(params: THMMParams, shift: torch.Tensor) -> torch.Tensor:
+    """Weights W with ``log w_ik + log N(x | mu_ik, S_ik) = quadratic_features(x - shift) . W``.
+
+    ``params`` has leading dimension G, ``shift`` (G, D); returns (G, N*K, 1 + D + D^2).
+    Centring by ``shift`` (any point near the data) keeps the expansion well conditioned.
+    """
+    G, N, K, D = params.means.shape
+    chol = safe_cholesky(params.covs, "tHMM state covariance")
+    prec = torch.cholesky_inverse(chol)  # (G,N,K,D,D)
+    logdet = 2 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
+    mu = params.means - shift[:, None, None, :]
+    pmu = (prec @ mu[..., None])[..., 0]
+    const = (torch.log(params.weights) - 0.5 * (logdet + D * math.log(2 * math.pi))
+             - 0.5 * (mu * pmu).sum(-1))
+    W = torch.cat([const[..., None], pmu, -0.5 * prec.flatten(-2)], -1)
+    return W.reshape(G, N * K, -1)
+
+
+def component_log_prob(params: THMMParams, x: torch.Tensor, shift=None) -> torch.Tensor:
+    """``log w_ik + log N(x_t | mu_ik, S_ik)`` for each sequence, step, state, component.
+
+    ``params`` has a leading batch dimension B matching ``x`` of shape (B, T, D); returns
+    (B, T, N, K). ``shift`` (B, D) defaults to the mean of each model's state means.
+    """
+    B, N, K, D = params.means.shape
+    if shift is None:
+        shift = params.means.mean((1, 2))
+    W = emission_weights(params, shift)  # (B, NK, Q)
+    phi = quadratic_features(x - shift[:, None, :])  # (B, T, Q)
+    return torch.bmm(phi, W.transpose(1, 2)).reshape(*x.shape[:2], N, K)
+
+
+def hmm_factors(params: THMMParams, x, lengths, end_state: bool = True, comp_lp=None):
+    """Inputs of the textbook HMM recursion for a batch of tHMMs and sequences.
+
+    Parameters
+    ----------
+    params : THMMParams with leading dimension B (one model per sequence)
+    x : (B, T, D) padded observations
+    lengths : (B,) real lengths
+    end_state : bool
+        Model the last state's exit and require ending in it (see module docstring).
+
+    Returns
+    -------
+    log_init (B, N), log_trans (B, N, N) (stochastic), log_factors (B, T, N), offset (B,)
+        ``log p(x) = logZ(log_init, log_trans, log_factors) + offset``.
+    comp_lp : (B, T, N, K) component log-probabilities (for the M-step).
+    """
+    B, T, _ = x.shape
+    N = params.n_states
+    if comp_lp is None:
+        comp_lp = component_log_prob(params, x)
+    log_factors = comp_lp[..., 0] if comp_lp.shape[-1] == 1 else torch.logsumexp(comp_lp, -1)
+    steps = torch.arange(T, device=x.device)
+    active = steps[None, :] < lengths[:, None]
+    log_factors = torch.where(active[..., None], log_factors, torch.zeros_like(log_factors))
+    trans = params.trans
+    log_init = torch.full((B, N), -math.inf, dtype=x.dtype, device=x.device)
+    log_init[:, 0] = 0.0
+    offset = torch.zeros(B, dtype=x.dtype, device=x.device)
+    if end_state:
+        stay = trans[:, N - 1, N - 1]
+        trans = trans.clone()
+        trans[:, N - 1, :] = 0.0
+        trans[:, N - 1, N - 1] = 1.0
+        log_stay = torch.log(stay)
+        extra = torch.zeros(B, T, N, dtype=x.dtype, device=x.device)
+        extra[:, :, N - 1] = log_stay[:, None] * active
+        last = (lengths - 1).clamp_min(0)
+        end = torch.full((B, N), -math.inf, dtype=x.dtype, device=x.device)
+        end[:, N - 1] = torch.log1p(-stay)
+        extra[torch.arange(B, device=x.device), last] += end
+        log_factors = log_factors + extra
+        offset = offset - log_stay
+    log_trans = torch.log(trans)
+    return log_init, log_trans, log_factors, offset, comp_lp
+
+
