@@ -111,7 +111,8 @@ def component_log_prob(params: THMMParams, x: torch.Tensor, shift=None) -> torch
     return torch.bmm(phi, W.transpose(1, 2)).reshape(*x.shape[:2], N, K)
 
 
-def hmm_factors(params: THMMParams, x, lengths, end_state: bool = True, comp_lp=None):
+def hmm_factors(params: THMMParams, x, lengths, end_state: bool = True, comp_lp=None,
+                terminal: bool = True):
     """Inputs of the textbook HMM recursion for a batch of tHMMs and sequences.
 
     Parameters
@@ -121,6 +122,9 @@ def hmm_factors(params: THMMParams, x, lengths, end_state: bool = True, comp_lp=
     lengths : (B,) real lengths
     end_state : bool
         Model the last state's exit and require ending in it (see module docstring).
+    terminal : bool
+        ``False`` leaves out the exit factor of the final step (the sequence is a prefix
+        that may go on): used for filtering.
 
     Returns
     -------
@@ -151,7 +155,8 @@ def hmm_factors(params: THMMParams, x, lengths, end_state: bool = True, comp_lp=
         last = (lengths - 1).clamp_min(0)
         end = torch.full((B, N), -math.inf, dtype=x.dtype, device=x.device)
         end[:, N - 1] = torch.log1p(-stay)
-        extra[torch.arange(B, device=x.device), last] += end
+        if terminal:
+            extra[torch.arange(B, device=x.device), last] += end
         log_factors = log_factors + extra
         offset = offset - log_stay
     log_trans = torch.log(trans)
