@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 import torch
-from pyro.distributions import Categorical, DiscreteHMM, MultivariateNormal, Unit, constraints
+from pyro.distributions import Categorical, DiscreteHMM, Unit, constraints
 from pyro.distributions.hmm import HiddenMarkovModel
 
 from ..ops.thmm import THMMParams, hmm_factors
@@ -228,14 +228,19 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
             idx = states.reshape(*states.shape, *([1] * len(tail))).expand(*states.shape, *tail)
             return torch.gather(q, len(lead), idx)
 
-        w = gather(p.weights, (K,))  # S + batch + (T, K)
-        k = Categorical(probs=w).sample()  # S + batch + (T,)
+        if K == 1:
+            k = torch.zeros_like(states)
+        else:
+            k = Categorical(probs=gather(p.weights, (K,))).sample()  # S + batch + (T,)
         mu = gather(p.means, (K, D))
-        cov = gather(p.covs, (K, D, D))
+        if getattr(self, "_chol", None) is None:
+            self._chol = torch.linalg.cholesky(p.covs)
+        chol = gather(self._chol, (K, D, D))
         mu = torch.gather(mu, -2, k[..., None, None].expand(*k.shape, 1, D))[..., 0, :]
-        cov = torch.gather(cov, -3, k[..., None, None, None].expand(*k.shape, 1, D, D))[..., 0,
-                                                                                       :, :]
-        return MultivariateNormal(mu, covariance_matrix=cov).sample()
+        chol = torch.gather(chol, -3, k[..., None, None, None].expand(*k.shape, 1, D, D))[
+            ..., 0, :, :]
+        z = torch.randn(*k.shape, D, dtype=mu.dtype, device=mu.device)
+        return mu + (chol @ z[..., None])[..., 0]
 
     @torch.no_grad()
     def sample(self, sample_shape=()):
@@ -264,14 +269,9 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
             raise ValueError("without an end state the last state never ends; pass "
                              "duration=T")
         stay = torch.diagonal(self.params.trans)
-        # Run the chain itself: from state i, stay with a_ii, else move on (the last state's
-        # move is the exit).
-        states, s = [], 0
-        N = self.n_states
-        while s < N:
-            states.append(s)
-            u = torch.rand((), dtype=stay.dtype, device=stay.device)
-            if u >= stay[s]:
-                s += 1
-        states = torch.as_tensor(states, device=stay.device)
+        # The chain itself: from state i, stay with a_ii, else move on (the last state's move
+        # is the exit), so the number of stays in state i is geometric.
+        stays = torch.distributions.Geometric(probs=1.0 - stay).sample().long()
+        states = torch.tensor([i for i, n in enumerate(stays.tolist()) for _ in range(n + 1)],
+                              device=stay.device)
         return states, self.sample_emissions(states)
