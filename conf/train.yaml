@@ -22,6 +22,7 @@ thmm:
   transition_prior: 1.01
   covariance_prior: 0.001
   max_iter: 100
+  backend: null         # E-step: numpy | pyro; null = the faster on the device
 phmm:
   relevance: 2.0
   duration_bound: 1.5

@@ -196,3 +196,63 @@ def test_filter_equals_reference_forward(which, nav_model, lasa_model):
         torch.testing.assert_close(post.probs, ref[t - 1], rtol=1e-8, atol=1e-12)
     every = d.filter(x, every_step=True)
     torch.testing.assert_close(every, ref, rtol=1e-8, atol=1e-12)
+
+
+# The EM engine on Pyro --------------------------------------------------------------------
+
+
+def _fit_both(seqs_by_model, **hyper):
+    from phmm_pyro import fit_thmms
+
+    out = {}
+    for backend in ("numpy", "pyro"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            out[backend] = fit_thmms(seqs_by_model, n_states=6, max_iter=10, tol=0.0,
+                                     backend=backend, **hyper)
+    return out["numpy"], out["pyro"]
+
+
+def _assert_same_fit(a, b):
+    for name in a:
+        ha, hb = np.array(a[name].history_), np.array(b[name].history_)
+        assert len(ha) == len(hb) == 11
+        np.testing.assert_allclose(hb, ha, rtol=1e-8, atol=0)
+        for pa, pb in zip(a[name].params_, b[name].params_, strict=True):
+            torch.testing.assert_close(pb, pa, rtol=1e-6, atol=1e-9)
+
+
+def test_pyro_backend_equals_numpy_navigation(navigation):
+    seqs = {p: nav_sequences(navigation, p, n=8)
+            for p in ("go straight", "turn left", "go behind the box right")}
+    _assert_same_fit(*_fit_both(seqs, time_axis="phase"))
+
+
+def test_pyro_backend_equals_numpy_lasa():
+    seqs = {s: lasa_sequences(s, subsample=5) for s in ("GShape", "Sine", "Angle")}
+    _assert_same_fit(*_fit_both(seqs, time_axis="phase"))
+
+
+def test_pyro_backend_calls_discrete_hmm_log_prob(navigation, monkeypatch):
+    import pyro.distributions as dist
+
+    calls = []
+    real = dist.DiscreteHMM.log_prob
+
+    def counting(self, value):
+        calls.append(tuple(self.batch_shape))
+        return real(self, value)
+
+    monkeypatch.setattr(dist.DiscreteHMM, "log_prob", counting)
+    seqs = nav_sequences(navigation, "turn right", n=6)
+    quiet_fit(TimeBasedHMM(n_states=4, max_iter=3, tol=0.0, backend="numpy"), seqs)
+    assert calls == []
+    quiet_fit(TimeBasedHMM(n_states=4, max_iter=3, tol=0.0, backend="pyro"), seqs)
+    # One call per E-step (4: three iterations and the final scoring), all 6 demos batched.
+    assert calls == [(6,)] * 4
+
+
+def test_bad_backend_rejected():
+    with pytest.raises(ValueError, match="backend must be one of"):
+        TimeBasedHMM(backend="jax").fit([np.column_stack([np.arange(20) * 0.1,
+                                                          np.arange(20.0)])])
