@@ -256,3 +256,47 @@ def test_bad_backend_rejected():
     with pytest.raises(ValueError, match="backend must be one of"):
         TimeBasedHMM(backend="jax").fit([np.column_stack([np.arange(20) * 0.1,
                                                           np.arange(20.0)])])
+
+
+# Models as Pyro programs ----------------------------------------------------------------------
+
+
+def _small_case(navigation):
+    seqs = [s[::6] for s in nav_sequences(navigation, "turn left", n=4)]
+    return TimeBasedHMM(n_states=3, max_iter=200, tol=1e-10, transition_prior=2.0), seqs
+
+
+def test_thmm_pyro_model_log_joint_is_em_log_posterior(navigation):
+    """The model's log joint differs from EM's log posterior by a constant (Dirichlet
+    normalisers): the same objective at two different parameter points."""
+    from pyro import poutine
+
+    from phmm_pyro.models.pyro_models import sites_to_params
+
+    model, seqs = _small_case(navigation)
+    init = model.pyro_init_values(seqs)
+    other = dict(init, means=init["means"] + 0.05, scale_tril=init["scale_tril"] * 1.1)
+    diffs = []
+    for vals in (init, other):
+        tr = poutine.trace(poutine.condition(model.pyro_model, data=vals)).get_trace(seqs)
+        joint = float(tr.log_prob_sum())
+        quiet_fit(model, seqs)
+        em = model.log_posterior(seqs, sites_to_params(vals))
+        diffs.append(joint - em)
+    assert diffs[0] == pytest.approx(diffs[1], abs=1e-8)
+
+
+def test_svi_autodelta_map_reaches_em_map(navigation):
+    from phmm_pyro.models.pyro_models import map_by_svi, sites_to_params
+
+    model, seqs = _small_case(navigation)
+    quiet_fit(model, seqs)
+    em = model.log_posterior(seqs)
+    assert em == pytest.approx(model.history_[-1], rel=1e-12)
+    vals, losses = map_by_svi(lambda: model.pyro_model(seqs), model.pyro_init_values(seqs),
+                              num_steps=1500, lr=0.03)
+    svi = model.log_posterior(seqs, sites_to_params(vals))
+    start = model.log_posterior(seqs, sites_to_params(model.pyro_init_values(seqs)))
+    print(f"log posterior: EM-MAP {em:.4f}, SVI-MAP {svi:.4f}, start {start:.4f}")
+    assert abs(svi - em) <= 1e-3 * abs(em)
+    assert svi - start > 10 * abs(svi - em)  # SVI did the work, not the starting point

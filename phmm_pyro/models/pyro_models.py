@@ -1,0 +1,293 @@
+"""The models of the zoo as Pyro programs, for ``pyro.infer`` (SVI, NUTS, enumeration).
+
+Each function is a Pyro model: its parameters are ``pyro.sample`` sites carrying the priors
+EM-MAP uses, and its observations are scored by the model's distribution.
+
+- :func:`thmm_model`: the tHMM. Sites ``transitions`` (N, 2): per state the Dirichlet over
+  its two allowed moves (stay, advance; the last state's are stay and exit), concentration
+  ``transition_prior``; ``weights`` (N, K), Dirichlet(``weight_prior``) (only when K > 1);
+  ``means`` (N, K, D), flat (``ImproperUniform``: EM puts no prior on the means);
+  ``scale_tril`` (N, K, D, D), the covariances' Cholesky factors with
+  :class:`CovariancePrior`; ``obs``: :class:`~phmm_pyro.distributions.TimeBasedHMMDistribution`
+  over the padded sequences, ragged lengths masked, in a plate over sequences.
+- :func:`phmm_model`: a PHMM with the continuous environment part of theta as the latent
+  site ``env`` (the word part is given), scoring one observed motion.
+- :func:`motion_language_model`: symbols -> latent states -> words with the latent state of
+  every word enumerated (``config_enumerate``, ``TraceEnum_ELBO``).
+
+MAP by ``pyro.infer.SVI`` with an ``AutoDelta`` guide maximises the same log posterior as
+EM-MAP (Dirichlet densities differ from EM's by constants; the covariance prior is written
+as a density of the Cholesky factor equal to EM's density of the covariance, with no
+Jacobian, so the MAP is the same point): :func:`map_by_svi`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyro
+import pyro.distributions as dist
+import torch
+from pyro.distributions import constraints
+
+from ..distributions.thmm import TimeBasedHMMDistribution
+from ..infer.em import Prior, initial_params, log_prior
+from ..ops.packing import Packed
+from ..ops.thmm import DTYPE, THMMParams, left_to_right_mask
+
+__all__ = ["CovariancePrior", "enumerated_log_likelihood", "map_by_svi", "motion_language_model", "phmm_model",
+           "sites_to_params", "thmm_init_values", "thmm_log_posterior", "thmm_model"]
+
+
+class CovariancePrior(dist.TorchDistribution):
+    r"""EM-MAP's covariance prior as a density of the Cholesky factor ``L`` of ``S = L L^T``:
+
+    .. math:: \log p(L) = -\tfrac12 (\nu \log|S| + \mathrm{tr}(\Psi S^{-1}))
+
+    (unnormalised: with EM's default ``nu`` it is improper, like a flat prior, and it
+    cannot be sampled; use it for MAP or with an initialised MCMC). ``psi`` has shape
+    ``batch_shape + (D, D)``.
+    """
+
+    arg_constraints = {"psi": constraints.positive_definite, "nu": constraints.positive}
+    support = constraints.lower_cholesky
+
+    def __init__(self, psi, nu, batch_shape=None, validate_args=None):
+        D = psi.shape[-1]
+        batch_shape = psi.shape[:-2] if batch_shape is None else torch.Size(batch_shape)
+        self.psi = psi.expand(*batch_shape, D, D)
+        self.nu = torch.as_tensor(nu, dtype=psi.dtype, device=psi.device)
+        super().__init__(batch_shape, torch.Size((D, D)), validate_args=validate_args)
+
+    def expand(self, batch_shape, _instance=None):
+        return CovariancePrior(self.psi.expand(*batch_shape, *self.psi.shape[-2:]), self.nu,
+                               batch_shape, validate_args=False)
+
+    def log_prob(self, value):
+        logdet = 2 * torch.log(torch.diagonal(value, dim1=-2, dim2=-1)).sum(-1)
+        # tr(Psi S^-1) = ||L^-1 C||_F^2 with Psi = C C^T.
+        c = torch.linalg.cholesky(self.psi)
+        m = torch.linalg.solve_triangular(value, c.expand(*value.shape[:-2], *c.shape[-2:]),
+                                          upper=False)
+        return -0.5 * (self.nu * logdet + (m ** 2).sum((-1, -2)))
+
+    def sample(self, sample_shape=()):
+        raise NotImplementedError("CovariancePrior is an unnormalised MAP prior; initialise "
+                                  "the site (e.g. init_to_value) instead of sampling it")
+
+
+def _moves_to_trans(moves, end_state):
+    """(N, 2) stay/move probabilities -> the (N, N) left-to-right matrix."""
+    N = moves.shape[-2]
+    idx = torch.arange(N, device=moves.device)
+    trans = torch.zeros(*moves.shape[:-2], N, N, dtype=moves.dtype, device=moves.device)
+    trans[..., idx, idx] = moves[..., 0]
+    trans[..., idx[:-1], idx[:-1] + 1] = moves[..., :-1, 1]
+    if not end_state:
+        trans[..., N - 1, N - 1] = 1.0
+    return trans
+
+
+def sites_to_params(values: dict, end_state: bool = True) -> THMMParams:
+    """THMMParams from a dict of :func:`thmm_model` site values (e.g. an AutoDelta's
+    ``median()``)."""
+    moves = values["transitions"]
+    N = moves.shape[-2]
+    L = values["scale_tril"]
+    K = L.shape[-3]
+    if "weights" in values:
+        w = values["weights"]
+    else:
+        w = torch.ones(N, K, dtype=L.dtype, device=L.device)
+    if not end_state:
+        moves = torch.cat([moves, torch.tensor([[1.0, 0.0]], dtype=moves.dtype,
+                                               device=moves.device)], 0)
+    return THMMParams(_moves_to_trans(moves, end_state), w, values["means"],
+                      L @ L.transpose(-1, -2))
+
+
+def _check_packed(packed: Packed):
+    if packed.group.numel() and int(packed.group.max()) != 0:
+        raise ValueError("thmm_model scores the sequences of one model (group 0)")
+
+
+def thmm_model(packed: Packed, n_states: int, n_components: int, prior: Prior,
+               end_state: bool = True):
+    """The tHMM as a Pyro model over packed sequences (see module docstring).
+
+    ``prior`` is the EM's :class:`~phmm_pyro.infer.em.Prior` of one model (G = 1).
+    Returns the THMMParams of the sampled sites.
+    """
+    _check_packed(packed)
+    N, K = int(n_states), int(n_components)
+    x = packed.x
+    D = x.shape[-1]
+    dev = x.device
+    n_rows = N if end_state else N - 1
+    conc = torch.full((n_rows, 2), float(prior.transition), dtype=DTYPE, device=dev)
+    with pyro.plate("states", n_rows, dim=-1):
+        moves = pyro.sample("transitions", dist.Dirichlet(conc))
+    values = {"transitions": moves}
+    if K > 1:
+        with pyro.plate("mixture_states", N, dim=-1):
+            values["weights"] = pyro.sample(
+                "weights", dist.Dirichlet(torch.full((N, K), float(prior.weight), dtype=DTYPE,
+                                                     device=dev)))
+    values["means"] = pyro.sample("means", dist.ImproperUniform(
+        constraints.real, torch.Size(), torch.Size((N, K, D))))
+    values["scale_tril"] = pyro.sample(
+        "scale_tril", CovariancePrior(prior.psi[0], prior.nu, (N, K)).to_event(2))
+    params = sites_to_params(values, end_state)
+    B, T, _ = x.shape
+    with pyro.plate("sequences", B, dim=-1):
+        pyro.sample("obs", TimeBasedHMMDistribution(
+            THMMParams(*(p.expand(B, *p.shape) for p in params)), end_state, duration=T,
+            lengths=packed.lengths), obs=x)
+    return params
+
+
+def thmm_init_values(packed: Packed, n_states: int, n_components: int, prior: Prior,
+                     end_state: bool = True) -> dict:
+    """Site values of the EM's own starting point (equal time segments), for
+    ``pyro.infer.autoguide.init_to_value``."""
+    N = int(n_states)
+    p = initial_params(packed, 1, N, int(n_components), prior, end_state,
+                       left_to_right_mask(N, packed.x.device)).index(0)
+    stay = torch.diagonal(p.trans)
+    moves = torch.stack([stay, 1 - stay], -1)
+    if not end_state:
+        moves = moves[:-1]
+    values = {"transitions": moves, "means": p.means,
+              "scale_tril": torch.linalg.cholesky(p.covs)}
+    if int(n_components) > 1:
+        values["weights"] = p.weights
+    return values
+
+
+def thmm_log_posterior(params: THMMParams, packed: Packed, prior: Prior,
+                       end_state: bool = True) -> float:
+    """EM-MAP's objective (log-likelihood + :func:`~phmm_pyro.infer.em.log_prior`) at
+    ``params`` (one model, no batch dimension)."""
+    from ..infer.em import e_step
+
+    p1 = THMMParams(*(q[None] for q in params))
+    stats = e_step(p1, packed, 1, end_state, need_stats=False)
+    mask = left_to_right_mask(params.n_states, params.trans.device)
+    return float(stats.seq_log_lik.sum() + log_prior(p1, prior, mask, end_state)[0])
+
+
+def map_by_svi(model, init_values: dict, num_steps: int = 1000, lr: float = 0.02,
+               lr_decay: float = 0.1, seed: int = 0):
+    """MAP of a Pyro model by ``SVI`` with an ``AutoDelta`` guide (``Trace_ELBO``, Adam
+    with the learning rate decayed by ``lr_decay`` over the run), started at
+    ``init_values``. Returns ``(median site values, losses)``."""
+    from pyro.infer import SVI, Trace_ELBO
+    from pyro.infer.autoguide import AutoDelta, init_to_value
+
+    pyro.clear_param_store()
+    pyro.set_rng_seed(seed)
+    guide = AutoDelta(model, init_loc_fn=init_to_value(values=init_values))
+    optim = pyro.optim.ClippedAdam({"lr": lr, "lrd": lr_decay ** (1.0 / max(num_steps, 1))})
+    svi = SVI(model, guide, optim, Trace_ELBO())
+    losses = [float(svi.step()) for _ in range(int(num_steps))]
+    with torch.no_grad():
+        return {k: v.detach() for k, v in guide.median().items()}, losses
+
+
+# PHMM -------------------------------------------------------------------------------------
+
+
+class _FiniteDifferenceLogLik(torch.autograd.Function):
+    """log p(x | env) with d/d env by central differences (the dependency models compute
+    in NumPy, so the PHMM's likelihood is not differentiable by autograd)."""
+
+    @staticmethod
+    def forward(ctx, env, fn, step):
+        e = env.detach().cpu().numpy().astype(np.float64)
+        val = fn(e[None])[0]
+        ctx.save_for_backward(env)
+        ctx.fn, ctx.step = fn, step
+        return torch.as_tensor(val, dtype=env.dtype, device=env.device)
+
+    @staticmethod
+    def backward(ctx, grad):
+        (env,) = ctx.saved_tensors
+        e = env.detach().cpu().numpy().astype(np.float64)
+        P = e.shape[0]
+        h = ctx.step * np.maximum(1.0, np.abs(e))
+        pts = np.concatenate([e + np.diag(h), e - np.diag(h)])
+        vals = ctx.fn(pts)
+        g = (vals[:P] - vals[P:]) / (2 * h)
+        return grad * torch.as_tensor(g, dtype=env.dtype, device=env.device), None, None
+
+
+def phmm_model(phmm, sequence, theta_words, env_names, env_low, env_high, step: float = 1e-4):
+    """A PHMM's motion model with the continuous environment as the latent site ``env``.
+
+    ``env ~ Uniform(env_low, env_high)`` (P,) (independent; e.g. the training range, widened);
+    ``theta = [theta_words, env]``; the observed motion ``sequence`` (T, 1+F) is scored by
+    the PHMM's parameterised tHMM (``obs`` factor: the distribution's log-likelihood of
+    the whole sequence at ``lambda(theta)``, batched for the candidate thetas the gradient
+    needs). The gradient with respect to ``env`` is taken by central differences of
+    relative size ``step``. Returns the sampled env.
+    """
+    low = torch.as_tensor(np.asarray(env_low, dtype=np.float64))
+    high = torch.as_tensor(np.asarray(env_high, dtype=np.float64))
+    words = np.asarray(theta_words, dtype=np.float64)
+
+    def loglik(envs):
+        th = np.concatenate([np.broadcast_to(words, (len(envs), len(words))), envs], 1)
+        par = phmm.parameters(th)
+        return phmm.thmm.score_under(sequence, par.params)
+
+    env = pyro.sample("env", dist.Uniform(low, high).to_event(1))
+    pyro.factor("obs", _FiniteDifferenceLogLik.apply(env, loglik, step))
+    return env
+
+
+# Motion-language model --------------------------------------------------------------------
+
+
+def motion_language_model(symbol_index, word_index, n_symbols: int, n_words: int,
+                          n_latent: int, concentration: float = 1.0):
+    """Motion symbols -> latent states -> words (Takano & Nakamura) as a Pyro model.
+
+    ``symbol_index``, ``word_index``: LongTensors (W,) of every word token of the training
+    sentences with its sentence's symbol. Sites: ``p_latent_given_symbol`` (L, S) and
+    ``p_word_given_latent`` (S, V), Dirichlet(``concentration``) rows (1: flat, EM's MLE);
+    ``latent`` (W,), each token's latent state, enumerated in parallel; ``word`` observed.
+    The enumerated marginal likelihood is ``sum_tokens log sum_s P(w|s) P(s|symbol)``, EM's
+    objective.
+    """
+    W = symbol_index.shape[0]
+    with pyro.plate("symbols", n_symbols, dim=-1):
+        psl = pyro.sample("p_latent_given_symbol", dist.Dirichlet(
+            torch.full((n_symbols, n_latent), float(concentration), dtype=DTYPE)))
+    with pyro.plate("latents", n_latent, dim=-1):
+        pws = pyro.sample("p_word_given_latent", dist.Dirichlet(
+            torch.full((n_latent, n_words), float(concentration), dtype=DTYPE)))
+    with pyro.plate("tokens", W, dim=-1):
+        s = pyro.sample("latent", dist.Categorical(psl[symbol_index]),
+                        infer={"enumerate": "parallel"})
+        pyro.sample("word", dist.Categorical(pws[s]), obs=word_index)
+
+
+def enumerated_log_likelihood(model, values: dict, *args) -> float:
+    """``log p(observations | values)`` of a model with enumerated discrete latents, by
+    ``TraceEnum_ELBO`` on the model conditioned on the continuous sites ``values`` (their
+    prior densities are taken out again)."""
+    from pyro import poutine
+    from pyro.infer import TraceEnum_ELBO
+
+    cond = poutine.condition(model, data=values)
+
+    def guide(*a):
+        pass
+
+    elbo = TraceEnum_ELBO(max_plate_nesting=1)
+    with torch.no_grad():
+        loss = float(elbo.differentiable_loss(cond, guide, *args))
+        tr = poutine.trace(poutine.block(cond, hide=["latent", "word"])).get_trace(*args)
+        tr.compute_log_prob()
+        prior = sum(float(n["log_prob_sum"]) for n in tr.nodes.values()
+                    if n["type"] == "sample" and n["name"] in values)
+    return -loss - prior
