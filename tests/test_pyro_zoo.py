@@ -13,7 +13,7 @@ from phmm_pyro.data import load_lasa
 from phmm_pyro.distributions import TimeBasedHMMDistribution
 from phmm_pyro.invariants import InvariantEncoder
 from phmm_pyro.models import ConvergenceWarning, THMMParams
-from phmm_pyro.ops import forward_backward, mvn_log_prob
+from phmm_pyro.ops import forward_backward, mvn_log_prob, single_thread
 
 
 def nav_sequences(navigation, primitive, n=None):
@@ -293,10 +293,42 @@ def test_svi_autodelta_map_reaches_em_map(navigation):
     quiet_fit(model, seqs)
     em = model.log_posterior(seqs)
     assert em == pytest.approx(model.history_[-1], rel=1e-12)
-    vals, losses = map_by_svi(lambda: model.pyro_model(seqs), model.pyro_init_values(seqs),
-                              num_steps=1500, lr=0.03)
+    with single_thread():  # tiny kernels: threads only add synchronisation
+        vals, losses = map_by_svi(lambda: model.pyro_model(seqs),
+                                  model.pyro_init_values(seqs), num_steps=1000)
     svi = model.log_posterior(seqs, sites_to_params(vals))
     start = model.log_posterior(seqs, sites_to_params(model.pyro_init_values(seqs)))
     print(f"log posterior: EM-MAP {em:.4f}, SVI-MAP {svi:.4f}, start {start:.4f}")
     assert abs(svi - em) <= 1e-3 * abs(em)
     assert svi - start > 10 * abs(svi - em)  # SVI did the work, not the starting point
+
+
+def test_motion_language_enumerated_marginal_equals_em(navigation):
+    from pyro.infer import config_enumerate
+
+    from phmm_pyro.language import MotionLanguageModel
+    from phmm_pyro.models.pyro_models import enumerated_log_likelihood
+
+    demos = list(navigation)
+    symbols = [d.primitive for d in demos]
+    sentences = [d.sentence for d in demos]
+    eps = 1e-3
+    lm = MotionLanguageModel(n_latent=4, n_restarts=2, smoothing=eps, tol=1e-9,
+                             max_iter=5000).fit(symbols, sentences)
+    assert len(lm.history_) < lm.max_iter  # converged: history_[-1] is at the kept params
+    V = len(lm.vocabulary_)
+    raw = (lm.p_word_given_latent_ - eps / V) / (1 - eps)  # EM's table before smoothing
+    model = config_enumerate(lm.pyro_model)
+    psl = torch.as_tensor(lm.p_latent_given_symbol_)
+    ll = enumerated_log_likelihood(model, {"p_latent_given_symbol": psl,
+                                           "p_word_given_latent": torch.as_tensor(raw)},
+                                   symbols, sentences)
+    assert ll == pytest.approx(lm.history_[-1], rel=1e-10)
+    # At the smoothed tables: the sum over tokens of log P(w | symbol) the model uses.
+    ll = enumerated_log_likelihood(model, {"p_latent_given_symbol": psl,
+                                           "p_word_given_latent": torch.as_tensor(
+                                               lm.p_word_given_latent_)},
+                                   symbols, sentences)
+    ref = sum(lm.score_tokens(sen.split())[lm.symbols_.index(sym)] - lm.log_prior_[
+        lm.symbols_.index(sym)] for sym, sen in zip(symbols, sentences, strict=True))
+    assert ll == pytest.approx(ref, rel=1e-10)

@@ -203,6 +203,15 @@ class MotionLanguageModel(_LanguageModelBase):
         return self
 
 
+    def pyro_model(self, symbols, sentences):
+        """This model as a Pyro program of (symbol, sentence) pairs, the latent state of
+        every word enumerated (``config_enumerate`` / ``TraceEnum_ELBO``): see
+        :func:`phmm_pyro.models.pyro_models.motion_language_model`."""
+        from ..models.pyro_models import motion_language_pyro_model
+
+        return motion_language_pyro_model(self, symbols, sentences, tokenize)
+
+
 LANGUAGE_MODELS = {"latent": MotionLanguageModel, "naive": NaiveBayesLanguageModel}
 
 

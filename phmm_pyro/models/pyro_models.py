@@ -34,7 +34,8 @@ from ..infer.em import Prior, initial_params, log_prior
 from ..ops.packing import Packed
 from ..ops.thmm import DTYPE, THMMParams, left_to_right_mask
 
-__all__ = ["CovariancePrior", "enumerated_log_likelihood", "map_by_svi", "motion_language_model", "phmm_model",
+__all__ = ["CovariancePrior", "enumerated_log_likelihood", "map_by_svi", "motion_language_model",
+           "motion_language_pyro_model", "phmm_model",
            "sites_to_params", "thmm_init_values", "thmm_log_posterior", "thmm_model"]
 
 
@@ -175,8 +176,8 @@ def thmm_log_posterior(params: THMMParams, packed: Packed, prior: Prior,
     return float(stats.seq_log_lik.sum() + log_prior(p1, prior, mask, end_state)[0])
 
 
-def map_by_svi(model, init_values: dict, num_steps: int = 1000, lr: float = 0.02,
-               lr_decay: float = 0.1, seed: int = 0):
+def map_by_svi(model, init_values: dict, num_steps: int = 1000, lr: float = 0.05,
+               lr_decay: float = 0.01, seed: int = 0):
     """MAP of a Pyro model by ``SVI`` with an ``AutoDelta`` guide (``Trace_ELBO``, Adam
     with the learning rate decayed by ``lr_decay`` over the run), started at
     ``init_values``. Returns ``(median site values, losses)``."""
@@ -271,6 +272,32 @@ def motion_language_model(symbol_index, word_index, n_symbols: int, n_words: int
         pyro.sample("word", dist.Categorical(pws[s]), obs=word_index)
 
 
+def motion_language_pyro_model(lm, symbols, sentences, tokenize):
+    """:func:`motion_language_model` of (symbol, sentence) pairs, for a
+    :class:`~phmm_pyro.language.MotionLanguageModel` ``lm`` (its fitted symbols and
+    vocabulary when fitted, else those of the pairs in order of appearance)."""
+    symbols, sentences = list(symbols), list(sentences)
+    if len(symbols) != len(sentences) or not symbols:
+        raise ValueError(f"expected equally many symbols and sentences (> 0), got "
+                         f"{len(symbols)} and {len(sentences)}")
+    tokens = [tokenize(s) for s in sentences]
+    if hasattr(lm, "symbols_"):
+        sym, words = list(lm.symbols_), list(lm.vocabulary_.words)
+        n_latent = lm.p_latent_given_symbol_.shape[1]
+    else:
+        sym = list(dict.fromkeys(symbols))
+        words = sorted({w for t in tokens for w in t})
+        n_latent = int(lm.n_latent)
+    si, wi = {s: i for i, s in enumerate(sym)}, {w: i for i, w in enumerate(words)}
+    bad = sorted({s for s in symbols if s not in si} | {w for t in tokens for w in t
+                                                         if w not in wi})
+    if bad:
+        raise ValueError(f"symbols or words unknown to the fitted model: {bad}")
+    sym_idx = torch.tensor([si[s] for s, t in zip(symbols, tokens, strict=True) for _ in t])
+    word_idx = torch.tensor([wi[w] for t in tokens for w in t])
+    return motion_language_model(sym_idx, word_idx, len(sym), len(words), n_latent)
+
+
 def enumerated_log_likelihood(model, values: dict, *args) -> float:
     """``log p(observations | values)`` of a model with enumerated discrete latents, by
     ``TraceEnum_ELBO`` on the model conditioned on the continuous sites ``values`` (their
@@ -285,7 +312,7 @@ def enumerated_log_likelihood(model, values: dict, *args) -> float:
 
     elbo = TraceEnum_ELBO(max_plate_nesting=1)
     with torch.no_grad():
-        loss = float(elbo.differentiable_loss(cond, guide, *args))
+        loss = float(elbo.loss(cond, guide, *args))
         tr = poutine.trace(poutine.block(cond, hide=["latent", "word"])).get_trace(*args)
         tr.compute_log_prob()
         prior = sum(float(n["log_prob_sum"]) for n in tr.nodes.values()
