@@ -24,7 +24,7 @@ from scipy.special import logsumexp
 from .language import BigramModel
 from .language.bigram import BOS, EOS
 
-__all__ = ["Description", "describe_motion"]
+__all__ = ["Description", "describe_motion", "env_uncertainty"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,9 @@ class Description:
     candidates : list of (sentence, score)
         Up to ten sentence candidates with their bigram + motion-language score
         (``log P_bigram(s) + log P(primitive | s)``), best first.
+    env_interval : dict or None
+        With ``uncertainty=True``: estimated feature -> ``(mean, low, high)``, the posterior
+        mean and central 90 % interval by NUTS (:func:`env_uncertainty`).
     """
 
     primitive: str
@@ -54,6 +57,7 @@ class Description:
     env: dict
     log_likelihood: float
     candidates: list
+    env_interval: dict | None = None
 
 
 def _env_grid(lib, env, unknown_grid):
@@ -121,7 +125,9 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
                     env: Mapping[str, float] | None = None,
                     unknown: Mapping[str, Sequence[float]] | None = None,
                     training_sentences: Mapping[str, Sequence[str]] | None = None,
-                    beam_width: int = 30, max_len: int = 8) -> Description:
+                    beam_width: int = 30, max_len: int = 8, uncertainty: bool = False,
+                    temperature: float = 1.0, num_samples: int = 100,
+                    seed: int = 0) -> Description:
     """Describe a trajectory ``(t, xy)``; see the module docstring.
 
     Parameters
@@ -134,6 +140,15 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
     training_sentences : primitive -> sentences whose word vectors are the candidate
         theta_l (default: each primitive's own name with and without every adverb word that
         the language model has seen)
+    uncertainty : bool
+        Refine the estimated environment features by Pyro inference on the PHMM's
+        ``pyro_model``: MAP by SVI (AutoDelta) from the grid's best value, and the posterior
+        mean and 90 % interval by NUTS (``num_samples`` draws after as many warm-up steps,
+        a uniform prior over each feature's grid range), :func:`env_uncertainty`.
+    temperature : float
+        Likelihood temperature of that posterior (1: the tHMM's own likelihood, whose
+        intervals are far too narrow because it treats samples as independent given the
+        states; calibrate with :func:`phmm_pyro.models.pyro_models.calibrate_temperature`).
     """
     env, unknown = dict(env or {}), dict(unknown or {})
     grid = _env_grid(lib, env, unknown)
@@ -178,7 +193,44 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
     if not ranked:  # the beam kept no sentence with the right words: the training sentence
         ranked = [(best[prim][1][0], float("nan"))]
     sentence = ranked[0][0]
+    interval = None
+    if uncertainty and unknown:
+        interval = env_uncertainty(lib.phmms[prim], seq, theta_hat[: len(lib.vocabulary)],
+                                   lib.env_names, env, unknown, env_hat, temperature,
+                                   num_samples=num_samples, seed=seed)
+        env_hat.update({n: v[0] for n, v in interval.pop("_map").items()})
     words, _ = lib.vocabulary.encode(sentence)
     theta = np.concatenate([words, list(env_hat.values())])
     return Description(prim, {n: float(p) for n, p in zip(names, post, strict=True)}, sentence,
-                       theta, env_hat, best[prim][0], ranked[:10])
+                       theta, env_hat, best[prim][0], ranked[:10], interval)
+
+
+def env_uncertainty(phmm, sequence, theta_words, env_names, env, unknown, start,
+                    temperature: float = 1.0, level: float = 0.9, num_samples: int = 100,
+                    seed: int = 0) -> dict:
+    """Posterior of the unknown environment features of one motion under a PHMM, by Pyro.
+
+    MAP by SVI with an AutoDelta guide from ``start`` (e.g. the grid's best), then NUTS
+    (``num_samples`` draws, as many warm-up steps) on
+    :meth:`~phmm_pyro.phmm.ParametricHMM.pyro_model` with a uniform prior over each
+    feature's range in ``unknown``. Returns feature -> ``(mean, low, high)`` (central
+    ``level`` interval), and under ``"_map"`` feature -> ``(map,)``.
+    """
+    from .models.pyro_models import env_map_by_svi, env_posterior_nuts
+
+    names = [n for n in env_names if n not in env]
+    fixed = np.array([float(env[n]) if n in env else np.nan for n in env_names])
+    low = np.array([float(np.min(unknown[n])) for n in names])
+    high = np.array([float(np.max(unknown[n])) for n in names])
+    init = np.clip([float(start[n]) for n in names], low + 1e-6 * (high - low),
+                   high - 1e-6 * (high - low))
+    args = (phmm, sequence, theta_words, low, high)
+    env_map = env_map_by_svi(*args, init, temperature=temperature, env_fixed=fixed)
+    samples = env_posterior_nuts(*args, num_samples=num_samples, warmup_steps=num_samples,
+                                 seed=seed, init=env_map, temperature=temperature,
+                                 env_fixed=fixed)
+    a = (1 - level) / 2
+    out = {n: (float(samples[:, i].mean()), float(np.quantile(samples[:, i], a)),
+               float(np.quantile(samples[:, i], 1 - a))) for i, n in enumerate(names)}
+    out["_map"] = {n: (float(env_map[i]),) for i, n in enumerate(names)}
+    return out

@@ -320,6 +320,72 @@ class ParametricHMM:
         weights = bar.weights.expand(Q, *bar.weights.shape)
         return THMMParams(trans, weights, means, covs), clipped, floored
 
+    # State ----------------------------------------------------------------------------------
+    #: Fitted attributes :meth:`state_dict` stores; ``adapted_`` (the per-demo models, only
+    #: an intermediate of f) is deliberately left out.
+    FITTED = ("f_offset_", "f_", "theta_", "state_duration_range_")
+    NOT_STORED = ("adapted_",)
+
+    def state_dict(self) -> tuple[dict, dict]:
+        """``(arrays, meta)`` of this PHMM (its tHMM under ``thmm/``; the dependency model
+        is stored by its owner, as it may be shared). Raises for a fitted attribute it does
+        not know, so that a new attribute cannot be lost silently."""
+        unknown = sorted(k for k in vars(self) if k.endswith("_") and not k.startswith("_")
+                         and k not in self.FITTED + self.NOT_STORED)
+        if unknown:
+            raise RuntimeError(f"ParametricHMM.state_dict does not store {unknown}")
+        ta, tmeta = self.thmm.state_dict()
+        arrays = {f"thmm/{k}": v for k, v in ta.items()}
+        arrays.update({"f_offset": self.f_offset_.detach().cpu().numpy(), "f": self.f_,
+                       "theta": self.theta_,
+                       "duration_lo": self.state_duration_range_[0].detach().cpu().numpy(),
+                       "duration_hi": self.state_duration_range_[1].detach().cpu().numpy()})
+        meta = {"thmm": tmeta, "adapt": list(self.layout.adapt),
+                "n_adapt_iter": self.n_adapt_iter, "relevance": self.relevance,
+                "duration_bound": self.duration_bound, "eig_floor": self.eig_floor,
+                "theta_names": self.theta_names}
+        return arrays, meta
+
+    @classmethod
+    def from_state(cls, arrays, meta) -> ParametricHMM:
+        """Rebuild from :meth:`state_dict` (without its dependency model: call
+        :meth:`set_dependency`), checking every shape (``ValueError`` otherwise)."""
+        thmm = TimeBasedHMM.from_state(
+            {k[5:]: v for k, v in arrays.items() if k.startswith("thmm/")}, meta["thmm"])
+        p = cls(thmm, adapt=meta["adapt"], n_adapt_iter=int(meta["n_adapt_iter"]),
+                relevance=float(meta["relevance"]), duration_bound=float(meta["duration_bound"]),
+                eig_floor=float(meta["eig_floor"]), theta_names=meta["theta_names"])
+
+        def get(key, shape):
+            if key not in arrays:
+                raise ValueError(f"missing tensor {key!r}")
+            a = np.asarray(arrays[key], dtype=np.float64)
+            if a.shape != shape or not np.isfinite(a).all():
+                raise ValueError(f"{key}: expected finite values of shape {shape}, got "
+                                 f"{a.shape}")
+            return a
+
+        M, N = p.layout.size, thmm.n_states
+        f = np.asarray(arrays.get("f", np.zeros((0, M))))
+        theta = np.asarray(arrays.get("theta", np.zeros((0, 0))))
+        if theta.ndim != 2:
+            raise ValueError(f"theta: expected a 2-d array, got shape {theta.shape}")
+        p.f_ = get("f", (f.shape[0], M))
+        p.theta_ = get("theta", (f.shape[0], theta.shape[1]))
+        p.f_offset_ = torch.as_tensor(get("f_offset", (M,)), dtype=DTYPE)
+        p.state_duration_range_ = tuple(torch.as_tensor(get(f"duration_{k}", (N,)),
+                                                        dtype=DTYPE) for k in ("lo", "hi"))
+        return p
+
+    # Pyro -----------------------------------------------------------------------------------
+    def pyro_model(self, sequence, theta_words, env_low, env_high, temperature: float = 1.0):
+        """This PHMM as a Pyro model of one observed motion with the continuous environment
+        as the latent site ``env``: see :func:`phmm_pyro.models.pyro_models.phmm_model`."""
+        from .models.pyro_models import phmm_model
+
+        return phmm_model(self, sequence, theta_words, env_low, env_high,
+                          temperature=temperature)
+
     # Generation -----------------------------------------------------------------------------
     def generate(self, theta, given=None, duration=None, weighting="gmr"):
         """Mean features over time for one theta: (t, mean (M, F), cov, Parameterisation)."""

@@ -9,13 +9,11 @@ metadata as JSON strings: nothing in a file is ever executed or imported (no pic
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from .dependency import DEPENDENCY_MODELS, GMMDependency, LinearDependency, NoDependency
 from .invariants import InvariantEncoder
 from .language import BigramModel, MotionLanguageModel, NaiveBayesLanguageModel, Vocabulary
-from .models.thmm import HYPERPARAMETERS, TimeBasedHMM
-from .ops.thmm import DTYPE, THMMParams
+from .models.thmm import TimeBasedHMM
 from .phmm import ParametricHMM
 
 __all__ = ["ModelFileError"]
@@ -43,36 +41,16 @@ def _get(arrays, key):
 
 
 def thmm_state(m: TimeBasedHMM, prefix: str):
-    hyper = {k: getattr(m, k) for k in HYPERPARAMETERS if k not in ("device", "verbose")}
-    meta = {"hyper": hyper, "dt": m.dt_, "n_features_in": m.n_features_in_,
-            "durations": m.durations_.tolist(), "n_samples": m.n_samples_.tolist(),
-            "history": list(map(float, m.history_)), "converged": bool(m.converged_),
-            "n_iter": int(m.n_iter_)}
-    arrays = {f"{prefix}/{k}": v.detach().cpu().numpy() for k, v in m.params_._asdict().items()}
-    return arrays, meta
+    arrays, meta = m.state_dict()
+    return {f"{prefix}/{k}": v for k, v in arrays.items()}, meta
 
 
 def thmm_from_state(arrays, meta, prefix: str) -> TimeBasedHMM:
-    hyper = dict(meta["hyper"])
-    unknown = set(hyper) - set(HYPERPARAMETERS)
-    if unknown:
-        raise ModelFileError(f"unknown tHMM settings {sorted(unknown)}")
-    m = TimeBasedHMM(**hyper, device="cpu")
-    m._check_hyper()
-    N, K = int(m.n_states), int(m.n_components)
-    D = int(meta["n_features_in"]) + 1
-    shapes = {"trans": (N, N), "weights": (N, K), "means": (N, K, D), "covs": (N, K, D, D)}
-    p = {k: torch.as_tensor(_expect(_get(arrays, f"{prefix}/{k}"), s, f"{prefix}/{k}"),
-                            dtype=DTYPE) for k, s in shapes.items()}
-    m.params_ = THMMParams(**p)
-    m.dt_ = float(meta["dt"])
-    m.n_features_in_ = D - 1
-    m.durations_ = np.asarray(meta["durations"], dtype=np.float64)
-    m.n_samples_ = np.asarray(meta["n_samples"])
-    m.history_ = list(meta["history"])
-    m.converged_ = bool(meta["converged"])
-    m.n_iter_ = int(meta["n_iter"])
-    return m
+    sub = {k[len(prefix) + 1:]: v for k, v in arrays.items() if k.startswith(prefix + "/")}
+    try:
+        return TimeBasedHMM.from_state(sub, meta)
+    except ValueError as e:
+        raise ModelFileError(f"{prefix}: {e}") from e
 
 
 # Dependency models -----------------------------------------------------------------------------
@@ -129,36 +107,16 @@ def dependency_from_state(arrays, meta, prefix: str):
 
 
 def phmm_state(p: ParametricHMM, prefix: str):
-    arrays, tmeta = thmm_state(p.thmm, f"{prefix}/thmm")
-    arrays.update({f"{prefix}/f_offset": p.f_offset_.numpy(), f"{prefix}/f": p.f_,
-                   f"{prefix}/theta": p.theta_,
-                   f"{prefix}/duration_lo": p.state_duration_range_[0].numpy(),
-                   f"{prefix}/duration_hi": p.state_duration_range_[1].numpy()})
-    meta = {"thmm": tmeta, "adapt": list(p.layout.adapt), "n_adapt_iter": p.n_adapt_iter,
-            "relevance": p.relevance, "duration_bound": p.duration_bound,
-            "eig_floor": p.eig_floor, "theta_names": p.theta_names}
-    return arrays, meta
+    arrays, meta = p.state_dict()
+    return {f"{prefix}/{k}": v for k, v in arrays.items()}, meta
 
 
 def phmm_from_state(arrays, meta, prefix: str) -> ParametricHMM:
-    thmm = thmm_from_state(arrays, meta["thmm"], f"{prefix}/thmm")
-    p = ParametricHMM(thmm, adapt=meta["adapt"], n_adapt_iter=int(meta["n_adapt_iter"]),
-                      relevance=float(meta["relevance"]),
-                      duration_bound=float(meta["duration_bound"]),
-                      eig_floor=float(meta["eig_floor"]), theta_names=meta["theta_names"])
-    M = p.layout.size
-    f = np.asarray(_get(arrays, f"{prefix}/f"), dtype=np.float64)
-    theta = np.asarray(_get(arrays, f"{prefix}/theta"), dtype=np.float64)
-    n = f.shape[0]
-    p.f_ = _expect(f, (n, M), f"{prefix}/f")
-    p.theta_ = _expect(theta, (n, theta.shape[1] if theta.ndim == 2 else -1), f"{prefix}/theta")
-    p.f_offset_ = torch.as_tensor(_expect(_get(arrays, f"{prefix}/f_offset"), (M,),
-                                          f"{prefix}/f_offset"), dtype=DTYPE)
-    N = thmm.n_states
-    p.state_duration_range_ = tuple(
-        torch.as_tensor(_expect(_get(arrays, f"{prefix}/duration_{k}"), (N,),
-                                f"{prefix}/duration_{k}"), dtype=DTYPE) for k in ("lo", "hi"))
-    return p
+    sub = {k[len(prefix) + 1:]: v for k, v in arrays.items() if k.startswith(prefix + "/")}
+    try:
+        return ParametricHMM.from_state(sub, meta)
+    except ValueError as e:
+        raise ModelFileError(f"{prefix}: {e}") from e
 
 
 # Language ------------------------------------------------------------------------------------

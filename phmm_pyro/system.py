@@ -46,7 +46,7 @@ __all__ = ["FORMAT", "FORMAT_VERSION", "GenerationResult", "ModelFileError",
            "MotionLanguageSystem"]
 
 FORMAT = "phmm-pyro-model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: each class's state_dict (tHMM settings include the E-step backend)
 
 
 @dataclass
@@ -295,6 +295,10 @@ class MotionLanguageSystem:
                                  f"corrupted?): {e}") from e
         if header.get("format") != FORMAT:
             raise ModelFileError(f"{path}: not a phmm-pyro model file")
+        if header.get("format_version") == "1":
+            raise ModelFileError(f"{path}: written by format 1 (an older phmm-pyro); this "
+                                 f"library reads format {FORMAT_VERSION}: train and save the "
+                                 "model again")
         if header.get("format_version") != str(FORMAT_VERSION):
             raise ModelFileError(f"{path}: model file format version "
                                  f"{header.get('format_version')!r}; this library reads "

@@ -332,3 +332,102 @@ def test_motion_language_enumerated_marginal_equals_em(navigation):
     ref = sum(lm.score_tokens(sen.split())[lm.symbols_.index(sym)] - lm.log_prior_[
         lm.symbols_.index(sym)] for sym, sen in zip(symbols, sentences, strict=True))
     assert ll == pytest.approx(ref, rel=1e-10)
+
+
+PRIM = "go behind the box left"
+
+
+@pytest.fixture(scope="module")
+def env_case():
+    from phmm_pyro.data import make_navigation_dataset
+    from phmm_pyro.library import fit_library
+    from phmm_pyro.models.pyro_models import calibrate_temperature
+
+    train = make_navigation_dataset(seed=0, primitives=(PRIM,))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        lib = fit_library(train, dependency="gmm", sharing="per_primitive")
+
+    def prep(ds):
+        out = []
+        for d in ds:
+            z = lib.encoder.encode(d.t, d.xy)
+            out.append((np.column_stack([d.t, z.values]), lib.vocabulary.encode(d.sentence)[0],
+                        float(d.env["box_size"])))
+        return out
+
+    tr = prep(train)
+    phmm = lib.phmms[PRIM]
+    tau = calibrate_temperature(phmm, *zip(*tr, strict=True), [0.5], [3.5])
+    held_out = prep(make_navigation_dataset(seed=1, primitives=(PRIM,), n_per_primitive=9))
+    return phmm, tau, held_out, lib, train
+
+
+def test_phmm_pyro_model_nuts_runs(env_case):
+    from pyro import poutine
+
+    from phmm_pyro.models.pyro_models import env_grid_log_likelihood, env_posterior_nuts
+
+    phmm, tau, held_out, _, _ = env_case
+    seq, words, _ = held_out[4]
+    # The model's log joint at env is the PHMM likelihood (tempered) plus the flat prior.
+    env = torch.tensor([1.7])
+    tr = poutine.trace(poutine.condition(phmm.pyro_model, data={"env": env})).get_trace(
+        seq, words, [0.5], [3.5], temperature=tau)
+    ref = env_grid_log_likelihood(phmm, seq, words, [[1.7]])[0] / tau - math.log(3.0)
+    assert float(tr.log_prob_sum()) == pytest.approx(ref, rel=1e-10)
+    with single_thread():
+        s = env_posterior_nuts(phmm, seq, words, [0.5], [3.5], num_samples=20,
+                               warmup_steps=20, temperature=tau)
+    assert s.shape == (20, 1) and np.isfinite(s).all()
+    assert ((s >= 0.5) & (s <= 3.5)).all() and s.std() > 0
+
+
+@pytest.mark.slow
+def test_phmm_env_nuts_interval_coverage(env_case):
+    """NUTS on the env site of each held-out demo (other seed): the 90 % interval contains
+    the true box size on most demos (the likelihood temperature was calibrated on the
+    training demos only)."""
+    from phmm_pyro.models.pyro_models import env_posterior_nuts
+
+    phmm, tau, held_out, _, _ = env_case
+    hits = []
+    for i, (seq, words, true) in enumerate(held_out):
+        with single_thread():
+            s = env_posterior_nuts(phmm, seq, words, [0.5], [3.5], num_samples=100,
+                                   warmup_steps=100, temperature=tau, seed=i)
+        lo, hi = np.quantile(s[:, 0], [0.05, 0.95])
+        hits.append(lo <= true <= hi)
+        print(f"demo {i}: box {true}: mean {s.mean():.3f}, 90 % [{lo:.3f}, {hi:.3f}]")
+    print(f"temperature {tau:.1f}; coverage {np.mean(hits):.2f} ({sum(hits)}/{len(hits)})")
+    assert np.mean(hits) >= 0.7
+
+
+def test_describe_uncertainty_map_and_interval(env_case):
+    from phmm_pyro.data import make_navigation_dataset
+    from phmm_pyro.describe import describe_motion
+    from phmm_pyro.language import BigramModel, MotionLanguageModel
+    from phmm_pyro.models.pyro_models import env_grid_log_likelihood
+
+    phmm, tau, _, lib, train = env_case
+    mlm = MotionLanguageModel(n_latent=2).fit([d.primitive for d in train], train.sentences)
+    bigram = BigramModel().fit(train.sentences)
+    d = list(make_navigation_dataset(seed=1, primitives=(PRIM,), n_per_primitive=9))[5]
+    grid = np.linspace(0.5, 3.5, 13)
+    kw = dict(unknown={"box_size": grid}, training_sentences={PRIM: train.sentences})
+    plain = describe_motion(lib, mlm, bigram, d.t, d.xy, **kw)
+    assert plain.env_interval is None
+    with single_thread():
+        r = describe_motion(lib, mlm, bigram, d.t, d.xy, uncertainty=True, temperature=tau,
+                            num_samples=30, **kw)
+    mean, lo, hi = r.env_interval["box_size"]
+    assert 0.5 <= lo <= mean <= hi <= 3.5 and hi > lo
+    # The MAP (SVI) is the maximum of the likelihood over the range: check on a fine grid
+    # around the coarse grid's best value (the MAP does not depend on the temperature).
+    z = lib.encoder.encode(d.t, d.xy)
+    seq = np.column_stack([d.t, z.values])
+    words = r.theta[: len(lib.vocabulary)]
+    fine = np.linspace(max(0.5, plain.env["box_size"] - 0.5),
+                       min(3.5, plain.env["box_size"] + 0.5), 201)
+    ll = env_grid_log_likelihood(phmm, seq, words, fine[:, None])
+    assert r.env["box_size"] == pytest.approx(fine[np.argmax(ll)], abs=0.01)

@@ -35,7 +35,8 @@ from ..ops.packing import Packed
 from ..ops.thmm import DTYPE, THMMParams, left_to_right_mask
 
 __all__ = ["CovariancePrior", "enumerated_log_likelihood", "map_by_svi", "motion_language_model",
-           "motion_language_pyro_model", "phmm_model",
+           "motion_language_pyro_model", "phmm_model", "env_posterior_nuts",
+           "calibrate_temperature", "env_grid_log_likelihood", "env_map_by_svi",
            "sites_to_params", "thmm_init_values", "thmm_log_posterior", "thmm_model"]
 
 
@@ -221,7 +222,8 @@ class _FiniteDifferenceLogLik(torch.autograd.Function):
         return grad * torch.as_tensor(g, dtype=env.dtype, device=env.device), None, None
 
 
-def phmm_model(phmm, sequence, theta_words, env_names, env_low, env_high, step: float = 1e-4):
+def phmm_model(phmm, sequence, theta_words, env_low, env_high, step: float = 1e-4,
+               temperature: float = 1.0, env_fixed=None):
     """A PHMM's motion model with the continuous environment as the latent site ``env``.
 
     ``env ~ Uniform(env_low, env_high)`` (P,) (independent; e.g. the training range, widened);
@@ -229,20 +231,100 @@ def phmm_model(phmm, sequence, theta_words, env_names, env_low, env_high, step: 
     the PHMM's parameterised tHMM (``obs`` factor: the distribution's log-likelihood of
     the whole sequence at ``lambda(theta)``, batched for the candidate thetas the gradient
     needs). The gradient with respect to ``env`` is taken by central differences of
-    relative size ``step``. Returns the sampled env.
+    relative size ``step``. ``temperature`` > 1 flattens the likelihood (a power posterior,
+    ``p(x | env)^(1/temperature)``): the tHMM treats the samples of a motion as independent
+    given the states, so its likelihood is far more peaked than the spread of env across
+    demonstrations warrants; :func:`calibrate_temperature` picks it on training demos.
+    ``env_fixed`` (n_env,), optional: known environment values, NaN where unknown; the
+    site ``env`` then holds only the unknown ones (``env_low``/``env_high`` bound those).
+    Returns the sampled env.
     """
+    if not temperature > 0:
+        raise ValueError(f"temperature must be > 0, got {temperature!r}")
     low = torch.as_tensor(np.asarray(env_low, dtype=np.float64))
     high = torch.as_tensor(np.asarray(env_high, dtype=np.float64))
     words = np.asarray(theta_words, dtype=np.float64)
 
+    fixed = None if env_fixed is None else np.asarray(env_fixed, dtype=np.float64)
+
     def loglik(envs):
+        if fixed is not None:
+            full = np.broadcast_to(fixed, (len(envs), len(fixed))).copy()
+            full[:, np.isnan(fixed)] = envs
+            envs = full
         th = np.concatenate([np.broadcast_to(words, (len(envs), len(words))), envs], 1)
         par = phmm.parameters(th)
-        return phmm.thmm.score_under(sequence, par.params)
+        return phmm.thmm.score_under(sequence, par.params) / temperature
 
     env = pyro.sample("env", dist.Uniform(low, high).to_event(1))
     pyro.factor("obs", _FiniteDifferenceLogLik.apply(env, loglik, step))
     return env
+
+
+def env_grid_log_likelihood(phmm, sequence, theta_words, grid):
+    """``log p(sequence | [theta_words, env])`` for every row of ``grid`` (Q, P), one
+    batched pass."""
+    grid = np.atleast_2d(np.asarray(grid, dtype=np.float64))
+    words = np.asarray(theta_words, dtype=np.float64)
+    th = np.concatenate([np.broadcast_to(words, (len(grid), len(words))), grid], 1)
+    return phmm.thmm.score_under(sequence, phmm.parameters(th).params)
+
+
+def calibrate_temperature(phmm, sequences, theta_words, env_true, env_low, env_high,
+                          level: float = 0.9, n_grid: int = 81,
+                          temperatures=None) -> float:
+    """The smallest likelihood temperature whose central ``level`` intervals (one
+    environment feature, uniform prior on [env_low, env_high], posterior on a grid) cover
+    the true value of at least ``level`` of the given (training) demonstrations."""
+    low, high = float(np.ravel(env_low)[0]), float(np.ravel(env_high)[0])
+    grid = np.linspace(low, high, n_grid)
+    lls = np.stack([env_grid_log_likelihood(phmm, s, w, grid[:, None])
+                    for s, w in zip(sequences, theta_words, strict=True)])
+    truth = np.ravel(np.asarray(env_true, dtype=np.float64))
+    temps = np.logspace(0, 4, 41) if temperatures is None else np.asarray(temperatures)
+    a = (1 - level) / 2
+    for tau in temps:
+        lp = lls / tau
+        post = np.exp(lp - lp.max(1, keepdims=True))
+        cdf = np.cumsum(post, 1) / post.sum(1, keepdims=True)
+        lo = grid[np.argmax(cdf >= a, 1)]
+        hi = grid[np.argmax(cdf >= 1 - a, 1)]
+        if np.mean((truth >= lo) & (truth <= hi)) >= level:
+            return float(tau)
+    return float(temps[-1])
+
+
+def env_map_by_svi(phmm, sequence, theta_words, env_low, env_high, init,
+                   temperature: float = 1.0, env_fixed=None, num_steps: int = 150,
+                   lr: float = 0.05):
+    """MAP of ``env`` by ``SVI`` with an ``AutoDelta`` guide on :func:`phmm_model`."""
+    vals, _ = map_by_svi(
+        lambda: phmm_model(phmm, sequence, theta_words, env_low, env_high,
+                           temperature=temperature, env_fixed=env_fixed),
+        {"env": torch.as_tensor(np.asarray(init, dtype=np.float64))}, num_steps=num_steps,
+        lr=lr)
+    return vals["env"].cpu().numpy()
+
+
+def env_posterior_nuts(phmm, sequence, theta_words, env_low, env_high, num_samples=100,
+                       warmup_steps=100, seed=0, init=None, max_tree_depth=5,
+                       temperature: float = 1.0, env_fixed=None):
+    """Posterior samples of ``env`` (num_samples, P) by ``pyro.infer.NUTS`` on
+    :func:`phmm_model`, started at ``init`` (default the middle of the prior box)."""
+    from pyro.infer import MCMC, NUTS
+    from pyro.infer.autoguide import init_to_value
+
+    low = np.asarray(env_low, dtype=np.float64)
+    high = np.asarray(env_high, dtype=np.float64)
+    start = (low + high) / 2 if init is None else np.asarray(init, dtype=np.float64)
+    pyro.set_rng_seed(seed)
+    kernel = NUTS(phmm_model, max_tree_depth=max_tree_depth,
+                  init_strategy=init_to_value(values={"env": torch.as_tensor(start)}))
+    mcmc = MCMC(kernel, num_samples=num_samples, warmup_steps=warmup_steps,
+                disable_progbar=True)
+    mcmc.run(phmm, sequence, theta_words, low, high, temperature=temperature,
+             env_fixed=env_fixed)
+    return mcmc.get_samples()["env"].detach().cpu().numpy()
 
 
 # Motion-language model --------------------------------------------------------------------

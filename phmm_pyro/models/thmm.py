@@ -278,6 +278,64 @@ class TimeBasedHMM:
         p = self.params_ if params is None else params
         return TimeBasedHMMDistribution(p, self.end_state, duration=duration)
 
+    # State ------------------------------------------------------------------------------
+    #: Fitted attributes and how :meth:`state_dict` stores them.
+    FITTED = ("params_", "history_", "converged_", "n_iter_", "dt_", "durations_",
+              "n_samples_", "n_features_in_")
+
+    def state_dict(self) -> tuple[dict, dict]:
+        """``(arrays, meta)``: the parameters as NumPy arrays (``trans``, ``weights``,
+        ``means``, ``covs``) and JSON-able metadata (hyper-parameters and the other fitted
+        attributes). Raises if the estimator has a fitted attribute it does not know how
+        to store, so that a new attribute cannot be lost silently."""
+        self._check_fitted()
+        unknown = sorted(k for k in vars(self) if k.endswith("_") and not k.startswith("_")
+                         and k not in self.FITTED)
+        if unknown:
+            raise RuntimeError(f"TimeBasedHMM.state_dict does not store {unknown}; add them "
+                               "to FITTED and to state_dict / from_state")
+        hyper = {k: getattr(self, k) for k in HYPERPARAMETERS if k not in ("device", "verbose")}
+        meta = {"hyper": hyper, "dt": self.dt_, "n_features_in": self.n_features_in_,
+                "durations": self.durations_.tolist(), "n_samples": self.n_samples_.tolist(),
+                "history": list(map(float, self.history_)), "converged": bool(self.converged_),
+                "n_iter": int(self.n_iter_)}
+        arrays = {k: v.detach().cpu().numpy() for k, v in self.params_._asdict().items()}
+        return arrays, meta
+
+    @classmethod
+    def from_state(cls, arrays: Mapping, meta: Mapping, device=None) -> TimeBasedHMM:
+        """Rebuild a fitted estimator from :meth:`state_dict`'s output, checking every
+        shape (``ValueError`` naming the entry otherwise). Tensors go to ``device``
+        (default: CPU)."""
+        hyper = dict(meta["hyper"])
+        unknown = set(hyper) - set(HYPERPARAMETERS)
+        if unknown:
+            raise ValueError(f"unknown tHMM settings {sorted(unknown)}")
+        m = cls(**hyper, device="cpu" if device is None else device)
+        m._check_hyper()
+        N, K = int(m.n_states), int(m.n_components)
+        D = int(meta["n_features_in"]) + 1
+        shapes = {"trans": (N, N), "weights": (N, K), "means": (N, K, D), "covs": (N, K, D, D)}
+        p = {}
+        for k, shape in shapes.items():
+            if k not in arrays:
+                raise ValueError(f"missing tensor {k!r}")
+            a = np.asarray(arrays[k])
+            if tuple(a.shape) != shape:
+                raise ValueError(f"{k}: expected shape {shape}, got {tuple(a.shape)}")
+            if not np.isfinite(a).all():
+                raise ValueError(f"{k}: contains NaN or inf")
+            p[k] = torch.as_tensor(a, dtype=DTYPE, device=m._device())
+        m.params_ = THMMParams(**p)
+        m.dt_ = float(meta["dt"])
+        m.n_features_in_ = D - 1
+        m.durations_ = np.asarray(meta["durations"], dtype=np.float64)
+        m.n_samples_ = np.asarray(meta["n_samples"])
+        m.history_ = list(meta["history"])
+        m.converged_ = bool(meta["converged"])
+        m.n_iter_ = int(meta["n_iter"])
+        return m
+
     # Pyro -------------------------------------------------------------------------------
     def pyro_inputs(self, sequences):
         """``(packed, prior)``: the sequences as one padded batch and the MAP prior, as
