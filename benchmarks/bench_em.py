@@ -3,6 +3,10 @@
     python benchmarks/bench_em.py out=em.csv [n_iter=10] [datasets=[navigation,lasa]]
         [scaling=true] [scaling_out=em_scaling.csv] [device=cpu]
 
+Systems: ``phmm-pyro`` (numpy E-step backend), ``phmm-pyro-pyro`` (the E-step through
+Pyro's DiscreteHMM), hmmlearn (scaling and log implementations), pomegranate. On a GPU run
+it with ``device=cuda`` for the CUDA rows of both backends.
+
 One row per (dataset, system): dataset, system, n_sequences, seconds_per_iteration (best of
 ``repeats`` runs), log_likelihood (after the fit), note. Every system fits the same model - left-to-right, 8 states, one
 full-covariance Gaussian per state, no end state (hmmlearn has none) - from the same initial
@@ -46,7 +50,8 @@ from phmm_pyro.ops.thmm import left_to_right_mask
 N_STATES = 8
 DEFAULTS = {"out": "em.csv", "n_iter": 10, "repeats": 3, "datasets": ["navigation", "lasa"],
             "scaling": False, "scaling_out": "em_scaling.csv", "device": "cpu",
-            "systems": ["phmm-pyro", "hmmlearn", "hmmlearn-log", "pomegranate"],
+            "systems": ["phmm-pyro", "phmm-pyro-pyro", "hmmlearn", "hmmlearn-log",
+                        "pomegranate"],
             "_scaling_child": None}
 
 
@@ -65,9 +70,10 @@ def lasa_sequences():
             for s in data.primitives}
 
 
-def template(device):
+def template(device, backend="numpy"):
     return TimeBasedHMM(n_states=N_STATES, end_state=False, transition_prior=2.0,
-                        covariance_prior=1e-3, covariance_weight=1.0, device=device)
+                        covariance_prior=1e-3, covariance_weight=1.0, device=device,
+                        backend=backend)
 
 
 def initial_parameters(tmpl, seqs):
@@ -86,8 +92,8 @@ def initial_parameters(tmpl, seqs):
     return {n: (init.index(g).numpy(), prior.psi[g].numpy()) for g, n in enumerate(names)}
 
 
-def run_phmm(seqs, n_iter, device):
-    tmpl = template(device)
+def run_phmm(seqs, n_iter, device, backend="numpy"):
+    tmpl = template(device, backend)
     tmpl.max_iter, tmpl.tol = n_iter, 0.0
     fit_thmms({k: v[:2] for k, v in seqs.items()}, template=tmpl)  # warm-up
     start = time.perf_counter()
@@ -169,7 +175,8 @@ def main_table(cfg):
         n = sum(len(v) for v in seqs.values())
         init = initial_parameters(template("cpu"), seqs)
         runs = {
-            "phmm-pyro": partial(run_phmm, seqs, cfg.n_iter, cfg.device),
+            "phmm-pyro": partial(run_phmm, seqs, cfg.n_iter, cfg.device, "numpy"),
+            "phmm-pyro-pyro": partial(run_phmm, seqs, cfg.n_iter, cfg.device, "pyro"),
             "hmmlearn": partial(run_hmmlearn, seqs, cfg.n_iter, init, "scaling"),
             "hmmlearn-log": partial(run_hmmlearn, seqs, cfg.n_iter, init, "log"),
             "pomegranate": partial(run_pomegranate, seqs, cfg.n_iter, init),
@@ -185,8 +192,10 @@ def main_table(cfg):
                 sec, ll, note = float("nan"), float("nan"), f"not installed: {e.name}"
             except Exception as e:  # report, do not hide: a system that fails gets a note
                 sec, ll, note = float("nan"), float("nan"), f"failed: {type(e).__name__}: {e}"
-            label = system if system != "phmm-pyro" or cfg.device == "cpu" else \
-                f"phmm-pyro ({cfg.device})"
+            label = {"phmm-pyro": "phmm-pyro numpy",
+                     "phmm-pyro-pyro": "phmm-pyro pyro"}.get(system, system)
+            if system.startswith("phmm-pyro"):
+                label += f" ({cfg.device})"
             rows.append({"dataset": ds, "system": label, "n_sequences": n,
                          "seconds_per_iteration": sec, "log_likelihood": ll, "note": note})
             print(f"{ds:12s} {label:18s} {sec:9.4f} s/iter  ll={ll:.6f} {note}", flush=True)

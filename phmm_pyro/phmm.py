@@ -158,7 +158,8 @@ class _Layout:
             elif a == "means":
                 means = chunk.reshape(Q, self.N, self.K, self.D)
             else:
-                c = torch.zeros(Q, self.N, self.K, self.D, self.D, dtype=vec.dtype)
+                c = torch.zeros(Q, self.N, self.K, self.D, self.D, dtype=vec.dtype,
+                                device=vec.device)
                 c[..., self.iu[0], self.iu[1]] = chunk.reshape(Q, self.N, self.K, -1)
                 c[..., self.iu[1], self.iu[0]] = chunk.reshape(Q, self.N, self.K, -1)
                 covs = c
@@ -235,7 +236,7 @@ class ParametricHMM:
         bar_vec = self.layout.flatten(self.thmm.params_)
         raw = self.layout.flatten(self.adapted_) - bar_vec
         self.f_offset_ = raw.mean(0)  # the systematic one-step offset, removed
-        self.f_ = (raw - self.f_offset_).numpy()
+        self.f_ = (raw - self.f_offset_).cpu().numpy()
         self.theta_ = theta
         stay = torch.diagonal(self.adapted_.trans, dim1=-2, dim2=-1)
         dur = 1.0 / (1.0 - stay.clamp_max(1 - _EPS))
@@ -274,7 +275,8 @@ class ParametricHMM:
         theta = np.atleast_2d(np.asarray(theta, dtype=np.float64))
         from .dependency import NoDependency
 
-        f = torch.as_tensor(self.dependency.predict(theta, given), dtype=DTYPE)
+        f = torch.as_tensor(self.dependency.predict(theta, given), dtype=DTYPE,
+                            device=self.thmm.params_.means.device)
         if not isinstance(self.dependency, NoDependency):
             # The primitive's own mean adaptation offset: the intercept of its dependency
             # (kept out of the centred samples, so a shared model never learns it).
@@ -301,11 +303,11 @@ class ParametricHMM:
         dur = torch.exp(log_dur)
         bounded = torch.minimum(torch.maximum(dur, lo / self.duration_bound),
                                 hi * self.duration_bound).clamp_min(1.0 + _EPS)
-        clipped = (bounded != dur).any(-1).numpy()
+        clipped = (bounded != dur).any(-1).cpu().numpy()
         stay = 1.0 - 1.0 / bounded
         Q, N = stay.shape
-        trans = torch.zeros(Q, N, N, dtype=DTYPE)
-        idx = torch.arange(N)
+        trans = torch.zeros(Q, N, N, dtype=DTYPE, device=vec.device)
+        idx = torch.arange(N, device=vec.device)
         trans[:, idx, idx] = stay
         trans[:, idx[:-1], idx[:-1] + 1] = 1.0 - stay[:, :-1]
         if not self.thmm.end_state:
@@ -313,7 +315,7 @@ class ParametricHMM:
         covs = 0.5 * (covs + covs.transpose(-1, -2))
         evals, evecs = torch.linalg.eigh(covs)
         floor = self.eig_floor * torch.linalg.eigvalsh(bar.covs)[..., :1]  # (N, K, 1)
-        floored = (evals < floor).flatten(1).any(-1).numpy()
+        floored = (evals < floor).flatten(1).any(-1).cpu().numpy()
         evals = torch.maximum(evals, floor.expand_as(evals))
         covs = evecs @ torch.diag_embed(evals) @ evecs.transpose(-1, -2)
         covs = 0.5 * (covs + covs.transpose(-1, -2))

@@ -40,8 +40,10 @@ BACKENDS = ("numpy", "pyro")
 
 
 def default_backend(device) -> str:
-    """The faster E-step backend on ``device``: ``numpy`` on CPU (measured in
-    ``benchmarks/bench_em.py``), ``pyro``'s parallel scan on accelerators."""
+    """The default E-step backend on ``device``: ``numpy`` on CPU (the faster there, measured
+    in ``benchmarks/bench_em.py``); on an accelerator ``pyro``'s parallel scan, whose
+    logarithmic depth in T suits a GPU and whose data stay on the device (not yet timed on
+    a GPU: run ``bench_em.py device=cuda`` to check)."""
     return "numpy" if torch.device(device).type == "cpu" else "pyro"
 
 
