@@ -23,6 +23,7 @@ thmm:
   covariance_prior: 0.001
   max_iter: 100
   backend: null         # E-step: numpy | pyro; null = the faster on the device
+  device: null          # cpu | cuda; null = CUDA when available
 phmm:
   relevance: 2.0
   duration_bound: 1.5
