@@ -247,9 +247,41 @@ def test_pyro_backend_calls_discrete_hmm_log_prob(navigation, monkeypatch):
     seqs = nav_sequences(navigation, "turn right", n=6)
     quiet_fit(TimeBasedHMM(n_states=4, max_iter=3, tol=0.0, backend="numpy"), seqs)
     assert calls == []
+    import phmm_pyro.ops.hmm as hmm_ops
+
+    exact = []
+    real_fb = hmm_ops.forward_backward
+    monkeypatch.setattr(hmm_ops, "forward_backward",
+                        lambda *a, **k: exact.append(1) or real_fb(*a, **k))
     quiet_fit(TimeBasedHMM(n_states=4, max_iter=3, tol=0.0, backend="pyro"), seqs)
-    # One call per E-step (4: three iterations and the final scoring), all 6 demos batched.
+    # One call per E-step (4: three iterations and the final scoring), all 6 demos batched,
+    # and Pyro's gradients were used as they came (no sequence recomputed).
     assert calls == [(6,)] * 4
+    assert exact == []
+
+
+def test_pyro_posteriors_where_its_gradient_loses_mass(navigation):
+    """On one of these demos Pyro's log-matmul-exp gradient (clamped at finfo.eps in its
+    safe_log) loses posterior mass although logZ is right: the E-step detects it and the
+    posteriors still equal the exact recursion's."""
+    from phmm_pyro.infer.em import initial_params
+    from phmm_pyro.ops import posteriors_discrete_hmm
+    from phmm_pyro.ops.packing import pack
+    from phmm_pyro.ops.thmm import hmm_factors, left_to_right_mask
+
+    seqs = nav_sequences(navigation, "go straight", n=6)
+    m = TimeBasedHMM(n_states=8, transition_prior=2.0)
+    arrays, _ = m.prepare(seqs)
+    packed = pack(arrays, np.zeros(6, dtype=int), torch.device("cpu"))
+    prior = m.prior_for([arrays], torch.device("cpu"))
+    p = initial_params(packed, 1, 8, 1, prior, True, left_to_right_mask(8))
+    p = THMMParams(*(q.expand(6, *q.shape[1:]) for q in p))
+    factors = hmm_factors(p, packed.x, packed.lengths, True)[:3]
+    ref = forward_backward(*factors, packed.lengths)
+    got = posteriors_discrete_hmm(*factors, packed.lengths)
+    torch.testing.assert_close(got.log_likelihood, ref.log_likelihood, rtol=1e-12, atol=0)
+    torch.testing.assert_close(got.gamma, ref.gamma, rtol=0, atol=1e-9)
+    torch.testing.assert_close(got.xi, ref.xi, rtol=1e-9, atol=1e-9)
 
 
 def test_bad_backend_rejected():

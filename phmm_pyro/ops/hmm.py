@@ -297,7 +297,8 @@ def posteriors_discrete_hmm(log_init, log_trans, log_factors, lengths=None,
     emission log-factors enter as ``dist.Unit(log_factor=L)``; ``d logZ / dL = gamma`` and the
     gradient with respect to the (normalised) transition logits is ``xi``. Padded steps get
     zero log-factors (the stochastic matrix then sums them out) and are masked afterwards.
-    Slower than :func:`forward_backward` on CPU (log-space parallel scan, O(T N^3) work but
+    Sequences on which Pyro's gradient loses mass (see the comment in the code) are
+    recomputed by :func:`forward_backward`. Slower than :func:`forward_backward` on CPU (log-space parallel scan, O(T N^3) work but
     logarithmic depth in T); the ``pyro`` E-step backend. ``posteriors=False`` returns the
     log-likelihood only (no autograd; ``gamma`` and ``xi`` are ``None``).
     """
@@ -328,9 +329,21 @@ def posteriors_discrete_hmm(log_init, log_trans, log_factors, lengths=None,
             gamma, xi_t = torch.autograd.grad(logz[ok].sum(), (L, norm_trans))
         else:
             gamma, xi_t = torch.zeros_like(L), torch.zeros_like(norm_trans)
-    gamma = gamma * mask[..., None]
-    xi = (xi_t[:, 1:] * mask[:, 1:, None, None]).sum(1)
-    return Posterior(logz.detach(), gamma.detach(), xi.detach())
+    gamma = (gamma * mask[..., None]).detach()
+    xi = (xi_t[:, 1:] * mask[:, 1:, None, None]).sum(1).detach()
+    # Pyro's log-matmul-exp shifts rows and columns separately and its safe_log clamps the
+    # backward at finfo.eps, so on sequences with a wide range of factors the gradient (not
+    # logZ) loses mass even in float64: posteriors no longer sum to one (seen on 1 of 6
+    # navigation demos). Such sequences are detected and recomputed by the exact recursion.
+    bad = ((gamma.sum(-1) - 1).abs() > 1e-9) & (mask > 0) & torch.isfinite(logz)[:, None]
+    bad = bad.any(-1) | ((xi.sum((-1, -2)) - (lengths - 1)).abs() > 1e-9 * lengths) & \
+        torch.isfinite(logz)
+    if bool(bad.any()):
+        rows = torch.nonzero(bad)[:, 0]
+        ref = forward_backward(log_init[rows], log_trans[rows], log_factors[rows],
+                               lengths[rows])
+        gamma[rows], xi[rows] = ref.gamma, ref.xi
+    return Posterior(logz.detach(), gamma, xi)
 
 
 def viterbi(log_init, log_trans, log_factors, lengths=None):
