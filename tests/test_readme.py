@@ -22,7 +22,15 @@ def cli_lines():
     text = README.read_text()
     section = text.split("## Command line", 1)[1].split("\n## ", 1)[0]
     blocks = re.findall(r"```bash\n(.*?)```", section, flags=re.S)
-    return [ln for b in blocks for ln in b.splitlines() if ln.startswith("python ")]
+    return [ln for b in blocks for ln in b.splitlines() if ln.startswith("phmm-")]
+
+
+def test_readme_cli_lines_are_known_commands():
+    lines = cli_lines()
+    assert len(lines) >= 6
+    commands = {ln.split()[0] for ln in lines}
+    assert commands <= {"phmm-train", "phmm-generate", "phmm-describe", "phmm-evaluate",
+                        "phmm-make-dataset"}, commands
 
 
 @pytest.fixture(scope="module")
@@ -32,18 +40,18 @@ def cli_run(tmp_path_factory):
     import subprocess
     import sys
 
-    root = README.parent
     cwd = tmp_path_factory.mktemp("readme")
     results = []
     for line in cli_lines():
         args = shlex.split(line)
-        args[0] = sys.executable
-        args[1] = str(root / args[1])
+        command = args[0].removeprefix("phmm-").replace("-", "_")
+        args[:1] = [sys.executable, "-m", f"phmm_pyro.cli.{command}"]
         proc = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=600)
         results.append((line, proc))
     return cwd, results
 
 
+@pytest.mark.slow
 def test_readme_cli_examples_run(cli_run):
     cwd, results = cli_run
     assert len(results) >= 6
@@ -59,6 +67,7 @@ def test_readme_cli_examples_run(cli_run):
     assert (cwd / "traj.csv").is_file() and (cwd / "metrics.csv").is_file()
 
 
+@pytest.mark.slow
 def test_readme_python_examples_run(cli_run, monkeypatch):
     from phmm_pyro.data import make_navigation_dataset, save_demonstrations
 

@@ -18,7 +18,7 @@ def test_two_job_sweep_and_collector(tmp_path, launcher):
     extra = ["hydra.launcher.n_jobs=2"] if launcher == "joblib" else [
         "hydra.launcher.timeout_min=10", "hydra.launcher.cpus_per_task=1"]
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "train.py"), "-m",
+        [sys.executable, "-m", "phmm_pyro.cli.train", "-m",
          f"hydra/launcher={launcher}", *extra, "dependency=none,linear", *TINY,
          f"hydra.sweep.dir={sweep}"],
         cwd=tmp_path, capture_output=True, text=True, timeout=900)
@@ -40,7 +40,9 @@ def test_two_job_sweep_and_collector(tmp_path, launcher):
 def test_ablation_preset_composes():
     from hydra import compose, initialize_config_dir
 
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+    from phmm_pyro.cli import CONFIG_DIR
+
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         cfg = compose("train", overrides=["experiment=ablation"], return_hydra_config=True)
     params = cfg.hydra.sweeper.params
     assert params.dependency == "none,linear,gmm" and params.seed == "0,1,2"

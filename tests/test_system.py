@@ -5,18 +5,16 @@ import json
 import subprocess
 import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
 from phmm_pyro import ModelFileError, MotionLanguageSystem
+from phmm_pyro.cli import compose_config
+from phmm_pyro.cli.train import train
 
-ROOT = Path(__file__).resolve().parents[1]
-CONF = str(ROOT / "conf")
 TINY = ["data.n_per_primitive=9", "n_states=4", "thmm.max_iter=15", "evaluate=false"]
 
 GROUPS = {
@@ -32,8 +30,7 @@ GROUPS = {
 
 
 def cfg_for(*overrides):
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return compose("train", overrides=list(overrides))
+    return compose_config("train", overrides)
 
 
 @pytest.mark.parametrize("group,option", [(g, o) for g, opts in GROUPS.items() for o in opts])
@@ -68,9 +65,6 @@ def test_command_line_overrides_beat_the_model_preset():
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from train import train
-
     out = tmp_path_factory.mktemp("run")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -106,9 +100,7 @@ def test_save_load_generate_identical(trained, tmp_path):
 
 
 def test_same_seed_same_model_tensors(trained, tmp_path):
-    sys.path.insert(0, str(ROOT / "scripts"))
     from safetensors.numpy import load_file
-    from train import train
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -148,13 +140,14 @@ def test_bad_queries_raise(trained, query, env, match):
         trained[0]["system"].generate(query, env)
 
 
-def run(script, *args, cwd):
-    return subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], cwd=cwd,
+def run(command, *args, cwd):
+    """``phmm-COMMAND ARGS`` (as ``python -m phmm_pyro.cli.COMMAND``: no PATH needed)."""
+    return subprocess.run([sys.executable, "-m", f"phmm_pyro.cli.{command}", *args], cwd=cwd,
                           capture_output=True, text=True, timeout=600)
 
 
 @pytest.mark.parametrize("args,match", [
-    (["env.box_size=1", "+env.height=2"], "unknown environment feature"),
+    (["env.box_size=1", "env.height=2"], "unknown environment feature"),
     ([], "missing environment feature"),
     (["env.box_size=nan"], "finite"),
     (["query=''", "env.box_size=1"], "empty sentence"),
@@ -166,7 +159,7 @@ def test_cli_bad_queries_exit_nonzero_and_write_nothing(trained, tmp_path, args,
     base = [f"model_path={model}", f"out={out}", f"plot={tmp_path / 'p.png'}"]
     if not any(a.startswith("query=") for a in args):
         base.append("query='turn left'")
-    proc = run("generate.py", *base, *args, cwd=tmp_path)
+    proc = run("generate", *base, *args, cwd=tmp_path)
     assert proc.returncode != 0
     lines = [ln for ln in proc.stderr.strip().splitlines() if ln]
     assert len(lines) == 1 and lines[0].startswith("error:") and match in lines[0], proc.stderr
@@ -175,7 +168,7 @@ def test_cli_bad_queries_exit_nonzero_and_write_nothing(trained, tmp_path, args,
 
 def test_cli_generate_describe_evaluate(trained, tmp_path):
     model = trained[1] / "model.safetensors"
-    proc = run("generate.py", f"model_path={model}", "query='go behind the box left fast'",
+    proc = run("generate", f"model_path={model}", "query='go behind the box left fast'",
                "env.box_size=2", f"out={tmp_path / 'traj.csv'}", f"plot={tmp_path / 't.png'}",
                cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -183,18 +176,18 @@ def test_cli_generate_describe_evaluate(trained, tmp_path):
     traj = pd.read_csv(tmp_path / "traj.csv")
     assert list(traj.columns) == ["t", "x", "y", "speed", "curvature"]
     assert (tmp_path / "t.png").read_bytes()[:4] == b"\x89PNG"
-    proc = run("describe.py", f"model_path={model}", f"trajectory={tmp_path / 'traj.csv'}",
+    proc = run("describe", f"model_path={model}", f"trajectory={tmp_path / 'traj.csv'}",
                "env.box_size=2", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "sentence:" in proc.stdout and "go behind the box left" in proc.stdout
-    proc = run("evaluate.py", f"model_path={model}", f"out={tmp_path / 'm.csv'}", cwd=tmp_path)
+    proc = run("evaluate", f"model_path={model}", f"out={tmp_path / 'm.csv'}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     table = pd.read_csv(tmp_path / "m.csv")
     assert {"position_error_pct", "duration_error_pct", "group"} <= set(table.columns)
 
 
 def test_cli_train_runs(tmp_path):
-    proc = run("train.py", "model=thmm", *TINY, f"hydra.run.dir={tmp_path / 'run'}",
+    proc = run("train", "model=thmm", *TINY, f"hydra.run.dir={tmp_path / 'run'}",
                cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert (tmp_path / "run" / "model.safetensors").is_file()

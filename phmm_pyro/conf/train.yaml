@@ -1,4 +1,4 @@
-# python scripts/train.py model=generalized [dependency=linear] [sharing=per_primitive]
+# phmm-train model=generalized [dependency=linear] [sharing=per_primitive]
 #   [language=naive] [data=lasa | data=file data.path=demos.csv] [features=curvature]
 #   [time_axis=absolute] [n_states=12] [holdout='[go behind the box left]'] [seed=1]
 #   [experiment=paper] [hydra.run.dir=DIR]
@@ -12,6 +12,7 @@ defaults:
   - model: generalized
   - _self_
   - experiment: null      # last: an experiment preset overrides this file's values
+  - override hydra/job_logging: run_file
 
 seed: 0
 n_states: 8
@@ -28,3 +29,6 @@ phmm:
   eig_floor: 0.1
 evaluate: true          # ground-truth metrics (navigation data only)
 paper_figures: false    # experiment=paper turns it on
+hydra:
+  job:
+    name: train

@@ -1,5 +1,5 @@
 # @package _global_
-# The ablation sweep: python scripts/train.py experiment=ablation [hydra/launcher=joblib]
+# The ablation sweep: phmm-train experiment=ablation [hydra/launcher=joblib]
 # 3 dependency models x 2 sharings x 3 state counts x 2 feature sets x 3 seeds = 108 runs,
 # with the paper's holdout; each run writes metrics.json. Collect with
 #   python benchmarks/compare.py multirun/ablation out=ablation

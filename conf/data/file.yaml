@@ -1,4 +1,0 @@
-# Your own demonstrations: python scripts/train.py data=file data.path=demos.csv
-_target_: phmm_pyro.data.load_demonstrations
-path: ???
-min_samples: ${n_states}

@@ -1,0 +1,97 @@
+"""Shared command-line helpers: the config directory, one-line errors, ``env.NAME=VALUE``."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import re
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+__all__ = ["CONFIG_DIR", "UserError", "compose_config", "env_from", "normalise_overrides",
+           "one_line_errors", "run_command"]
+
+CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+"""The Hydra config directory shipped inside the package (``phmm_pyro/conf``)."""
+
+log = logging.getLogger(__name__)
+
+
+class UserError(Exception):
+    """A bad query or input: reported in one line, exit status 2."""
+
+
+_ENV_OVERRIDE = re.compile(r"^env\.[A-Za-z_][A-Za-z0-9_]*=")
+
+
+def normalise_overrides(overrides: Sequence[str]) -> list[str]:
+    """``env.NAME=VALUE`` for any NAME: the ``env`` node starts empty, so Hydra would need
+    ``+env.NAME``; the commands add it (``++``: add or replace) so users never type it."""
+    return [f"++{o}" if _ENV_OVERRIDE.match(o) else o for o in overrides]
+
+
+def compose_config(config_name: str, overrides: Sequence[str] = ()):
+    """The config a command would run with, composed without running it (tests, notebooks)."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return compose(config_name, overrides=normalise_overrides(list(overrides)))
+
+
+def _user_error_types() -> tuple[type[BaseException], ...]:
+    """The exceptions that mean bad input, not a bug. The library's own types are looked up
+    only where their module is loaded already (nothing raised them otherwise), so entering
+    :func:`one_line_errors` imports nothing heavy."""
+    types: list[type[BaseException]] = [UserError, FileNotFoundError, KeyError, TypeError,
+                                         ValueError]
+    for module, name in (("phmm_pyro.system", "ModelFileError"),
+                         ("phmm_pyro.data.format", "DemonstrationFormatError")):
+        if module in sys.modules:
+            types.append(getattr(sys.modules[module], name))
+    return tuple(types)
+
+
+@contextlib.contextmanager
+def one_line_errors():
+    """Turn the library's input errors into ``error: ...`` on stderr and exit code 2."""
+    try:
+        yield
+    except Exception as e:
+        if not isinstance(e, _user_error_types()):
+            raise
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        print(f"error: {msg}", file=sys.stderr)
+        sys.exit(2)
+
+
+def env_from(cfg) -> dict:
+    """The ``env`` node as ``{name: float}``, without unset (null) entries."""
+    from omegaconf import OmegaConf
+
+    env = OmegaConf.to_container(cfg.env, resolve=True) if cfg.get("env") is not None else {}
+    out = {}
+    for k, v in env.items():
+        if v is None:
+            continue
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise UserError(f"environment feature {k!r} must be a number, got {v!r}")
+        out[k] = float(v)
+    return out
+
+
+def run_command(config_name: str, command: Callable, errors: bool = True) -> None:
+    """Run ``command(cfg)`` under Hydra with the package's configs and ``sys.argv``'s overrides
+    (the body of every console script's ``main``)."""
+    import hydra
+
+    sys.argv = [sys.argv[0], *normalise_overrides(sys.argv[1:])]
+
+    def task(cfg) -> None:
+        if errors:
+            with one_line_errors():
+                command(cfg)
+        else:
+            command(cfg)
+
+    hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name=config_name)(task)()

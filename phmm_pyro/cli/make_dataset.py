@@ -1,0 +1,40 @@
+"""``phmm-make-dataset``: write the synthetic navigation dataset (and its Fig. 5) to disk.
+
+    phmm-make-dataset out=demos.csv seed=0 [plot=fig5.png] [n_per_primitive=25]
+"""
+
+from __future__ import annotations
+
+import logging
+
+from .common import run_command
+
+__all__ = ["make_dataset", "main"]
+
+log = logging.getLogger(__name__)
+
+
+def make_dataset(cfg):
+    """Write the navigation scenario's demonstrations to ``cfg.out`` (CSV or Parquet)."""
+    from phmm_pyro.data import make_navigation_dataset, save_demonstrations
+
+    dataset = make_navigation_dataset(seed=int(cfg.seed), n_per_primitive=int(cfg.n_per_primitive))
+    path = save_demonstrations(dataset, cfg.out)
+    lengths = [len(d) for d in dataset]
+    log.info(f"wrote {len(dataset)} demonstrations ({len(dataset.primitives)} primitives, "
+             f"{sum(lengths)} samples, {min(lengths)}-{max(lengths)} per demo) to {path}")
+    if cfg.plot:
+        from phmm_pyro.plotting import plot_dataset_figure
+
+        plot_dataset_figure(dataset, cfg.plot)
+        log.info(f"wrote figure to {cfg.plot}")
+    return dataset
+
+
+def main() -> None:
+    """Console script ``phmm-make-dataset``."""
+    run_command("make_dataset", make_dataset)
+
+
+if __name__ == "__main__":
+    main()

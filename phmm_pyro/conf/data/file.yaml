@@ -1,0 +1,4 @@
+# Your own demonstrations: phmm-train data=file data.path=demos.csv
+_target_: phmm_pyro.data.load_demonstrations
+path: ???
+min_samples: ${n_states}

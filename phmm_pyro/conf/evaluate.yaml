@@ -1,0 +1,14 @@
+# phmm-evaluate model_path=PATH [out=metrics.csv]
+defaults:
+  - override hydra/job_logging: console
+  - _self_
+
+model_path: ???
+out: metrics.csv
+hydra:
+  job:
+    name: evaluate
+    chdir: false
+  run:
+    dir: .
+  output_subdir: null
