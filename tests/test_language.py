@@ -132,3 +132,36 @@ def test_bigram_is_a_distribution(pairs):
 
 def test_all_primitives_named(pairs):
     assert set(pairs[0]) == set(PRIMITIVES)
+
+
+def test_latent_states_follow_the_number_of_primitives_at_scale():
+    """35 primitives whose sentences share most words: every training sentence recognised
+    (a fixed 8 latent states merges primitives; the default has one state per primitive)."""
+    rng = np.random.default_rng(3)
+    names = [f"shape{k}" for k in range(35)]
+    verbs, adverbs = ["draw", "trace", "make", "do"], ["", "slowly", "fast", "big", "small"]
+    symbols, sentences = [], []
+    for k, name in enumerate(names):
+        for _ in range(6):
+            words = [rng.choice(verbs), name, "like", names[(k + 1) % 35], rng.choice(adverbs)]
+            symbols.append(name)
+            sentences.append(" ".join(w for w in words if w))
+    lm = MotionLanguageModel(seed=0).fit(symbols, sentences)
+    assert lm.n_latent_ == 35
+    pairs = set(zip(symbols, sentences, strict=True))
+    assert all(lm.recognize(s).best == p for p, s in pairs)
+    assert lm.training_recognition_ == 1.0
+    # the old fixed size is measurably worse on the same data (the reason for the default)
+    small = MotionLanguageModel(n_latent=8, n_restarts=3, seed=0).fit(symbols, sentences)
+    assert np.mean([small.recognize(s).best == p for p, s in pairs]) < 1.0
+
+
+def test_latent_model_recognises_lasa_shape_names():
+    from phmm_pyro.language import tokenize
+
+    from phmm_pyro.data import LASA_SHAPES
+
+    lm = MotionLanguageModel(seed=0).fit(list(LASA_SHAPES), list(LASA_SHAPES))
+    assert len(LASA_SHAPES) >= 30 and lm.n_latent_ == len(LASA_SHAPES)
+    for name in LASA_SHAPES:
+        assert tokenize(name) and lm.recognize(name).best == name

@@ -130,12 +130,21 @@ class NaiveBayesLanguageModel(_LanguageModelBase):
 class MotionLanguageModel(_LanguageModelBase):
     """Motion symbols -> latent states -> words, by EM with restarts (Takano & Nakamura).
 
+    The number of latent states follows the number of symbols by default: with a fixed small
+    number, symbols must share states, and beyond a handful of primitives shared states merge
+    symbols whose sentences differ (8 states recognise 37 % of LASA's 30 shape names). EM
+    runs once from an informed start (each symbol's own word frequencies on its own state,
+    the naive model's solution, which is the maximum-likelihood fit when there are at least
+    as many states as symbols) and from ``n_restarts - 1`` seeded random starts; among the
+    runs that recognise every training sentence as its own symbol, the one with the highest
+    log-likelihood is kept (docs/design.md section 7).
+
     Parameters
     ----------
-    n_latent : int
-        Number of latent states s.
+    n_latent : int or None
+        Number of latent states s; ``None`` (default): one per symbol.
     n_restarts : int
-        EM runs from seeded random starts; the one with the highest log-likelihood is kept.
+        EM runs (the informed start plus seeded random starts).
     max_iter, tol : EM stopping (relative log-likelihood gain).
     smoothing : float
         Floor mixed into ``P(w | s)`` after training (``(1 - e) P + e / V``), so that a word
@@ -146,16 +155,20 @@ class MotionLanguageModel(_LanguageModelBase):
     ----------
     p_word_given_latent_ : (n_latent, V)
     p_latent_given_symbol_ : (n_symbols, n_latent)
+    n_latent_ : int
+        The number of latent states used.
     history_ : list of float
         Log-likelihood per iteration of the kept restart (non-decreasing).
     log_likelihoods_ : list of float
         Final log-likelihood of every restart.
+    training_recognition_ : float
+        Fraction of the distinct training (symbol, sentence) pairs recognised by the kept run.
     """
 
-    def __init__(self, n_latent: int = 8, n_restarts: int = 5, max_iter: int = 500,
+    def __init__(self, n_latent: int | None = None, n_restarts: int = 5, max_iter: int = 500,
                  tol: float = 1e-10, smoothing: float = 1e-3, seed: int = 0):
-        if n_latent < 1 or n_restarts < 1:
-            raise ValueError("n_latent and n_restarts must be >= 1")
+        if (n_latent is not None and n_latent < 1) or n_restarts < 1:
+            raise ValueError("n_latent (or None) and n_restarts must be >= 1")
         self.n_latent = n_latent
         self.n_restarts = n_restarts
         self.max_iter = max_iter
@@ -164,10 +177,25 @@ class MotionLanguageModel(_LanguageModelBase):
         self.seed = seed
 
     @staticmethod
-    def _em(counts, n_latent, rng, max_iter, tol):
+    def _informed_start(counts, n_latent):
+        """Symbol i on state i mod S, each state the word frequencies of its symbols."""
         L, V = counts.shape
-        pws = rng.dirichlet(np.ones(V), size=n_latent)  # P(w | s)
-        psl = rng.dirichlet(np.ones(n_latent), size=L)  # P(s | lambda)
+        psl = np.full((L, n_latent), 1e-3)
+        psl[np.arange(L), np.arange(L) % n_latent] = 1.0
+        psl /= psl.sum(1, keepdims=True)
+        pws = np.full((n_latent, V), 1e-3)
+        np.add.at(pws, np.arange(L) % n_latent, counts / np.maximum(counts.sum(1, keepdims=True),
+                                                                    1.0))
+        return pws / pws.sum(1, keepdims=True), psl
+
+    @staticmethod
+    def _em(counts, n_latent, rng, max_iter, tol, start=None):
+        L, V = counts.shape
+        if start is None:
+            pws = rng.dirichlet(np.ones(V), size=n_latent)  # P(w | s)
+            psl = rng.dirichlet(np.ones(n_latent), size=L)  # P(s | lambda)
+        else:
+            pws, psl = start
         history = []
         tiny = 1e-300
         for _ in range(max_iter):
@@ -185,17 +213,26 @@ class MotionLanguageModel(_LanguageModelBase):
         return pws, psl, history
 
     def fit(self, symbols, sentences):
+        symbols, sentences = list(symbols), list(sentences)
         counts = self._check_pairs(symbols, sentences)
-        best = None
+        n_latent = len(self.symbols_) if self.n_latent is None else int(self.n_latent)
+        pairs = sorted(set(zip(symbols, sentences, strict=True)))
+        V = counts.shape[1]
+        best, best_key = None, None
         self.log_likelihoods_ = []
         for r in range(self.n_restarts):
             rng = np.random.default_rng([self.seed, r])
-            pws, psl, hist = self._em(counts, self.n_latent, rng, self.max_iter, self.tol)
+            start = self._informed_start(counts, n_latent) if r == 0 else None
+            pws, psl, hist = self._em(counts, n_latent, rng, self.max_iter, self.tol, start)
             self.log_likelihoods_.append(hist[-1])
-            if best is None or hist[-1] > best[2][-1]:
-                best = (pws, psl, hist)
+            self.log_pw_ = np.log(psl @ ((1 - self.smoothing) * pws + self.smoothing / V))
+            recognised = np.mean([self.recognize(sen).best == sym for sym, sen in pairs])
+            key = (recognised, hist[-1])
+            if best_key is None or key > best_key:
+                best, best_key = (pws, psl, hist), key
         pws, psl, self.history_ = best
-        V = counts.shape[1]
+        self.n_latent_ = n_latent
+        self.training_recognition_ = float(best_key[0])
         pws = (1 - self.smoothing) * pws + self.smoothing / V
         self.p_word_given_latent_ = pws
         self.p_latent_given_symbol_ = psl

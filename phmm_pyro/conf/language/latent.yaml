@@ -1,5 +1,5 @@
 _target_: phmm_pyro.language.MotionLanguageModel
 _partial_: true
-n_latent: 8
+n_latent: null          # null: one latent state per primitive
 n_restarts: 5
 seed: ${seed}
