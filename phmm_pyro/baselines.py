@@ -8,24 +8,20 @@
   ``[theta, duration]``. Decoded from the primitive's mean start pose like the PHMM.
 
 Both expose ``generate(primitive, theta) -> (t, xy, duration)`` and plug into
-:func:`evaluate_baseline`.
+:func:`phmm_pyro.scenarios.navigation.evaluate_baseline`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
-import pandas as pd
 
 from .data import DemonstrationSet
 from .dependency import GMMDependency
-from .evaluation import evaluate_queries
 from .invariants import InvariantEncoder
 from .language import Vocabulary
 from .library import mean_start_pose
 
-__all__ = ["DirectGMR", "NearestDemonstration", "evaluate_baseline"]
+__all__ = ["DirectGMR", "NearestDemonstration"]
 
 
 def _theta(vocab, env_names, sentence, env):
@@ -110,13 +106,3 @@ class DirectGMR(_Base):
         xy = self.encoder.decode(t, feats[:, 0], feats[:, 1], self.starts[primitive])
         return t, xy, duration
 
-
-def evaluate_baseline(baseline, holdout: Sequence[str] = (), adverbs=None,
-                      boxes=(0.8, 1.0, 2.0, 3.0, 4.0, 5.0)) -> pd.DataFrame:
-    """The table of :func:`phmm_pyro.evaluation.evaluate_navigation` for a baseline."""
-
-    def generate(primitive, sentence, env):
-        _, xy, duration = baseline.generate(primitive, baseline.theta(sentence, env))
-        return xy, duration
-
-    return evaluate_queries(generate, baseline.dataset.primitives, holdout, adverbs, boxes)

@@ -21,6 +21,21 @@ Decoding integrates from a start pose ``(x0, y0, phi0)``::
     phi_k = phi0 + psi_k,   p_{k+1} = p_k + v_k dt_k [cos phi_k, sin phi_k].
 
 With ``smoothing=None`` and ``moving_fraction=0`` the round trip is exact up to rounding.
+
+3-D motions (docs/design.md section 4). ``heading`` extends to 3-D as the direction of travel
+in the start frame: the frame turned by the reference heading about the vertical (z) axis,
+which keeps what gravity fixes. Each step's direction is its horizontal heading relative to
+the reference (as in the plane) and its elevation ``el_k = atan2(dz_k, |dxy_k|)``; the HMM
+observes ``[speed, heading, elevation]`` and decoding integrates
+``p_{k+1} = p_k + v_k dt_k [cos el_k cos phi_k, cos el_k sin phi_k, sin el_k]``. This was
+chosen over speed + curvature + torsion because it is first order like the planar heading
+(torsion is a third derivative of noisy positions; errors in it accumulate twice), and
+measured: on the 3-D reaching scenario with the default smoothing the round trip stays well
+within 1 % of the path length (``tests/test_invariants.py``). The derivative features
+(curvature, angular rate) are planar only.
+
+:class:`PositionEncoder` (``features="position"``) skips all of this: the HMM observes the
+task-space coordinates themselves, in any dimension, and decoding is the identity.
 """
 
 from __future__ import annotations
@@ -32,10 +47,13 @@ from scipy.signal import savgol_filter
 
 __all__ = [
     "FEATURES",
+    "EncodedTrajectory",
     "InvariantEncoder",
+    "PositionEncoder",
     "InvariantTrajectory",
     "encode",
     "decode",
+    "mean_start_pose",
     "reference_heading",
 ]
 
@@ -64,11 +82,25 @@ class InvariantTrajectory:
     feature: np.ndarray
     kind: str
     start: np.ndarray
+    elevation: np.ndarray | None = None
 
     @property
     def values(self) -> np.ndarray:
-        """``(T, 2)`` array ``[speed, feature]``: the HMM's observed features."""
-        return np.stack([self.speed, self.feature], axis=1)
+        """``(T, 2)`` array ``[speed, feature]`` (3-D: ``(T, 3)`` with the elevation): the
+        HMM's observed features."""
+        cols = [self.speed, self.feature] + ([] if self.elevation is None else [self.elevation])
+        return np.stack(cols, axis=1)
+
+
+@dataclass(frozen=True)
+class EncodedTrajectory:
+    """A trajectory as the HMM sees it: ``values`` (T, F) named ``names``, and the ``start``
+    that decoding needs (for :class:`PositionEncoder`: the first position)."""
+
+    t: np.ndarray
+    values: np.ndarray
+    start: np.ndarray
+    names: tuple
 
 
 def _check_kind(kind: str) -> str:
@@ -77,13 +109,14 @@ def _check_kind(kind: str) -> str:
     return kind
 
 
-def _check_path(t, xy):
+def _check_path(t, xy, dims=(2,)):
     t = np.asarray(t, dtype=np.float64)
     xy = np.asarray(xy, dtype=np.float64)
     if t.ndim != 1 or t.shape[0] < 2:
         raise ValueError(f"expected t of shape (T,) with T >= 2, got {t.shape}")
-    if xy.shape != (t.shape[0], 2):
-        raise ValueError(f"expected xy of shape ({t.shape[0]}, 2), got {xy.shape}")
+    if xy.ndim != 2 or xy.shape[0] != t.shape[0] or xy.shape[1] not in dims:
+        shapes = " or ".join(f"({t.shape[0]}, {d})" for d in dims)
+        raise ValueError(f"expected positions of shape {shapes}, got {xy.shape}")
     if not (np.isfinite(t).all() and np.isfinite(xy).all()):
         raise ValueError("t and xy must be finite")
     if (np.diff(t) <= 0).any():
@@ -190,8 +223,30 @@ class InvariantEncoder:
         if not 0 <= self.moving_fraction < 1:
             raise ValueError(f"moving_fraction must be in [0, 1), got {self.moving_fraction}")
 
+    @property
+    def names(self) -> tuple:
+        """Names of the observed features of planar motions."""
+        return ("speed", self.features)
+
+    def value_names(self, dim: int = 2) -> tuple:
+        """Names of the observed features for ``dim``-D motions."""
+        return self.names + (("elevation",) if dim == 3 else ())
+
+    def mean_start(self, starts) -> np.ndarray:
+        """The mean of start poses ``(n, D + 1)``: positions averaged, reference heading by
+        circular mean."""
+        return mean_start_pose(starts)
+
+    def decode_values(self, t, values, start) -> np.ndarray:
+        """Positions (T, D) from the observed features (T, F) of :meth:`encode`."""
+        values = np.asarray(values, dtype=np.float64)
+        elevation = values[:, 2] if values.shape[1] == 3 else None
+        return decode(t, values[:, 0], values[:, 1], self.features, start, elevation)
+
     def encode(self, t, xy) -> InvariantTrajectory:
-        t, xy = _check_path(t, xy)
+        t, xy = _check_path(t, xy, dims=(2, 3))
+        if xy.shape[1] == 3:
+            return self._encode_3d(t, xy)
         p = smooth_positions(t, xy, self.smoothing, self.polyorder)
         dt = np.diff(t)
         d = np.diff(p, axis=0)
@@ -227,8 +282,85 @@ class InvariantEncoder:
             start=np.array([p[0, 0], p[0, 1], phi_ref]),
         )
 
-    def decode(self, t, speed, feature, start=(0.0, 0.0, 0.0)) -> np.ndarray:
-        return decode(t, speed, feature, self.features, start)
+    def _encode_3d(self, t, xyz) -> InvariantTrajectory:
+        if self.features != "heading":
+            raise ValueError(f"3-D motions are encoded with features=heading (direction in the "
+                             f"start frame) or features=position, not {self.features!r}")
+        p = smooth_positions(t, xyz, self.smoothing, self.polyorder)
+        dt = np.diff(t)
+        d = np.diff(p, axis=0)
+        step = np.linalg.norm(d, axis=1)
+        v = step / dt
+        moving = v > max(self.moving_fraction * v.max(), self.min_speed)
+        horiz = np.linalg.norm(d[:, :2], axis=1)
+        phi_ref = reference_heading(p[:, :2], self.ref_distance)
+        e_ref = np.array([np.cos(phi_ref), np.sin(phi_ref)])
+        # Horizontal tangent where the step moves and is not (numerically) vertical; the
+        # previous one held elsewhere, as in the plane. Elevation held while not moving.
+        has_h = moving & (horiz > 1e-9 * np.maximum(step, 1e-300))
+        e_raw = d[:, :2] / np.where(horiz > 0, horiz, 1.0)[:, None]
+        idx = np.maximum.accumulate(np.where(has_h, np.arange(len(v)), -1))
+        e = np.where((idx >= 0)[:, None], e_raw[np.maximum(idx, 0)], e_ref)
+        e_prev = np.vstack([e_ref, e[:-1]])
+        cross = e_prev[:, 0] * e[:, 1] - e_prev[:, 1] * e[:, 0]
+        dphi = np.arctan2(cross, (e_prev * e).sum(axis=1))
+        psi = np.cumsum(dphi)
+        el_raw = np.arctan2(d[:, 2], horiz)
+        jdx = np.maximum.accumulate(np.where(moving, np.arange(len(v)), -1))
+        el = np.where(jdx >= 0, el_raw[np.maximum(jdx, 0)], 0.0)
+        return InvariantTrajectory(
+            t=t, speed=np.append(v, 0.0), feature=np.append(psi, psi[-1]), kind=self.features,
+            start=np.array([p[0, 0], p[0, 1], p[0, 2], phi_ref]),
+            elevation=np.append(el, el[-1]),
+        )
+
+    def decode(self, t, speed, feature, start=(0.0, 0.0, 0.0), elevation=None) -> np.ndarray:
+        return decode(t, speed, feature, self.features, start, elevation)
+
+
+@dataclass(frozen=True)
+class PositionEncoder:
+    """Task-space coordinates as the HMM's features (``features="position"``), any dimension.
+
+    No invariance: a primitive is learnt where it was demonstrated. ``smoothing`` as for
+    :class:`InvariantEncoder` (``None``: the positions as recorded).
+    """
+
+    features: str = "position"
+    smoothing: float | None = None
+    polyorder: int = 3
+
+    def __post_init__(self):
+        if self.features != "position":
+            raise ValueError(f"PositionEncoder has features='position', got {self.features!r}")
+
+    def value_names(self, dim: int = 2) -> tuple:
+        return ("x", "y", "z")[:dim] if dim <= 3 else tuple(f"p{i}" for i in range(dim))
+
+    def encode(self, t, pos) -> EncodedTrajectory:
+        t = np.asarray(t, dtype=np.float64)
+        pos = np.asarray(pos, dtype=np.float64)
+        if pos.ndim != 2 or pos.shape[0] != t.shape[0] or t.ndim != 1 or t.shape[0] < 2:
+            raise ValueError(f"expected t (T,) and positions (T, D) with T >= 2, got "
+                             f"{t.shape} and {pos.shape}")
+        if not (np.isfinite(t).all() and np.isfinite(pos).all()):
+            raise ValueError("t and positions must be finite")
+        p = smooth_positions(t, pos, self.smoothing, self.polyorder)
+        return EncodedTrajectory(t, p, p[0].copy(), self.value_names(p.shape[1]))
+
+    def mean_start(self, starts) -> np.ndarray:
+        return np.asarray(starts, dtype=np.float64).mean(axis=0)
+
+    def decode_values(self, t, values, start=None) -> np.ndarray:
+        return np.asarray(values, dtype=np.float64).copy()
+
+
+def mean_start_pose(starts) -> np.ndarray:
+    """Mean of start poses (n, D + 1) ``(x0, y0[, z0], phi0)``; the heading by circular
+    mean."""
+    st = np.asarray(starts, dtype=np.float64)
+    phi = float(np.arctan2(np.mean(np.sin(st[:, -1])), np.mean(np.cos(st[:, -1]))))
+    return np.append(st[:, :-1].mean(axis=0), phi)
 
 
 def encode(t, xy, features: str = "heading", **kwargs) -> InvariantTrajectory:
@@ -236,16 +368,20 @@ def encode(t, xy, features: str = "heading", **kwargs) -> InvariantTrajectory:
     return InvariantEncoder(features=features, **kwargs).encode(t, xy)
 
 
-def decode(t, speed, feature, features: str = "heading", start=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """Integrate an invariant description back to positions, shape (T, 2).
+def decode(t, speed, feature, features: str = "heading", start=(0.0, 0.0, 0.0),
+           elevation=None) -> np.ndarray:
+    """Integrate an invariant description back to positions, shape (T, 2) (with
+    ``elevation``: (T, 3)).
 
     Parameters
     ----------
     t, speed, feature : array (T,)
         Time (s), speed (m/s, may be slightly negative from regression: clipped at 0) and the
         feature of kind ``features``; ``speed[k]`` and ``feature[k]`` drive the step k -> k+1.
-    start : (x0, y0, phi0)
+    start : (x0, y0, phi0), or (x0, y0, z0, phi0) with ``elevation``
         Start position and reference heading (radians).
+    elevation : array (T,), optional
+        3-D motions: the elevation of each step (radians; ``features="heading"`` only).
     """
     _check_kind(features)
     t = np.asarray(t, dtype=np.float64)
@@ -258,6 +394,8 @@ def decode(t, speed, feature, features: str = "heading", start=(0.0, 0.0, 0.0)) 
         )
     if not (np.isfinite(t).all() and np.isfinite(speed).all() and np.isfinite(feature).all()):
         raise ValueError("decode: t, speed and feature must be finite")
+    if elevation is not None:
+        return _decode_3d(t, speed, feature, features, start, elevation)
     x0, y0, phi0 = (float(s) for s in start)
     dt = np.diff(t)
     v = np.clip(speed[:-1], 0.0, None)
@@ -273,4 +411,22 @@ def decode(t, speed, feature, features: str = "heading", start=(0.0, 0.0, 0.0)) 
     out = np.empty((t.shape[0], 2))
     out[0] = (x0, y0)
     out[1:] = out[0] + np.cumsum(dxy, axis=0)
+    return out
+
+
+def _decode_3d(t, speed, feature, features, start, elevation) -> np.ndarray:
+    elevation = np.asarray(elevation, dtype=np.float64)
+    if features != "heading":
+        raise ValueError("3-D decoding needs features='heading'")
+    if elevation.shape != t.shape or not np.isfinite(elevation).all():
+        raise ValueError(f"decode: elevation must be finite with shape {t.shape}, got "
+                         f"{elevation.shape}")
+    x0, y0, z0, phi0 = (float(s) for s in start)
+    step = np.clip(speed[:-1], 0.0, None) * np.diff(t)
+    phi, el = phi0 + feature[:-1], elevation[:-1]
+    dxyz = step[:, None] * np.stack([np.cos(el) * np.cos(phi), np.cos(el) * np.sin(phi),
+                                     np.sin(el)], axis=1)
+    out = np.empty((t.shape[0], 3))
+    out[0] = (x0, y0, z0)
+    out[1:] = out[0] + np.cumsum(dxyz, axis=0)
     return out

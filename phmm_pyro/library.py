@@ -18,7 +18,7 @@ import pandas as pd
 
 from .data import DemonstrationSet
 from .dependency import theta_names
-from .invariants import InvariantEncoder
+from .invariants import InvariantEncoder, PositionEncoder, mean_start_pose
 from .language import Vocabulary
 from .models import TimeBasedHMM, fit_thmms
 from .phmm import ADAPTABLE, Parameterisation, ParametricHMM, fit_dependency
@@ -30,7 +30,8 @@ __all__ = ["GeneratedMotion", "PrimitiveLibrary", "fit_library", "mean_start_pos
 class GeneratedMotion:
     """A generated motion in task space.
 
-    ``trajectory`` is a DataFrame with columns t, x, y, speed and the invariant feature;
+    ``trajectory`` is a DataFrame with columns t, x, y (and z for 3-D motions), speed and the
+    encoder's other features;
     ``parameterisation`` holds the tHMM parameters used and the extrapolation flags.
     """
 
@@ -45,6 +46,12 @@ class GeneratedMotion:
         return self.trajectory[["x", "y"]].to_numpy()
 
     @property
+    def positions(self) -> np.ndarray:
+        """(T, D): x, y and, for 3-D motions, z."""
+        cols = ["x", "y", "z"] if "z" in self.trajectory.columns else ["x", "y"]
+        return self.trajectory[cols].to_numpy()
+
+    @property
     def extrapolated(self) -> list:
         return self.parameterisation.extrapolated[self.index]
 
@@ -54,8 +61,9 @@ class PrimitiveLibrary:
 
     def __init__(self, phmms: Mapping[str, ParametricHMM], encoder: InvariantEncoder,
                  vocabulary: Vocabulary, env_names: Sequence[str], starts: Mapping,
-                 dependency_kind: str, sharing: str, holdout: Sequence[str]):
+                 dependency_kind: str, sharing: str, holdout: Sequence[str], dim: int = 2):
         self.phmms = dict(phmms)
+        self.dim = int(dim)  # of the task-space positions (2 or 3)
         self.encoder = encoder
         self.vocabulary = vocabulary
         self.env_names = tuple(env_names)
@@ -108,19 +116,17 @@ class PrimitiveLibrary:
         out = []
         for q in range(par.params.trans.shape[0]):
             t, mean, _ = phmm.thmm.generate(duration=duration, params=par.params.index(q))
-            speed, feature = mean[:, 0], mean[:, 1]
-            xy = self.encoder.decode(t, speed, feature, self.starts[primitive])
-            traj = pd.DataFrame({"t": t, "x": xy[:, 0], "y": xy[:, 1], "speed": speed,
-                                 self.encoder.features: feature})
+            pos = self.encoder.decode_values(t, mean, self.starts[primitive])
+            cols = {"t": t, **dict(zip("xyz", pos.T, strict=False))}
+            names = self.encoder.value_names(self.dim)
+            if "speed" not in names:
+                step = np.linalg.norm(np.diff(pos, axis=0), axis=1) / np.diff(t)
+                cols["speed"] = np.append(step, 0.0)
+            for j, name in enumerate(names):
+                cols.setdefault(name, mean[:, j])
+            traj = pd.DataFrame(cols)
             out.append(GeneratedMotion(primitive, traj, float(t[-1]), par, q))
         return out
-
-
-def mean_start_pose(starts) -> np.ndarray:
-    """Mean of start poses (n, 3) ``(x0, y0, phi0)``; the heading by circular mean."""
-    st = np.asarray(starts, dtype=np.float64)
-    phi = float(np.arctan2(np.mean(np.sin(st[:, 2])), np.mean(np.cos(st[:, 2]))))
-    return np.array([st[:, 0].mean(), st[:, 1].mean(), phi])
 
 
 def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "heading",
@@ -136,10 +142,12 @@ def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "h
     ``dependency`` a model name (``gmm``, ``linear``, ``none``) or a factory returning a new
     unfitted dependency model (e.g. a ``functools.partial`` from a config).
     """
-    if isinstance(features, InvariantEncoder):
+    if isinstance(features, InvariantEncoder | PositionEncoder):
         if encoder_kwargs:
-            raise TypeError("pass encoder settings in the InvariantEncoder, not encoder_kwargs")
+            raise TypeError("pass encoder settings in the encoder, not encoder_kwargs")
         encoder = features
+    elif features == "position":
+        encoder = PositionEncoder(**(encoder_kwargs or {}))
     else:
         encoder = InvariantEncoder(features=features, **(encoder_kwargs or {}))
     vocabulary = vocabulary or Vocabulary.from_sentences(dataset.sentences)
@@ -148,13 +156,13 @@ def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "h
         demos = dataset.by_primitive(name)
         s, th, st = [], [], []
         for d in demos:
-            z = encoder.encode(d.t, d.xy)
+            z = encoder.encode(d.t, d.pos)
             s.append(np.column_stack([d.t, z.values]))
             words, _ = vocabulary.encode(d.sentence)
             th.append(np.concatenate([words, [d.env[e] for e in dataset.env_names]]))
             st.append(z.start)
         seqs[name], thetas[name] = s, np.array(th)
-        starts[name] = mean_start_pose(st)
+        starts[name] = encoder.mean_start(st)
     template = TimeBasedHMM(n_states=n_states, time_axis=time_axis, **(thmm_kwargs or {}))
     thmms = fit_thmms(seqs, template=template)
     names = theta_names(vocabulary.words, dataset.env_names)
@@ -165,4 +173,4 @@ def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "h
     fit_dependency(phmms, dependency, sharing, holdout, **(dependency_kwargs or {}))
     kind = next(iter(phmms.values())).dependency.kind
     return PrimitiveLibrary(phmms, encoder, vocabulary, dataset.env_names, starts, kind,
-                            sharing, holdout)
+                            sharing, holdout, dim=dataset.dim)

@@ -203,13 +203,19 @@ def bigram_from_state(arrays, meta, prefix: str) -> BigramModel:
 
 
 def encoder_state(enc: InvariantEncoder) -> dict:
+    if enc.features == "position":
+        return {"features": "position", "smoothing": enc.smoothing, "polyorder": enc.polyorder}
     return {"features": enc.features, "smoothing": enc.smoothing, "polyorder": enc.polyorder,
             "moving_fraction": enc.moving_fraction, "ref_distance": enc.ref_distance,
             "min_speed": enc.min_speed}
 
 
 def encoder_from_state(meta: dict) -> InvariantEncoder:
+    from .invariants import PositionEncoder
+
     try:
+        if meta.get("features") == "position":
+            return PositionEncoder(**meta)
         return InvariantEncoder(**meta)
     except (TypeError, ValueError) as e:
         raise ModelFileError(f"invariant encoder settings: {e}") from e

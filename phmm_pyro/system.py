@@ -64,7 +64,7 @@ class GenerationResult:
     unknown_words : tuple of str
         Words of the sentence outside the vocabulary (ignored).
     trajectory : DataFrame
-        Columns t, x, y, speed, curvature.
+        Columns t, x, y, speed, curvature (3-D models: t, x, y, z, speed).
     theta : ndarray
         The parameter vector used (word vector, environment features).
     extrapolated : list of str
@@ -185,8 +185,10 @@ class MotionLanguageSystem:
 
     @staticmethod
     def _result(recog, motion, theta, unknown) -> GenerationResult:
-        traj = motion.trajectory[["t", "x", "y", "speed"]].copy()
-        traj["curvature"] = _curvature(traj["t"].to_numpy(), motion.xy)
+        pos_cols = ["x", "y", "z"] if "z" in motion.trajectory.columns else ["x", "y"]
+        traj = motion.trajectory[["t", *pos_cols, "speed"]].copy()
+        if len(pos_cols) == 2:
+            traj["curvature"] = _curvature(traj["t"].to_numpy(), motion.xy)
         prob = float(recog.probabilities[list(recog.symbols).index(motion.primitive)])
         return GenerationResult(motion.primitive, prob, motion.duration, tuple(unknown), traj,
                                 theta, motion.extrapolated, recog)
@@ -196,16 +198,18 @@ class MotionLanguageSystem:
                  unknown: Mapping[str, Sequence[float]] | None = None) -> Description:
         """Primitive, estimated theta and a sentence for an observed trajectory.
 
-        ``trajectory``: a DataFrame with columns t, x, y, or a tuple ``(t, xy)``.
+        ``trajectory``: a DataFrame with columns t, x, y (and z for a 3-D model), or a tuple
+        ``(t, positions)``.
         Environment features not in ``env`` are estimated by maximum likelihood over
         ``unknown[name]`` (default: 25 values over the training range widened by 25 %).
         """
         if isinstance(trajectory, pd.DataFrame):
-            missing = [c for c in ("t", "x", "y") if c not in trajectory.columns]
+            pos_cols = ["x", "y", "z"][: self.library.dim]
+            missing = [c for c in ("t", *pos_cols) if c not in trajectory.columns]
             if missing:
                 raise ValueError(f"trajectory is missing column(s) {missing}")
             t = trajectory["t"].to_numpy(np.float64)
-            xy = trajectory[["x", "y"]].to_numpy(np.float64)
+            xy = trajectory[pos_cols].to_numpy(np.float64)
         else:
             t, xy = trajectory
         env = dict(env or {})
@@ -252,6 +256,7 @@ class MotionLanguageSystem:
                          "python": platform.python_version()},
             "vocabulary": list(self.library.vocabulary.words),
             "env_names": list(self.env_names),
+            "dim": self.library.dim,
             "env_ranges": {k: list(v) for k, v in self.env_ranges.items()},
             "encoder": encoder_state(self.library.encoder),
             "dependency_kind": self.library.dependency_kind,
@@ -329,14 +334,16 @@ class MotionLanguageSystem:
                                      f"{dep.n_theta_}")
             phmms[pm["name"]] = p
             start = np.asarray(arrays.get(f"primitive/{i}/start"), dtype=np.float64)
-            if start.shape != (3,):
+            dim = int(meta.get("dim", 2))
+            expected = (dim,) if meta["encoder"].get("features") == "position" else (dim + 1,)
+            if start.shape != expected:
                 raise ModelFileError(f"primitive {pm['name']!r}: start pose has shape "
-                                     f"{start.shape}, expected (3,)")
+                                     f"{start.shape}, expected {expected}")
             starts[pm["name"]] = start
         vocab = Vocabulary(meta["vocabulary"])
         lib = PrimitiveLibrary(phmms, encoder_from_state(meta["encoder"]), vocab,
                                meta["env_names"], starts, meta["dependency_kind"],
-                               meta["sharing"], meta["holdout"])
+                               meta["sharing"], meta["holdout"], dim=int(meta.get("dim", 2)))
         if len(lib.theta_names) != next(iter(deps)).n_theta_:
             raise ModelFileError("vocabulary and environment do not match theta's size")
         lm = language_from_state(arrays, meta["language"], "language")

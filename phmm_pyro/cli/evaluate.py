@@ -1,13 +1,17 @@
-"""``phmm-evaluate``: metrics of a trained model as Markdown and CSV.
+"""``phmm-evaluate``: a trained model's ground-truth metrics, as Markdown and CSV.
 
     phmm-evaluate model_path=PATH [out=metrics.csv]
+
+Ground truth exists only for a scenario with a generator behind it (``data=navigation``);
+for any other data the held-out-demonstration metrics are the ``cross_validation`` block of
+the ``metrics.json`` that ``phmm-train`` wrote beside the model.
 """
 
 from __future__ import annotations
 
 import logging
 
-from .common import run_command
+from .common import UserError, run_command
 
 __all__ = ["evaluate", "main"]
 
@@ -18,15 +22,24 @@ def evaluate(cfg):
     """Ground-truth metrics of the model ``cfg.model_path``; the table is written to ``cfg.out``."""
     from phmm_pyro import MotionLanguageSystem
     from phmm_pyro._io import atomic_write
-    from phmm_pyro.evaluation import evaluate_navigation, markdown_table, summarise
+    from phmm_pyro.evaluation import markdown_table
+    from phmm_pyro.scenarios import scenario_from_config
 
     system = MotionLanguageSystem.load(cfg.model_path)
-    table = evaluate_navigation(system.library, holdout=system.library.holdout)
-    summary = summarise(table)
-    by_prim = table.groupby(["primitive", "group"])[
-        ["position_error_pct", "endpoint_error_m", "duration_error_pct"]].mean().reset_index()
+    scenario = scenario_from_config(system.config)
+    truth = None if scenario is None else scenario.ground_truth(system, system.library.holdout)
+    if truth is None:
+        raise UserError(f"{cfg.model_path}: its data ({getattr(scenario, 'name', 'unknown')}) "
+                        "has no ground truth; see the cross_validation block of the "
+                        "metrics.json written by phmm-train")
+    summary, table = truth
+    cols = [c for c in ("position_error_pct", "endpoint_error_m", "duration_error_pct")
+            if c in table.columns]
+    by_prim = table.groupby(["primitive", "group"])[cols].mean().reset_index()
     log.info(markdown_table(by_prim))
-    log.info(markdown_table(summary))
+    import pandas as pd
+
+    log.info(markdown_table(pd.DataFrame(summary)))
     if cfg.out:
         with atomic_write(cfg.out, "w") as fh:
             table.to_csv(fh, index=False)

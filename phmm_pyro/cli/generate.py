@@ -1,7 +1,8 @@
 """``phmm-generate``: sentence + environment -> trajectory.
 
-    phmm-generate model_path=PATH query="go behind the box left fast" env.box_size=2 \
-        out=traj.csv plot=traj.png
+    phmm-generate model_path=PATH query="SENTENCE" env.NAME=VALUE ... out=traj.csv plot=traj.png
+
+Every environment feature the model was trained with is given as ``env.NAME=VALUE``.
 """
 
 from __future__ import annotations
@@ -38,8 +39,9 @@ def generate(cfg):
         log.info(f"wrote {cfg.out}")
     if cfg.plot:
         from phmm_pyro.plotting import plot_generated
+        from phmm_pyro.scenarios import scenario_from_config
 
-        plot_generated(res, system.library.env_names, env, cfg.plot)
+        plot_generated(res, cfg.plot, scenario_from_config(system.config), env)
         log.info(f"wrote {cfg.plot}")
     return res
 

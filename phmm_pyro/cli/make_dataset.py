@@ -24,7 +24,7 @@ def make_dataset(cfg):
     log.info(f"wrote {len(dataset)} demonstrations ({len(dataset.primitives)} primitives, "
              f"{sum(lengths)} samples, {min(lengths)}-{max(lengths)} per demo) to {path}")
     if cfg.plot:
-        from phmm_pyro.plotting import plot_dataset_figure
+        from phmm_pyro.scenarios.navigation_figures import plot_dataset_figure
 
         plot_dataset_figure(dataset, cfg.plot)
         log.info(f"wrote figure to {cfg.plot}")

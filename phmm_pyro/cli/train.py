@@ -25,10 +25,21 @@ def _stage(i, n, text):
     return time.perf_counter()
 
 
+def _evaluation_plan(mode, scenario) -> tuple[bool, bool]:
+    """(ground truth?, cross-validation?) for ``cfg.evaluate``."""
+    mode = {True: "auto", False: "false", None: "false"}.get(mode, str(mode).lower())
+    plans = {"auto": (True, scenario.cross_validate), "cv": (True, True),
+             "ground_truth": (True, False), "false": (False, False)}
+    if mode not in plans:
+        raise ValueError(f"evaluate={mode!r}: expected auto, cv, ground_truth or false")
+    return plans[mode]
+
+
 def train(cfg, out_dir: str | Path | None = None) -> dict:
     """Train from a composed config; returns ``{"system", "metrics", "model_path"}``.
 
-    ``out_dir`` defaults to Hydra's run directory (when called under Hydra).
+    ``out_dir`` defaults to Hydra's run directory (when called under Hydra). The model is
+    written before any metric is computed, so a failing evaluation loses nothing.
     """
     if out_dir is None:
         from hydra.core.hydra_config import HydraConfig
@@ -45,65 +56,84 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
 
     from phmm_pyro import MotionLanguageSystem
     from phmm_pyro._io import atomic_write
-    from phmm_pyro.data import PRIMITIVES
-    from phmm_pyro.evaluation import evaluate_navigation, summarise
+    from phmm_pyro.evaluation import cross_validate
     from phmm_pyro.models import ConvergenceWarning
 
-    data = instantiate(cfg.data)
+    scenario = instantiate(cfg.data)
+    data = scenario.load()
     log.info(f"      {len(data)} demonstrations, {len(data.primitives)} primitives, "
-             f"environment {list(data.env_names)}")
+             f"{data.dim}-D, environment {list(data.env_names)}")
+    with_truth, with_cv = _evaluation_plan(cfg.get("evaluate", "auto"), scenario)
+    thmm_kwargs = {**OmegaConf.to_container(cfg.thmm), "verbose": bool(cfg.get("verbose"))}
+    settings = dict(features=instantiate(cfg.features), n_states=int(cfg.n_states),
+                    time_axis=cfg.time_axis.name, dependency=instantiate(cfg.dependency),
+                    sharing=cfg.sharing.mode, holdout=list(cfg.holdout),
+                    language=instantiate(cfg.language), thmm_kwargs=thmm_kwargs,
+                    phmm_kwargs=OmegaConf.to_container(cfg.phmm))
+
+    def fit(dataset, config=None):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            return MotionLanguageSystem.fit(dataset, config=config, **settings)
+
     t1 = _stage(2, n, f"fitting tHMMs, PHMM samples, dependency "
                       f"({cfg.dependency._target_.rsplit('.', 1)[-1]}, {cfg.sharing.mode}) "
                       f"and the language models")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        system = MotionLanguageSystem.fit(
-            data, features=instantiate(cfg.features), n_states=int(cfg.n_states),
-            time_axis=cfg.time_axis.name, dependency=instantiate(cfg.dependency),
-            sharing=cfg.sharing.mode, holdout=list(cfg.holdout),
-            language=instantiate(cfg.language),
-            thmm_kwargs=OmegaConf.to_container(cfg.thmm),
-            phmm_kwargs=OmegaConf.to_container(cfg.phmm),
-            config=OmegaConf.to_container(cfg, resolve=True))
+    system = fit(data, OmegaConf.to_container(cfg, resolve=True))
     fit_s = time.perf_counter() - t1
     out_dir.mkdir(parents=True, exist_ok=True)
     model_path = system.save(out_dir / "model.safetensors")
     log.info(f"      saved {model_path}")
-    t2 = _stage(3, n, "evaluating")
-    metrics = {"config": {"dependency": instantiate(cfg.dependency)().kind,
+    t2 = _stage(3, n, "evaluating" + (f" ({int(cfg.cv_folds)}-fold cross-validation by "
+                                      "demonstration)" if with_cv else ""))
+    metrics = {"config": {"data": scenario.name,
+                          "dependency": instantiate(cfg.dependency)().kind,
                           "sharing": cfg.sharing.mode, "n_states": int(cfg.n_states),
                           "features": cfg.features.features, "time_axis": cfg.time_axis.name,
                           "language": cfg.language._target_.rsplit(".", 1)[-1],
                           "holdout": list(cfg.holdout), "seed": int(cfg.seed)},
                "n_demonstrations": len(data), "primitives": list(data.primitives),
+               "dim": data.dim, "env_names": list(data.env_names),
                "fit_seconds": fit_s, "load_seconds": t1 - t0}
-    sentences = sorted(set(data.sentences))
-    recognised = sum(system.language_model.recognize(s).best == p for s, p in
-                     {(d.sentence, d.primitive) for d in data})
-    metrics["sentence_recognition"] = recognised / len(sentences)
-    table = None
-    if cfg.evaluate and "box_size" in data.env_names and set(data.primitives) <= set(
-            PRIMITIVES):
-        table = evaluate_navigation(system.library, holdout=list(cfg.holdout))
-        summary = summarise(table)
-        metrics["ground_truth"] = summary.to_dict(orient="records")
-    metrics["evaluate_seconds"] = time.perf_counter() - t2
-    _stage(4, n, f"writing {out_dir}")
-    with atomic_write(out_dir / "metrics.json", "w") as fh:
-        json.dump(metrics, fh, indent=2)
-    if table is not None:
+    pairs = {(d.sentence, d.primitive) for d in data}
+    recognised = sum(system.language_model.recognize(s).best == p for s, p in pairs)
+    metrics["sentence_recognition"] = recognised / len(pairs)
+
+    def write_metrics():
+        with atomic_write(out_dir / "metrics.json", "w") as fh:
+            json.dump(metrics, fh, indent=2)
+
+    write_metrics()  # what is known so far, before the (long) evaluation
+    truth = scenario.ground_truth(system, list(cfg.holdout)) if with_truth else None
+    if truth is not None:
+        metrics["ground_truth"], table = truth
         with atomic_write(out_dir / "ground_truth.csv", "w") as fh:
             table.to_csv(fh, index=False)
+    cv = None
+    if with_cv:
+        cv = cross_validate(data, fit, n_folds=int(cfg.cv_folds), seed=int(cfg.seed),
+                            progress=lambda f, k: log.info(f"      fold {f}/{k} done"))
+        metrics["cross_validation"] = cv.to_dict()
+        with atomic_write(out_dir / "cross_validation.csv", "w") as fh:
+            cv.table.to_csv(fh, index=False)
+    metrics["evaluate_seconds"] = time.perf_counter() - t2
+    _stage(4, n, f"writing {out_dir}")
+    write_metrics()
     log.info("")
     log.info(f"trained in {fit_s:.1f} s: {len(data.primitives)} primitives, sentence "
              f"recognition {metrics['sentence_recognition']:.0%}")
-    if table is not None:
-        log.info(summarise(table).round(3).to_string(index=False))
+    if truth is not None:
+        import pandas as pd
+
+        log.info("ground truth:\n" + pd.DataFrame(metrics["ground_truth"]).round(3).to_string(
+            index=False))
+    if cv is not None:
+        log.info(f"cross-validation ({cv.n_folds} folds, {len(cv.table)} held-out demos): " +
+                 ", ".join(f"{k} {v:.3g}" for k, v in cv.overall.items()))
     log.info(f"\nmodel:   {model_path}\nmetrics: {out_dir / 'metrics.json'}")
     if cfg.get("paper_figures"):
-        from phmm_pyro.figures import paper_figures
-
-        written = paper_figures(system, out_dir, holdout=list(cfg.holdout), dataset=data)
+        written = scenario.paper_figures(system, out_dir, dataset=data,
+                                         holdout=list(cfg.holdout))
         log.info("figures: " + ", ".join(str(p) for p in written))
     return {"system": system, "metrics": metrics, "model_path": model_path}
 

@@ -1,6 +1,7 @@
 # phmm-train model=generalized [dependency=linear] [sharing=per_primitive]
-#   [language=naive] [data=lasa | data=file data.path=demos.csv] [features=curvature]
-#   [time_axis=absolute] [n_states=12] [holdout='[go behind the box left]'] [seed=1]
+#   [language=naive] [data=lasa | data=file data.path=demos.csv | data=reach3d]
+#   [features=curvature | features=position] [time_axis=absolute] [n_states=12]
+#   [holdout='[go behind the box left]'] [seed=1] [evaluate=cv cv_folds=5] [verbose=true]
 #   [experiment=paper] [hydra.run.dir=DIR]
 defaults:
   - data: navigation
@@ -27,7 +28,12 @@ phmm:
   relevance: 2.0
   duration_bound: 1.5
   eig_floor: 0.1
-evaluate: true          # ground-truth metrics (navigation data only)
+# auto: held-out-demonstration cross-validation where the scenario has no generator behind
+# it (data=file, lasa), ground truth where it has one (navigation); cv: cross-validation
+# (plus ground truth where there is one); ground_truth: only that; false: no metrics.
+evaluate: auto
+cv_folds: 5             # stratified k-fold by demonstration within each primitive
+verbose: false          # true: EM progress bars
 paper_figures: false    # experiment=paper turns it on
 hydra:
   job:

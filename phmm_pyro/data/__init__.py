@@ -2,6 +2,7 @@
 
 from .format import (
     ENV_PREFIX,
+    POSITION_COLUMNS,
     REQUIRED_COLUMNS,
     Demonstration,
     DemonstrationFormatError,
@@ -24,7 +25,7 @@ from .navigation import (
 )
 
 __all__ = [
-    "ENV_PREFIX", "REQUIRED_COLUMNS", "Demonstration", "DemonstrationFormatError",
+    "ENV_PREFIX", "POSITION_COLUMNS", "REQUIRED_COLUMNS", "Demonstration", "DemonstrationFormatError",
     "DemonstrationSet", "load_demonstrations", "save_demonstrations", "LASA_SHAPES",
     "load_lasa", "ADVERBS", "BOX_SIZES", "PRIMITIVES", "ScenarioConfig", "box_rectangle",
     "ground_truth", "ground_truth_path", "make_navigation_dataset", "nominal_duration",

@@ -10,6 +10,7 @@ column        meaning
 ``primitive`` motion-symbol label, constant per demo (never guessed)
 ``t``         seconds since the demo started: starts at 0, strictly increasing
 ``x``, ``y``  position in metres, task frame
+``z``         optional: the third coordinate of 3-D demonstrations
 ``env_*``     environment features, finite floats, constant per demo
 ============  ===============================================================
 
@@ -48,6 +49,7 @@ from .._io import atomic_write
 __all__ = [
     "REQUIRED_COLUMNS",
     "ENV_PREFIX",
+    "POSITION_COLUMNS",
     "Demonstration",
     "DemonstrationSet",
     "DemonstrationFormatError",
@@ -56,6 +58,7 @@ __all__ = [
 ]
 
 REQUIRED_COLUMNS = ("demo_id", "sentence", "primitive", "t", "x", "y")
+POSITION_COLUMNS = ("x", "y", "z")
 ENV_PREFIX = "env_"
 _TIME_ATOL = 1e-9
 
@@ -82,7 +85,7 @@ class DemonstrationFormatError(ValueError):
 
 @dataclass(frozen=True, eq=False)
 class Demonstration:
-    """One demonstration: a planar trajectory with its sentence and environment.
+    """One demonstration: a trajectory (planar or 3-D) with its sentence and environment.
 
     Attributes
     ----------
@@ -91,10 +94,10 @@ class Demonstration:
     primitive : str
     t : ndarray, shape (T,)
         Seconds since the start, ``t[0] == 0``, strictly increasing.
-    xy : ndarray, shape (T, 2)
-        Positions in metres.
+    xy : ndarray, shape (T, 2) or (T, 3)
+        Positions in metres, columns x, y[, z] (also as :attr:`pos`; the name is historical).
     env : dict[str, float]
-        Environment features without the ``env_`` prefix, e.g. ``{"box_size": 2.0}``.
+        Environment features without the ``env_`` prefix, e.g. ``{"mass": 1.5}``.
     """
 
     demo_id: object
@@ -109,15 +112,26 @@ class Demonstration:
         xy = np.asarray(self.xy, dtype=np.float64)
         if t.ndim != 1:
             raise ValueError(f"demo {self.demo_id!r}: expected t of shape (T,), got {t.shape}")
-        if xy.shape != (t.shape[0], 2):
+        if xy.ndim != 2 or xy.shape[0] != t.shape[0] or xy.shape[1] not in (2, 3):
             raise ValueError(
-                f"demo {self.demo_id!r}: expected xy of shape ({t.shape[0]}, 2), got {xy.shape}"
+                f"demo {self.demo_id!r}: expected positions of shape ({t.shape[0]}, 2) or "
+                f"({t.shape[0]}, 3), got {xy.shape}"
             )
         t.setflags(write=False)
         xy.setflags(write=False)
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "xy", xy)
         object.__setattr__(self, "env", {str(k): float(v) for k, v in self.env.items()})
+
+    @property
+    def pos(self) -> np.ndarray:
+        """Positions (T, D): x, y and, for 3-D demonstrations, z."""
+        return self.xy
+
+    @property
+    def dim(self) -> int:
+        """2 for planar, 3 for 3-D demonstrations."""
+        return int(self.xy.shape[1])
 
     @property
     def duration(self) -> float:
@@ -151,6 +165,10 @@ class DemonstrationSet(Sequence):
             if d.demo_id in ids:
                 raise DemonstrationFormatError("split_demo", "demo_id used twice", d.demo_id)
             ids.add(d.demo_id)
+            if d.dim != demos[0].dim:
+                raise DemonstrationFormatError(
+                    "missing_columns", f"{d.dim}-D positions among {demos[0].dim}-D ones",
+                    d.demo_id)
             if set(d.env) != env_keys:
                 raise DemonstrationFormatError(
                     "missing_columns",
@@ -180,6 +198,11 @@ class DemonstrationSet(Sequence):
             f"DemonstrationSet({len(self)} demos, primitives={list(self.primitives)}, "
             f"env={list(self.env_names)})"
         )
+
+    @property
+    def dim(self) -> int:
+        """Dimension of the positions (2 or 3)."""
+        return self._demos[0].dim
 
     # Views --------------------------------------------------------------------------------
     def by_primitive(self, primitive: str) -> DemonstrationSet:
@@ -212,6 +235,7 @@ class DemonstrationSet(Sequence):
         """Validate a long table (see module docstring) and build the set."""
         _validate_frame(frame, min_samples=min_samples, source=source)
         env_cols = [c for c in frame.columns if str(c).startswith(ENV_PREFIX)]
+        pos_cols = ["x", "y", "z"] if "z" in frame.columns else ["x", "y"]
         demos = []
         for demo_id, g in frame.groupby("demo_id", sort=False):
             first = g.iloc[0]
@@ -221,7 +245,7 @@ class DemonstrationSet(Sequence):
                     sentence=str(first["sentence"]),
                     primitive=str(first["primitive"]),
                     t=g["t"].to_numpy(np.float64),
-                    xy=g[["x", "y"]].to_numpy(np.float64),
+                    xy=g[pos_cols].to_numpy(np.float64),
                     env={c[len(ENV_PREFIX):]: float(first[c]) for c in env_cols},
                 )
             )
@@ -244,6 +268,8 @@ class DemonstrationSet(Sequence):
                 "x": d.xy[:, 0],
                 "y": d.xy[:, 1],
             }
+            if d.dim == 3:
+                cols["z"] = d.xy[:, 2]
             for k in sorted(d.env):
                 cols[ENV_PREFIX + k] = np.full(n, d.env[k])
             parts.append(pd.DataFrame(cols))
@@ -268,7 +294,7 @@ def _validate_frame(frame: pd.DataFrame, min_samples: int = 2, source: str | Non
     if len(frame) == 0:
         raise err("empty", "the table has no rows")
     env_cols = [c for c in frame.columns if str(c).startswith(ENV_PREFIX)]
-    numeric = ["t", "x", "y", *env_cols]
+    numeric = ["t", *[c for c in POSITION_COLUMNS if c in frame.columns], *env_cols]
 
     # demo_id itself must be present on every row.
     ids = frame["demo_id"]

@@ -489,6 +489,11 @@ def run_em(packed, n_groups, n_states, n_components, prior, end_state=True, max_
     # memory budget of 32M numbers, 256 MB; beyond it they are recomputed per chunk).
     phi_cache = {"budget": 32_000_000}
     it = 0
+    bar = None
+    if verbose:  # a progress bar on stderr (tqdm comes with Pyro)
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=max_iter, desc=f"EM ({n_groups} tHMMs)", unit="it", leave=False)
     for it in range(1, max_iter + 1):
         stats = _e_step(params, packed, n_groups, end_state, max_elements, shift=prior.shift,
                         phi_cache=phi_cache)
@@ -504,8 +509,10 @@ def run_em(packed, n_groups, n_states, n_components, prior, end_state=True, max_
             if len(history[g]) > 1:
                 gain = (history[g][-1] - history[g][-2]) / float(n_samples[g])
                 converged[g] = converged[g] or abs(gain) < tol
-        if verbose:
-            print(f"EM iteration {it}: log posterior {float(log_post.sum()):.4f}")
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(log_posterior=f"{float(log_post.sum()):.4g}",
+                            converged=f"{sum(converged)}/{n_groups}")
         if all(converged):
             break
         params = _m_step(params, stats, prior, mask, end_state)
@@ -517,6 +524,8 @@ def run_em(packed, n_groups, n_states, n_components, prior, end_state=True, max_
         log_post = stats.log_lik + _log_prior(params, prior, mask, end_state)
         for g in range(n_groups):
             history[g].append(float(log_post[g]))
+    if bar is not None:
+        bar.close()
     return EMResult(params, history, converged, it)
 
 

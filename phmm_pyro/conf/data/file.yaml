@@ -1,4 +1,4 @@
 # Your own demonstrations: phmm-train data=file data.path=demos.csv
-_target_: phmm_pyro.data.load_demonstrations
+_target_: phmm_pyro.scenarios.FileScenario
 path: ???
 min_samples: ${n_states}

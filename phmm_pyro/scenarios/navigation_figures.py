@@ -1,4 +1,5 @@
-"""The paper's figures (Figs. 5-8) with the numbers they show, written as PNG + CSV.
+"""The navigation scenario's figures: the paper's Figs. 5-8 with the numbers they show (PNG +
+CSV), and its box drawn on any path plot.
 
 - Fig. 5: the dataset (a detour by box size, a turn by speed);
 - Fig. 6: the held-out primitive generated with no adverb, ``slow`` and ``fast``;
@@ -14,15 +15,73 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from matplotlib.patches import Rectangle
 
-from ._io import atomic_write
-from .data.navigation import ground_truth
-from .plotting import add_box, label_axes, plot_dataset_figure, plt, save_figure
+from .._io import atomic_write
+from ..data.navigation import box_rectangle, ground_truth
+from ..plotting import label_axes, plt, save_figure
 
-__all__ = ["paper_figures"]
+__all__ = ["add_box", "paper_figures", "plot_dataset_figure"]
 
 HELD_OUT = "go behind the box left"
 BOXES = (0.8, 1.0, 2.0, 3.0, 4.0, 5.0)
+
+
+_ADVERB_COLOURS = {"slow": "tab:blue", None: "tab:green", "fast": "tab:red"}
+_SIZE_COLOURS = {1.0: "tab:green", 2.0: "tab:orange", 3.0: "tab:purple"}
+
+
+def add_box(ax, box_size: float, **kwargs):
+    """Draw the scenario's box of a given size on ``ax``."""
+    cx, cy, side = box_rectangle(box_size)
+    style = {"facecolor": "0.85", "edgecolor": "0.3", "zorder": 0} | kwargs
+    ax.add_patch(Rectangle((cx - side / 2, cy - side / 2), side, side, **style))
+
+
+def _adverb(demo):
+    """The scenario's sentences are ``primitive [adverb]``."""
+    extra = demo.sentence[len(demo.primitive):].split()
+    return extra[0] if extra else None
+
+
+def plot_dataset_figure(dataset, path, detour="go behind the box right", turn="turn left"):
+    """The paper's Fig. 5: a detour primitive by box size (top), a turn by speed (bottom).
+
+    Top: paths of ``detour`` without adverb, coloured by box size, with the boxes. Bottom
+    left: paths of ``turn`` coloured by adverb (box size 2); bottom right: their speed over
+    time, where the durations differ.
+    """
+    fig = plt.figure(figsize=(10, 8))
+    ax_top = fig.add_subplot(2, 1, 1)
+    for size in sorted({d.env["box_size"] for d in dataset.by_primitive(detour)}):
+        demos = [d for d in dataset.by_primitive(detour)
+                 if d.env["box_size"] == size and _adverb(d) is None]
+        add_box(ax_top, size, facecolor="none",
+                edgecolor=_SIZE_COLOURS.get(size, "0.3"), linestyle="--")
+        for i, d in enumerate(demos):
+            ax_top.plot(d.xy[:, 0], d.xy[:, 1], color=_SIZE_COLOURS.get(size, "k"), lw=1,
+                        label=f"box size {size:g}" if i == 0 else None)
+    label_axes(ax_top, path_title=f"'{detour}' for box sizes 1, 2 and 3")
+    ax_top.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=8)
+
+    ax_path = fig.add_subplot(2, 2, 3)
+    ax_speed = fig.add_subplot(2, 2, 4)
+    seen = set()
+    for d in dataset.by_primitive(turn):
+        adv = _adverb(d)
+        if d.env.get("box_size", 2.0) != 2.0:
+            continue
+        label = (adv or "normal") if adv not in seen else None
+        seen.add(adv)
+        colour = _ADVERB_COLOURS.get(adv, "k")
+        ax_path.plot(d.xy[:, 0], d.xy[:, 1], color=colour, lw=1, label=label)
+        speed = (((d.xy[1:] - d.xy[:-1]) ** 2).sum(axis=1) ** 0.5) / (d.t[1:] - d.t[:-1])
+        ax_speed.plot(d.t[1:], speed, color=colour, lw=0.8, label=label)
+    label_axes(ax_path, ax_speed, f"'{turn}': slow, normal, fast", "speed over time")
+    ax_path.legend(fontsize=8)
+    ax_speed.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path)
 
 
 def _csv(frame, path):
