@@ -54,6 +54,7 @@ __all__ = [
     "encode",
     "decode",
     "mean_start_pose",
+    "reference_elevation",
     "reference_heading",
 ]
 
@@ -152,6 +153,20 @@ def reference_heading(xy: np.ndarray, ref_distance: float = 0.03, ref_fraction: 
     far = np.flatnonzero(dist >= d)
     j = int(far[0]) if far.size else int(np.argmax(dist))
     return float(np.arctan2(disp[j, 1], disp[j, 0]))
+
+
+def reference_elevation(xyz: np.ndarray, ref_distance: float = 0.03,
+                        ref_fraction: float = 0.1) -> float:
+    """Elevation of the displacement from the start to the first point at least ``d`` away
+    (``d`` as in :func:`reference_heading`): the direction the slow first steps are given."""
+    disp = xyz - xyz[0]
+    dist = np.linalg.norm(disp, axis=1)
+    length = np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum()
+    if length <= 1e-9 or dist.max() <= 1e-9:
+        return 0.0
+    far = np.flatnonzero(dist >= min(ref_distance, ref_fraction * length))
+    j = int(far[0]) if far.size else int(np.argmax(dist))
+    return float(np.arctan2(disp[j, 2], np.linalg.norm(disp[j, :2])))
 
 
 def _curvature_turns(dphi, moving, step, t, smoothing, polyorder):
@@ -307,7 +322,8 @@ class InvariantEncoder:
         psi = np.cumsum(dphi)
         el_raw = np.arctan2(d[:, 2], horiz)
         jdx = np.maximum.accumulate(np.where(moving, np.arange(len(v)), -1))
-        el = np.where(jdx >= 0, el_raw[np.maximum(jdx, 0)], 0.0)
+        el = np.where(jdx >= 0, el_raw[np.maximum(jdx, 0)], reference_elevation(p,
+                                                                                self.ref_distance))
         return InvariantTrajectory(
             t=t, speed=np.append(v, 0.0), feature=np.append(psi, psi[-1]), kind=self.features,
             start=np.array([p[0, 0], p[0, 1], p[0, 2], phi_ref]),

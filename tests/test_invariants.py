@@ -138,7 +138,9 @@ def test_bad_input():
         InvariantEncoder("torsion")
     with pytest.raises(ValueError, match="strictly increasing"):
         encode([0, 1, 1], np.zeros((3, 2)))
-    with pytest.raises(ValueError, match=r"shape \(3, 2\)"):
-        encode([0, 1, 2], np.zeros((3, 3)))
+    with pytest.raises(ValueError, match=r"shape \(3, 2\) or \(3, 3\)"):
+        encode([0, 1, 2], np.zeros((3, 4)))
+    with pytest.raises(ValueError, match="3-D motions are encoded with features=heading"):
+        encode([0, 1, 2], np.zeros((3, 3)), "curvature")
     with pytest.raises(ValueError, match="finite"):
         decode([0, 1], [1, np.nan], [0, 0])

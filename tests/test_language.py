@@ -157,9 +157,8 @@ def test_latent_states_follow_the_number_of_primitives_at_scale():
 
 
 def test_latent_model_recognises_lasa_shape_names():
-    from phmm_pyro.language import tokenize
-
     from phmm_pyro.data import LASA_SHAPES
+    from phmm_pyro.language import tokenize
 
     lm = MotionLanguageModel(seed=0).fit(list(LASA_SHAPES), list(LASA_SHAPES))
     assert len(LASA_SHAPES) >= 30 and lm.n_latent_ == len(LASA_SHAPES)

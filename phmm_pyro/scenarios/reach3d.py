@@ -36,7 +36,7 @@ def _path(primitive: str, height: float, s: np.ndarray) -> np.ndarray:
 
 
 def make_reach_dataset(seed: int = 0, n_per_primitive: int = 12, rate: float = 50.0,
-                       noise: float = 0.002) -> DemonstrationSet:
+                       noise: float = 0.001) -> DemonstrationSet:
     """``n_per_primitive`` demos of each primitive, cycling through adverbs and heights."""
     rng = np.random.default_rng(seed)
     demos = []
