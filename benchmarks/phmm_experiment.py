@@ -30,9 +30,9 @@ import pandas as pd
 from omegaconf import OmegaConf
 
 from phmm_pyro.data import ADVERBS, ground_truth, make_navigation_dataset
-from phmm_pyro.evaluation import evaluate_navigation
 from phmm_pyro.library import fit_library
 from phmm_pyro.models import ConvergenceWarning
+from phmm_pyro.scenarios.navigation import evaluate_navigation
 
 HELD_OUT = "go behind the box left"
 METRICS = ["position_error_pct", "endpoint_error_m", "duration_error_pct"]

@@ -1,6 +1,6 @@
 """Dependency models f(theta): how the words and the environment change a tHMM's parameters.
 
-One interface (DESIGN.md section 6)::
+One interface (docs/design.md section 6)::
 
     model.fit(theta, f, groups=None)      # theta (S, P), f (S, M), groups: label per sample
     model.predict(theta, given=None)      # E[f | theta] (Q, M); ``given``: indices of the

@@ -1,4 +1,4 @@
-"""Motion -> sentence: describe an observed trajectory in words (DESIGN.md section 7).
+"""Motion -> sentence: describe an observed trajectory in words (docs/design.md section 7).
 
 1. Encode the trajectory invariantly.
 2. Recognise the primitive by the likelihood of each primitive's tHMM (the PHMM with

@@ -13,7 +13,7 @@ curvature (De Schutter 2010; the paper's Section V). With ``d_k = p_{k+1} - p_k`
 - ``angular_rate``: ``omega_k = dphi_k / dt_k``.
 
 The reference direction comes from the displacement over the first ``ref_distance`` of travel,
-not from the first tangent, which at rest is noise (DESIGN.md section 4). Positions are smoothed
+not from the first tangent, which at rest is noise (docs/design.md section 4). Positions are smoothed
 (Savitzky-Golay, ``smoothing`` seconds) before differentiation unless ``smoothing=None``.
 
 Decoding integrates from a start pose ``(x0, y0, phi0)``::

@@ -5,7 +5,7 @@ one batched EM, adapts each to its demos (the PHMM samples of f), and fits the d
 model (shared or per primitive). :meth:`PrimitiveLibrary.generate` turns a primitive and a
 theta into a task-space trajectory, decoded from the primitive's mean start pose.
 
-theta = [binary word vector over the vocabulary, environment features] (DESIGN.md s. 6-7).
+theta = [binary word vector over the vocabulary, environment features] (docs/design.md s. 6-7).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The parametric tHMM (PHMM): a primitive's tHMM whose parameters depend on theta.
 
 ``lambda(theta) = lambda_bar + E[f | theta]`` (Medina et al., eq. 1), with ``f`` learnt from
-the demonstrations (DESIGN.md section 6):
+the demonstrations (docs/design.md section 6):
 
 1. ``lambda_bar``: the primitive's tHMM (trained by EM-MAP).
 2. For each demo d, one EM iteration on demo d alone starting from ``lambda_bar`` (the state

@@ -20,3 +20,28 @@ def navigation():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+def with_mass(dataset, masses=(0.5, 1.0, 1.5, 2.0), seed=0):
+    """A user-style dataset with two environment features: the navigation demos plus
+    ``mass`` (drawn independently of the adverb and the box), which slows a demo down (time
+    stretched by 0.7 + 0.3 * mass)."""
+    from phmm_pyro.data import Demonstration, DemonstrationSet
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for d in dataset:
+        m = float(rng.choice(masses))
+        out.append(Demonstration(d.demo_id, d.sentence, d.primitive, d.t * (0.7 + 0.3 * m),
+                                 d.pos, {**d.env, "mass": m}))
+    return DemonstrationSet(out)
+
+
+@pytest.fixture(scope="session")
+def two_feature_file(tmp_path_factory):
+    """A CSV with env_box_size and env_mass (7 primitives x 12 demos)."""
+    from phmm_pyro.data import make_navigation_dataset, save_demonstrations
+
+    path = tmp_path_factory.mktemp("two_features") / "demos.csv"
+    return save_demonstrations(with_mass(make_navigation_dataset(seed=3, n_per_primitive=12)),
+                               path)

@@ -87,7 +87,7 @@ def noisy():
 
 
 def test_noisy_demos_no_spikes_at_start_or_end(noisy):
-    """No curvature spike of state size and no heading jump near rest (DESIGN.md section 4).
+    """No curvature spike of state size and no heading jump near rest (docs/design.md section 4).
 
     Bounds: curvature within the first and last 10% of samples stays below 3x the clean
     path's peak curvature + 1.5 rad/m (the demos' smooth lateral deviations curve by up to

@@ -120,7 +120,7 @@ def _extent(motion):
 
 
 def test_paper_experiment_orderings(shared):
-    """Generalized GMM dependency fitted without 'go behind the box left' (DESIGN.md s. 8)."""
+    """Generalized GMM dependency fitted without 'go behind the box left' (docs/design.md s. 8)."""
     lib = shared
     dur = {}
     for adverb in (None, "fast", "slow"):

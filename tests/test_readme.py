@@ -60,7 +60,7 @@ def test_readme_cli_examples_run(cli_run):
     import pandas as pd
 
     paper = pd.read_csv(cwd / "runs" / "paper" / "paper_results.csv")
-    assert len(paper) == 3 and paper["holds"].all(), paper.to_string()  # DESIGN.md s. 8
+    assert len(paper) == 3 and paper["holds"].all(), paper.to_string()  # docs/design.md s. 8
     for fig in ("fig5_dataset", "fig6_adverbs", "fig7_box_sizes", "fig8_marginal"):
         assert (cwd / "runs" / "paper" / f"{fig}.png").is_file()
         assert (cwd / "runs" / "paper" / f"{fig}.csv").is_file()

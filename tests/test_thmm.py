@@ -2,7 +2,6 @@
 degenerate data, generation and real-data recognition."""
 
 import itertools
-import math
 import warnings
 
 import numpy as np
@@ -263,5 +262,5 @@ def test_lasa_leave_one_out_recognition():
             scores = {name: m.score(v[k]) for name, m in models.items()}
             correct += max(scores, key=scores.get) == s
             total += 1
+    assert total == 7 * len(LASA_SUBSET)  # every fold scored every shape
     assert correct / total >= 0.9, f"{correct}/{total}"
-    assert math.isfinite(correct)

@@ -1,6 +1,6 @@
 """The demonstration file format and its validated in-memory form.
 
-One long table, one row per sample (DESIGN.md section 3):
+One long table, one row per sample (docs/design.md section 3):
 
 ============  ===============================================================
 column        meaning

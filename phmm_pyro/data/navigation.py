@@ -1,4 +1,4 @@
-"""The embedded synthetic navigation scenario (DESIGN.md section 3).
+"""The embedded synthetic navigation scenario (docs/design.md section 3).
 
 The paper's haptic data is not public; this generator reproduces its design. Seven primitives,
 25 demonstrations each, combining no adverb / ``fast`` / ``slow`` with box sizes 1, 2, 3

@@ -1,4 +1,4 @@
-"""Language: tokeniser and vocabulary, bigram model, motion-language models (DESIGN.md s. 7).
+"""Language: tokeniser and vocabulary, bigram model, motion-language models (docs/design.md s. 7).
 
 Text only: nothing here knows about trajectories. Sentence -> primitive is
 :meth:`MotionLanguageModel.recognize`; the word vector theta_l of a sentence is

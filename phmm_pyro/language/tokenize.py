@@ -36,7 +36,7 @@ def tokenize(sentence) -> list[str]:
 class Vocabulary:
     """The words of the training sentences, in a fixed order (sorted).
 
-    ``encode`` gives the binary word vector theta_l of a sentence (DESIGN.md section 7).
+    ``encode`` gives the binary word vector theta_l of a sentence (docs/design.md section 7).
     """
 
     def __init__(self, words: Iterable[str]):

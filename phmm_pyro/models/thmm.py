@@ -1,6 +1,6 @@
 """The time-based left-to-right HMM (tHMM): a Pyro distribution and an EM-MAP estimator.
 
-Model (DESIGN.md section 5; Lee & Ott 2011). N states, each a mixture of K Gaussians over the
+Model (docs/design.md section 5; Lee & Ott 2011). N states, each a mixture of K Gaussians over the
 observation ``o_t = [tau_t, features_t]`` where ``tau`` is time in seconds (``absolute``) or
 phase ``t / T_d`` (``phase``). Left-to-right: only ``a_ii`` and ``a_i,i+1`` are allowed; the
 chain starts in state 1 and must end in state N, whose duration is modelled by an exit

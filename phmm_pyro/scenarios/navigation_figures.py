@@ -6,7 +6,7 @@ CSV), and its box drawn on any path plot.
 - Fig. 7: the held-out primitive for box sizes 0.8, 1, 2, 3, 4, 5;
 - Fig. 8: the marginal queries P(f | fast=1, slow=0), (0, 0), (0, 1).
 
-``paper_results.csv`` collects the orderings of DESIGN.md section 8 with their numbers.
+``paper_results.csv`` collects the orderings of docs/design.md section 8 with their numbers.
 """
 
 from __future__ import annotations

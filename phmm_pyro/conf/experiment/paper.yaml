@@ -1,5 +1,5 @@
 # @package _global_
-# The paper's experiment (DESIGN.md section 8): generalized GMM dependency fitted without
+# The paper's experiment (docs/design.md section 8): generalized GMM dependency fitted without
 # 'go behind the box left' (its own tHMM still trained), 8 states, 8 GMM components.
 defaults:
   - override /data: navigation
