@@ -39,9 +39,9 @@ def with_mass(dataset, masses=(0.5, 1.0, 1.5, 2.0), seed=0):
 
 @pytest.fixture(scope="session")
 def two_feature_file(tmp_path_factory):
-    """A CSV with env_box_size and env_mass (7 primitives x 12 demos)."""
+    """A CSV with env_box_size and env_mass (7 primitives x 6 demos)."""
     from phmm_pyro.data import make_navigation_dataset, save_demonstrations
 
     path = tmp_path_factory.mktemp("two_features") / "demos.csv"
-    return save_demonstrations(with_mass(make_navigation_dataset(seed=3, n_per_primitive=12)),
+    return save_demonstrations(with_mass(make_navigation_dataset(seed=3, n_per_primitive=6)),
                                path)

@@ -37,7 +37,7 @@ def test_train_file_with_two_features_cross_validated(trained):
     assert metrics["sentence_recognition"] == 1.0
     assert "ground_truth" not in metrics  # a file has no generator behind it
     cv = metrics["cross_validation"]
-    assert cv["n_folds"] == 2 and cv["n_held_out"] == 84
+    assert cv["n_folds"] == 2 and cv["n_held_out"] == 42
     for k in CV_METRICS:
         assert isinstance(cv[k], float), k
     assert cv["sentence_recognition_pct"] == 100.0
@@ -45,7 +45,7 @@ def test_train_file_with_two_features_cross_validated(trained):
     assert set(cv["per_primitive"]) == set(metrics["primitives"])
     assert all(set(CV_METRICS) <= set(v) for v in cv["per_primitive"].values())
     table = pd.read_csv(run / "cross_validation.csv")
-    assert len(table) == 84 and set(table.fold) == {0, 1}
+    assert len(table) == 42 and set(table.fold) == {0, 1}
     # the run is logged in the run directory; nothing is left in the working directory
     log = (run / "train.log").read_text()
     assert "[4/4]" in log and "fold 2/2 done" in log
@@ -93,7 +93,9 @@ def test_model_is_saved_before_a_failing_evaluation(two_feature_file, tmp_path, 
         raise RuntimeError("evaluation failed")
 
     monkeypatch.setattr(phmm_pyro.evaluation, "cross_validate", broken)
-    cfg = compose_config("train", ["data=file", f"data.path={two_feature_file}", *TINY])
+    quick = [o for o in TINY if not o.startswith(("n_states", "thmm.max_iter"))]
+    cfg = compose_config("train", ["data=file", f"data.path={two_feature_file}", *quick,
+                                   "n_states=3", "thmm.max_iter=5"])
     with pytest.raises(RuntimeError, match="evaluation failed"):
         train(cfg, out_dir=tmp_path)
     assert (tmp_path / "model.safetensors").is_file()

@@ -22,8 +22,8 @@ GROUPS = {
     "dependency": ["gmm", "linear", "none"],
     "sharing": ["shared", "per_primitive"],
     "language": ["latent", "naive"],
-    "data": ["navigation", "lasa", "file"],
-    "features": ["curvature", "heading", "angular_rate"],
+    "data": ["navigation", "lasa", "file", "reach3d"],
+    "features": ["curvature", "heading", "angular_rate", "direction3d", "position"],
     "time_axis": ["absolute", "phase"],
     "experiment": ["paper"],
 }
@@ -46,6 +46,9 @@ def test_every_config_group_composes_and_instantiates(group, option, tmp_path):
     for node in ("data", "features", "dependency", "language"):
         obj = instantiate(cfg[node])
         assert obj is not None
+    if group == "data":
+        data = instantiate(cfg.data).load()
+        assert len(data) > 0 and data.dim == (3 if option == "reach3d" else 2)
     assert cfg.sharing.mode in ("shared", "per_primitive")
     assert cfg.time_axis.name in ("absolute", "phase")
     if group == "model":
