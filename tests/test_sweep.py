@@ -47,3 +47,38 @@ def test_ablation_preset_composes():
     params = cfg.hydra.sweeper.params
     assert params.dependency == "none,linear,gmm" and params.seed == "0,1,2"
     assert list(cfg.holdout) == ["go behind the box left"]
+
+
+def test_collector_on_cross_validated_runs_without_navigation_code(tmp_path):
+    """Runs on data without ground truth (file, LASA) are collected from their
+    cross_validation blocks; no navigation code is loaded for them, baselines or not."""
+    import json
+
+    cv_keys = ["position_error_pct", "duration_error_pct", "endpoint_error",
+               "log_likelihood_per_sample", "sentence_recognition_pct", "motion_recognition_pct"]
+    for job, (dep, seed, base) in enumerate([("none", 0, 5.0), ("none", 1, 7.0),
+                                             ("linear", 0, 3.0)]):
+        run = tmp_path / "sweep" / str(job)
+        run.mkdir(parents=True)
+        cfg = {"data": "file", "dependency": dep, "sharing": "shared", "n_states": 8,
+               "features": "heading", "time_axis": "phase", "language": "MotionLanguageModel",
+               "holdout": [], "seed": seed}
+        cv = {k: base + i for i, k in enumerate(cv_keys)}
+        (run / "metrics.json").write_text(json.dumps({"config": cfg, "cross_validation": cv}))
+    out = tmp_path / "table"
+    code = ("import runpy, sys\n"
+            f"sys.argv = ['compare.py', {str(tmp_path / 'sweep')!r}, 'out={out}']\n"
+            f"runpy.run_path({str(ROOT / 'benchmarks' / 'compare.py')!r}, run_name='__main__')\n"
+            "print(sorted(m for m in sys.modules if 'navigation' in m))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip().splitlines()[-1] == "[]"
+    table = pd.read_csv(out.with_suffix(".csv"))
+    assert len(table) == 2 and set(table.data) == {"file"}
+    none = table[table.dependency == "none"].iloc[0]
+    assert none["cv/position_error_pct mean"] == pytest.approx(6.0)
+    assert none["cv/position_error_pct std"] == pytest.approx(1.0)
+    assert none.n_seeds == 2
+    md = out.with_suffix(".md").read_text()
+    assert "cv: sentence recog. %" in md and md.count("\n| phmm") == 2

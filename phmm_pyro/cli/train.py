@@ -35,6 +35,18 @@ def _evaluation_plan(mode, scenario) -> tuple[bool, bool]:
     return plans[mode]
 
 
+def _features_name(cfg) -> str:
+    """The ``features`` config choice (``direction3d``, ``position``, ...) under Hydra, else the
+    encoder's feature name: two choices may share an encoder (``heading`` and ``direction3d``)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
+        choice = HydraConfig.get().runtime.choices.get("features")
+        if choice:
+            return str(choice)
+    return str(cfg.features.features)
+
+
 def train(cfg, out_dir: str | Path | None = None) -> dict:
     """Train from a composed config; returns ``{"system", "metrics", "model_path"}``.
 
@@ -89,7 +101,7 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
     metrics = {"config": {"data": scenario.name,
                           "dependency": instantiate(cfg.dependency)().kind,
                           "sharing": cfg.sharing.mode, "n_states": int(cfg.n_states),
-                          "features": cfg.features.features, "time_axis": cfg.time_axis.name,
+                          "features": _features_name(cfg), "time_axis": cfg.time_axis.name,
                           "language": cfg.language._target_.rsplit(".", 1)[-1],
                           "holdout": list(cfg.holdout), "seed": int(cfg.seed)},
                "n_demonstrations": len(data), "primitives": list(data.primitives),
