@@ -82,3 +82,16 @@ def test_readme_python_examples_run(cli_run, monkeypatch):
                 exec(compile(block, f"README block {i}", "exec"), namespace)
             except Exception as e:  # pragma: no cover - the failure message is the point
                 pytest.fail(f"README python block {i} failed: {type(e).__name__}: {e}\n{block}")
+
+
+def test_quick_start_is_two_commands_and_ci_runs_the_second():
+    text = README.read_text()
+    section = text.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    commands = [ln for b in re.findall(r"```bash\n(.*?)```", section, flags=re.S)
+                for ln in b.splitlines() if ln.strip()]
+    assert len(commands) == 2
+    install, tests = commands
+    assert install.startswith("pip install . && ") and "phmm-train" in install
+    assert "-e" not in install.split("&&")[0]  # a plain, non-editable install
+    ci = (README.parent / ".ci" / "run").read_text().splitlines()
+    assert tests in ci
