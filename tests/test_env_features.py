@@ -52,7 +52,7 @@ def test_train_file_with_two_features_cross_validated(trained):
     assert sorted(p.name for p in cwd.iterdir()) == ["run"]
 
 
-def test_generate_with_both_features_and_describe_estimates_both(trained):
+def test_generate_with_both_features_and_describe_estimates_mass(trained):
     cwd, _ = trained
     model = cwd / "run" / "model.safetensors"
     trajectories = {}
@@ -64,13 +64,31 @@ def test_generate_with_both_features_and_describe_estimates_both(trained):
         assert "'env:mass': " + mass in proc.stdout.replace(".0,", ",").replace(".0}", "}")
         trajectories[mass] = pd.read_csv(out)
     assert not trajectories["0.5"].equals(trajectories["1.5"])  # mass reaches the motion
-    proc = command("describe", f"model_path={model}", f"trajectory={cwd / 't1.5.csv'}", cwd=cwd)
+    est = _describe(cwd, model, "env.box_size=2")
+    assert est["box_size"] == 2.0 and isinstance(est["mass"], float)
+
+
+def _describe(cwd, model, *env):
+    proc = command("describe", f"model_path={model}", f"trajectory={cwd / 't1.5.csv'}", *env,
+                   cwd=cwd)
     assert proc.returncode == 0, proc.stderr
-    env_line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("environment:"))
-    est = eval(env_line.split(":", 1)[1])  # the printed dict of estimates
-    assert set(est) == {"box_size", "mass"}
-    assert all(isinstance(v, float) for v in est.values())
     assert "primitive:   go straight" in proc.stdout
+    env_line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("environment:"))
+    return eval(env_line.split(":", 1)[1])  # the printed dict of estimates
+
+
+@pytest.mark.slow
+def test_describe_estimates_both_features(trained):
+    """Both features unknown: maximum likelihood over a 25 x 25 grid (slow on 2 cores)."""
+    from phmm_pyro import MotionLanguageSystem
+
+    cwd, _ = trained
+    system = MotionLanguageSystem.load(cwd / "run" / "model.safetensors")
+    r = system.generate("go straight", {"box_size": 2.0, "mass": 1.5})
+    d = system.describe(r.trajectory)
+    assert d.primitive == "go straight" and set(d.env) == {"box_size", "mass"}
+    lo, hi = system.env_ranges["mass"]
+    assert lo - 0.25 * (hi - lo) <= d.env["mass"] <= hi + 0.25 * (hi - lo)
 
 
 def test_missing_feature_is_one_line_naming_it(trained):
