@@ -93,3 +93,26 @@ def test_env_overrides_need_no_plus():
                                       "env.mass=1.5"])
     assert env_from(cfg) == {"box_size": 2.0, "mass": 1.5}
     assert env_from(compose_config("generate", ["model_path=m", "query=q"])) == {}
+
+
+@pytest.mark.filterwarnings("ignore::phmm_pyro.models.ConvergenceWarning")
+def test_verbose_shows_em_progress(capsys):
+    import numpy as np
+
+    from phmm_pyro.models import fit_thmms
+
+    rng = np.random.default_rng(0)
+    seqs = {"a": [np.column_stack([np.linspace(0, 1, 30), rng.standard_normal((30, 2))])
+                  for _ in range(3)]}
+    fit_thmms(seqs, n_states=3, max_iter=4, verbose=True)
+    err = capsys.readouterr().err
+    assert "EM (1 tHMMs)" in err and "log_posterior" in err
+    fit_thmms(seqs, n_states=3, max_iter=4)
+    assert capsys.readouterr().err == ""
+
+
+def test_train_passes_verbose_to_em():
+    from phmm_pyro.cli import compose_config
+
+    assert compose_config("train", ["verbose=true"]).verbose is True
+    assert compose_config("train").verbose is False
