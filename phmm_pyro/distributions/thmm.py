@@ -127,7 +127,7 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
     @staticmethod
     def _discrete_hmm(log_init, log_trans, log_factors):
         # Pyro applies one transition before the first observation: put the initial
-        # distribution in every row of the time-0 matrix (DESIGN.md section 5).
+        # distribution in every row of the time-0 matrix (docs/design.md section 5).
         B, T, N = log_factors.shape
         trans = log_trans[:, None].expand(B, T, N, N).clone()
         trans[:, 0] = log_init[:, None, :].expand(B, N, N)

@@ -9,7 +9,7 @@ Layers (after Pyro's ``ops`` <- ``distributions`` <- ``infer``):
 - :mod:`phmm_pyro.infer.pyro_models`: the tHMM as a Pyro model for ``pyro.infer``;
 - here: :class:`TimeBasedHMM` (fit / score / predict / generate) and :func:`fit_thmms`.
 
-Model (DESIGN.md section 5; Lee & Ott 2011): N states, each a mixture of K Gaussians over
+Model (docs/design.md section 5; Lee & Ott 2011): N states, each a mixture of K Gaussians over
 ``o_t = [tau_t, features_t]``, ``tau`` time in seconds (``absolute``) or phase ``t / T_d``
 (``phase``); left-to-right, starting in state 1 and ending in state N, whose exit
 ``1 - a_NN`` is taken after the final sample.

@@ -1,6 +1,6 @@
 """Pure tensor maths of the time-based HMM: parameters, Gaussian-mixture emissions, factors.
 
-Nothing here knows about estimators or configs. The tHMM (DESIGN.md section 5) has N
+Nothing here knows about estimators or configs. The tHMM (docs/design.md section 5) has N
 left-to-right states, each a mixture of K Gaussians over ``o_t = [tau_t, features_t]``; the
 chain starts in state 1 and must end in state N, whose duration is modelled by an exit
 probability ``1 - a_NN`` taken after the final sample. Pyro's ``DiscreteHMM`` renormalises
