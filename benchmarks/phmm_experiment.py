@@ -1,26 +1,40 @@
-"""The paper's experiment and the dependency x sharing comparison on the navigation data.
+"""Transfer of the generalized parameter model: parametrisation x dependency x sharing.
 
-    python benchmarks/phmm_experiment.py out=phmm.csv [seed=0] [features=heading]
-        [time_axis=phase] [n_states=8]
+    python benchmarks/phmm_experiment.py out=phmm.csv [seeds=[0,1,2,3,4]]
+        [scenario=default|perturbed] [parametrisations=[state,relative,effects]]
+        [dependencies=[none,linear,gmm]] [sharings=[shared,per_primitive]]
+        [theta_words=[all,modifiers,interactions]] [protocols=[paper,new_primitive]]
+        [regeneration=true] [features=heading] [time_axis=phase] [n_states=8]
 
-For dependency {none, linear, gmm} x sharing {shared, per_primitive} (the shared model is
-fitted without ``go behind the box left``, as in the paper; its own tHMM is still trained),
-generates motions and compares them with the scenario's noise-free ground truth:
+Protocols (DESIGN.md sections 6 and 8):
 
-- ``seen``: the six other primitives, every adverb, box sizes 1, 2, 3;
-- ``held_out``: ``go behind the box left``, every adverb, box sizes 1, 2, 3;
-- ``extrapolated``: both, box sizes 0.8, 4, 5.
+- ``paper``: every primitive trained on all its demos; the shared dependency model is fitted
+  without ``go behind the box left`` (its own tHMM is still trained).
+- ``new_primitive``: ``go behind the box left`` is taught from its three plain demos only
+  (no adverb, box 2); the other primitives are complete; the shared model never sees it.
 
-Prints and writes one row per (dependency, sharing, group): mean position error (% of the
-path length, after equal-arc-length resampling), end-point error (m) and duration error (%).
-Then the paper's orderings for the held-out primitive with the generalized GMM model
-(durations, lateral extent over box sizes, marginal queries) and which training primitives
-the GMR responsibilities lean on, written beside the table as ``*_orderings.json``.
+``scenario=perturbed`` uses a navigation scenario with other geometry, rate (30 Hz), speed,
+adverb factors, jitter and noise (``PERTURBED``), to check that nothing is tuned to the
+default one. Every configuration is compared with the scenario's noise-free ground truth:
+
+- ``seen``: the other six primitives, every adverb, box sizes 1, 2, 3;
+- ``held_out``: ``go behind the box left``, every adverb, box 1, 2, 3 (``new_primitive``:
+  box 1, 2, 3, 5);
+- ``extrapolated``: every primitive at box sizes 0.8, 4, 5.
+
+Writes one row per (protocol, seed, parametrisation, theta_words, dependency, sharing, group)
+with mean and max position error (% of path length), end-point error (m) and duration error
+(%), plus, for the held-out primitive: the duration ordering fast < none < slow, the same
+for the marginal queries on (fast, slow), the lateral extent over box 0.8, 1, 2, 3, 4, 5
+(increasing?, least-squares slope over the truth's), and the worst single query per
+primitive. A second file ``*_summary.csv`` has mean +- std over seeds, and with
+``regeneration=true`` ``*_regeneration.csv`` has the bound of regenerating every demo from
+its own adapted parameters.
 """
 
 from __future__ import annotations
 
-import json
+import itertools
 import time
 import warnings
 from pathlib import Path
@@ -29,95 +43,221 @@ import numpy as np
 import pandas as pd
 from omegaconf import OmegaConf
 
-from phmm_pyro.data import ADVERBS, ground_truth, make_navigation_dataset
-from phmm_pyro.evaluation import evaluate_navigation
+from phmm_pyro.data import ADVERBS, DemonstrationSet, make_navigation_dataset
+from phmm_pyro.data.navigation import ScenarioConfig, ground_truth
+from phmm_pyro.evaluation import trajectory_errors
+from phmm_pyro.invariants import InvariantEncoder
+from phmm_pyro.language import Vocabulary
 from phmm_pyro.library import fit_library
-from phmm_pyro.models import ConvergenceWarning
+from phmm_pyro.models import ConvergenceWarning, TimeBasedHMM, fit_thmms
 
 HELD_OUT = "go behind the box left"
 METRICS = ["position_error_pct", "endpoint_error_m", "duration_error_pct"]
-DEFAULTS = {"out": "phmm.csv", "seed": 0, "features": "heading", "time_axis": "phase",
-            "n_states": 8}
+EXTENT_BOXES = (0.8, 1.0, 2.0, 3.0, 4.0, 5.0)
+# Another navigation scenario with the same semantics: other geometry, rate, speed, adverb
+# factors, variation and noise. Used to check figures, never to choose settings.
+PERTURBED = ScenarioConfig(rate=30.0, normal_speed=0.4, adverb_factor=(("fast", 0.65),
+                                                                        ("slow", 1.5)),
+                           box_unit=0.25, box_y=1.0, clearance=0.8, straight_length=2.0,
+                           turn_radius=0.6, turn_lead=0.3, beside_length=0.4,
+                           duration_jitter=0.1, warp=0.2, lateral_dev=0.02, noise=0.001)
+SCENARIOS = {"default": ScenarioConfig(), "perturbed": PERTURBED}
+DEFAULTS = {"out": "phmm.csv", "seeds": [0], "scenario": "default", "features": "heading",
+            "time_axis": "phase", "n_states": 8,
+            "parametrisations": ["state", "relative", "effects"],
+            "dependencies": ["none", "linear", "gmm"],
+            "sharings": ["shared", "per_primitive"],
+            "theta_words": ["all", "interactions"],
+            "protocols": ["paper", "new_primitive"], "regeneration": False}
 
 
 def sentence(primitive, adverb):
     return primitive if adverb is None else f"{primitive} {adverb}"
 
 
-def orderings(lib):
+def new_primitive_dataset(data: DemonstrationSet, primitive=HELD_OUT, n_demos=3, box=2.0):
+    """``primitive`` taught from its first ``n_demos`` plain demos at ``box``; others kept."""
+    plain = [d for d in data.by_primitive(primitive)
+             if d.sentence == primitive and d.env["box_size"] == box][:n_demos]
+    if len(plain) < n_demos:
+        raise ValueError(f"only {len(plain)} plain demos of {primitive!r} at box {box}")
+    return DemonstrationSet([d for d in data if d.primitive != primitive] + plain)
+
+
+def evaluate(lib, cfg, primitives, boxes):
+    rows = []
+    for p in primitives:
+        for a in ADVERBS:
+            thetas = np.stack([lib.theta(sentence(p, a), {"box_size": b})[0] for b in boxes])
+            for b, m in zip(boxes, lib.generate_many(p, thetas), strict=True):
+                t, true_xy = ground_truth(p, a, b, cfg=cfg)
+                rows.append({"primitive": p, "adverb": a or "none", "box_size": b,
+                             "duration_s": m.duration,
+                             **trajectory_errors(m.xy, m.duration, true_xy, t[-1])})
+    return pd.DataFrame(rows)
+
+
+def orderings(lib, cfg, primitive=HELD_OUT, extent_boxes=EXTENT_BOXES):
     out = {}
-    theta, _ = lib.theta(HELD_OUT, {"box_size": 2.0})
-    out["durations_s"] = {str(a): lib.generate(HELD_OUT, lib.theta(
-        sentence(HELD_OUT, a), {"box_size": 2.0})[0]).duration for a in ADVERBS}
-    ext = {}
-    for box in (0.8, 1, 2, 3, 4, 5):
-        m = lib.generate(HELD_OUT, lib.theta(HELD_OUT, {"box_size": box})[0])
-        ext[str(box)] = float(np.abs(m.xy[:, 0]).max())
-    out["lateral_extent_m"] = ext
-    out["true_lateral_extent_m"] = {str(b): float(np.abs(ground_truth(HELD_OUT, None, b)[1][
-        :, 0]).max()) for b in (0.8, 1, 2, 3, 4, 5)}
+    d = {str(a): lib.generate(primitive, lib.theta(sentence(primitive, a),
+                                                   {"box_size": 2.0})[0]).duration
+         for a in ADVERBS}
+    out["dur_fast"], out["dur_none"], out["dur_slow"] = d["fast"], d["None"], d["slow"]
+    out["durations_ordered"] = bool(d["fast"] < d["None"] < d["slow"])
+    theta, _ = lib.theta(primitive, {"box_size": 2.0})
     fast, slow = lib.index_of("word:fast"), lib.index_of("word:slow")
-    marg = {}
-    for key, (vf, vs) in {"fast=1,slow=0": (1, 0), "fast=0,slow=0": (0, 0),
-                          "fast=0,slow=1": (0, 1)}.items():
+    marg = []
+    for vf, vs in ((1, 0), (0, 0), (0, 1)):
         q = theta.copy()
         q[fast], q[slow] = vf, vs
-        marg[key] = lib.generate(HELD_OUT, q, given=[fast, slow]).duration
-    out["marginal_durations_s"] = marg
-    d, e, mg = out["durations_s"], list(ext.values()), list(marg.values())
-    out["checks"] = {
-        "fast < none < slow": bool(d["fast"] < d["None"] < d["slow"]),
-        "extent increasing over 0.8..5": bool(np.all(np.diff(e) > 0)),
-        "marginal fast < none < slow": bool(mg[0] < mg[1] < mg[2]),
-    }
-    lean = {}
-    for a in ADVERBS:
-        for box in (1.0, 2.0, 3.0, 5.0):
-            par = lib.phmms[HELD_OUT].parameters(lib.theta(sentence(HELD_OUT, a),
-                                                           {"box_size": box})[0],
-                                                 group_weights=True)
-            if par.group_weights:
-                top = list(par.group_weights[0].items())[:3]
-                lean[f"{a}, box {box:g}"] = {k: round(v, 3) for k, v in top}
-    out["responsibilities_lean_on"] = lean
+        marg.append(lib.generate(primitive, q, given=[fast, slow]).duration)
+    out["marginal_ordered"] = bool(marg[0] < marg[1] < marg[2])
+    thetas = np.stack([lib.theta(primitive, {"box_size": b})[0] for b in extent_boxes])
+    ext = np.array([np.abs(m.xy[:, 0]).max() for m in lib.generate_many(primitive, thetas)])
+    true = np.array([np.abs(ground_truth(primitive, None, b, cfg=cfg)[1][:, 0]).max()
+                     for b in extent_boxes])
+    out["extent_increasing"] = bool(np.all(np.diff(ext) > 0))
+    out["extent_slope_ratio"] = float(np.polyfit(extent_boxes, ext, 1)[0] /
+                                      np.polyfit(extent_boxes, true, 1)[0])
+    out["extent_m"] = " ".join(f"{e:.3f}" for e in ext)
+    out["true_extent_m"] = " ".join(f"{e:.3f}" for e in true)
     return out
+
+
+def regeneration_bound(lib, data, cfg):
+    """Regenerate every demo from its own adapted parameters lambda_d (a bound on any
+    dependency model), beside the demo's own distance to its ground truth."""
+    rows = []
+    for name, phmm in lib.phmms.items():
+        demos = list(data.by_primitive(name))
+        for i, d in enumerate(demos):
+            p = phmm.adapted_.index(i)
+            t, mean, _ = phmm.thmm.generate(params=p)
+            xy = lib.encoder.decode(t, mean[:, 0], mean[:, 1], lib.starts[name])
+            adverb = next((a for a in ADVERBS[1:] if d.sentence.endswith(" " + a)), None)
+            tt, true_xy = ground_truth(name, adverb, d.env["box_size"], cfg=cfg)
+            own = trajectory_errors(xy, t[-1], d.xy, d.duration)
+            floor = trajectory_errors(d.xy, d.duration, true_xy, tt[-1])
+            rows.append({"primitive": name, "demo": d.demo_id,
+                         "regen_vs_demo_pos_pct": own["position_error_pct"],
+                         "regen_vs_demo_dur_pct": own["duration_error_pct"],
+                         "demo_vs_truth_pos_pct": floor["position_error_pct"]})
+    return pd.DataFrame(rows)
+
+
+def summarise(sub):
+    row = {"n": len(sub)}
+    for k in METRICS:
+        row[k] = float(sub[k].mean())
+    row["position_error_pct_max"] = float(sub["position_error_pct"].max())
+    row["duration_error_pct_max"] = float(sub["duration_error_pct"].max())
+    return row
+
+
+def configurations(cfg):
+    for par, words, dep, sharing in itertools.product(
+            cfg.parametrisations, cfg.theta_words, cfg.dependencies, cfg.sharings):
+        if dep == "none" and (par != cfg.parametrisations[0] or words != cfg.theta_words[0]):
+            continue  # the plain tHMM does not depend on f's parametrisation or theta
+        if sharing == "per_primitive" and words == "interactions" and "modifiers" in \
+                cfg.theta_words:
+            continue  # per primitive, interactions reduce to the modifiers
+        yield par, words, dep, sharing
+
+
+def run_protocol(protocol, seed, cfg, scen):
+    data = make_navigation_dataset(seed=seed, cfg=scen)
+    if protocol == "new_primitive":
+        data = new_primitive_dataset(data)
+    held_boxes = (1.0, 2.0, 3.0, 5.0) if protocol == "new_primitive" else (1.0, 2.0, 3.0)
+    encoder = InvariantEncoder(features=cfg.features)
+    vocab = Vocabulary.from_sentences(data.sentences)
+    seqs = {n: [np.column_stack([d.t, encoder.encode(d.t, d.xy).values])
+                for d in data.by_primitive(n)] for n in data.primitives}
+    template = TimeBasedHMM(n_states=int(cfg.n_states), time_axis=cfg.time_axis)
+    start = time.perf_counter()
+    thmms = fit_thmms(seqs, template=template)
+    thmm_s = time.perf_counter() - start
+    rows = []
+    for par, words, dep, sharing in configurations(cfg):
+        if protocol == "new_primitive" and sharing == "per_primitive" and dep != "none":
+            continue  # three plain demos: a per-primitive dependency has nothing to learn
+        start = time.perf_counter()
+        lib = fit_library(data, features=encoder, dependency=dep, sharing=sharing,
+                          holdout=[HELD_OUT] if sharing == "shared" else [],
+                          vocabulary=vocab, thmms=thmms,
+                          phmm_kwargs={"parametrisation": par, "theta_words": words})
+        fit_s = time.perf_counter() - start + thmm_s
+        others = [p for p in lib.primitives if p != HELD_OUT]
+        seen = evaluate(lib, scen, others, (1.0, 2.0, 3.0))
+        held = evaluate(lib, scen, [HELD_OUT], held_boxes)
+        extra = evaluate(lib, scen, lib.primitives, (0.8, 4.0, 5.0))
+        base = {"protocol": protocol, "scenario": cfg.scenario, "seed": seed,
+                "parametrisation": par if dep != "none" else "-",
+                "theta_words": words if dep != "none" else "-",
+                "dependency": dep, "sharing": sharing, "fit_seconds": fit_s}
+        order = orderings(lib, scen)
+        for group, sub in (("seen", seen), ("held_out", held), ("extrapolated", extra)):
+            row = {**base, "group": group, **summarise(sub)}
+            if group == "held_out":
+                row.update(order)
+            rows.append(row)
+        per = pd.concat([seen, held[held.box_size <= 3.0]]).groupby("primitive")
+        worst = per[["position_error_pct", "duration_error_pct"]].mean()
+        rows.append({**base, "group": "per_primitive_worst", "n": len(worst),
+                     "position_error_pct": float(worst.position_error_pct.max()),
+                     "duration_error_pct": float(worst.duration_error_pct.max()),
+                     "position_error_pct_max": float(per.position_error_pct.max().max()),
+                     "duration_error_pct_max": float(per.duration_error_pct.max().max()),
+                     "worst_primitive": str(worst.position_error_pct.idxmax())})
+        print(f"{protocol} seed={seed} {par}/{words}/{dep}/{sharing}: held-out "
+              f"{rows[-3]['position_error_pct']:.2f} % / {rows[-3]['duration_error_pct']:.2f} "
+              f"%, seen {rows[-4]['position_error_pct']:.2f} / "
+              f"{rows[-4]['duration_error_pct']:.2f}, ordered {order['durations_ordered']} "
+              f"{order['marginal_ordered']}, extent {order['extent_m']} "
+              f"(slope {order['extent_slope_ratio']:.2f}) [{fit_s:.1f} s]", flush=True)
+    return rows, data, lib
 
 
 def main():
     cfg = OmegaConf.merge(OmegaConf.create(DEFAULTS), OmegaConf.from_cli())
+    if cfg.scenario not in SCENARIOS:
+        raise SystemExit(f"error: scenario must be one of {list(SCENARIOS)}, got "
+                         f"{cfg.scenario!r}")
+    scen = SCENARIOS[cfg.scenario]
     warnings.simplefilter("ignore", ConvergenceWarning)
-    data = make_navigation_dataset(seed=int(cfg.seed))
-    rows, extra = [], {}
-    for dep in ("none", "linear", "gmm"):
-        for sharing in ("shared", "per_primitive"):
-            start = time.perf_counter()
-            lib = fit_library(data, features=cfg.features, n_states=int(cfg.n_states),
-                              time_axis=cfg.time_axis, dependency=dep, sharing=sharing,
-                              holdout=[HELD_OUT] if sharing == "shared" else [])
-            fit_s = time.perf_counter() - start
-            table = evaluate_navigation(lib, holdout=[HELD_OUT])
-            groups = list(table.groupby("group", sort=False))
-            # the held-out primitive alone at extrapolated sizes
-            groups.append(("held_out_extrapolated", table[
-                (table.primitive == HELD_OUT) & (table.group == "extrapolated")]))
-            for g, sub in groups:
-                row = {"dependency": dep, "sharing": sharing, "group": g, "n": len(sub)}
-                for k in METRICS:
-                    row[k] = float(sub[k].mean())
-                row["position_error_pct_max"] = float(sub["position_error_pct"].max())
-                row["fit_seconds"] = fit_s
-                rows.append(row)
-            extra[f"{dep}/{sharing}"] = orderings(lib)
-            print(f"fitted dependency={dep} sharing={sharing} in {fit_s:.1f} s", flush=True)
-    table = pd.DataFrame(rows)
-    table.to_csv(cfg.out, index=False)
-    with pd.option_context("display.width", 200, "display.max_columns", 20):
-        print(table.round(3).to_string(index=False))
+    rows, regen = [], []
     out = Path(cfg.out)
-    path = out.with_name(out.stem + "_orderings.json")
-    path.write_text(json.dumps(extra, indent=2))
-    print(json.dumps(extra["gmm/shared"], indent=2))
-    print(f"wrote {cfg.out} and {path}")
+    for seed in cfg.seeds:
+        for protocol in cfg.protocols:
+            r, data, lib = run_protocol(protocol, int(seed), cfg, scen)
+            rows += r
+            if cfg.regeneration and protocol == "paper":
+                regen.append(regeneration_bound(lib, data, scen).assign(seed=int(seed)))
+            pd.DataFrame(rows).to_csv(out, index=False)
+    table = pd.DataFrame(rows)
+    keys = ["protocol", "parametrisation", "theta_words", "dependency", "sharing", "group"]
+    num = [c for c in table.columns if c not in keys + ["scenario", "seed", "worst_primitive",
+                                                        "extent_m", "true_extent_m"]]
+    num = [c for c in num if pd.api.types.is_numeric_dtype(table[c]) or
+           pd.api.types.is_bool_dtype(table[c])]
+    g = table.groupby(keys, sort=False)[num]
+    summary = g.mean().add_suffix(" mean").join(g.std(ddof=0).add_suffix(" std"))
+    summary["n_seeds"] = table.groupby(keys, sort=False).size()
+    summary = summary.reset_index()
+    summary.to_csv(out.with_name(out.stem + "_summary.csv"), index=False)
+    show = [f"{k} mean" for k in ("position_error_pct", "duration_error_pct",
+                                  "position_error_pct_max")] + [
+        "position_error_pct std", "duration_error_pct std"]
+    with pd.option_context("display.width", 250, "display.max_columns", 30,
+                           "display.max_rows", 500):
+        print(summary[keys + show].round(2).to_string(index=False))
+    if regen:
+        reg = pd.concat(regen)
+        reg.to_csv(out.with_name(out.stem + "_regeneration.csv"), index=False)
+        print(reg.groupby("primitive")[["regen_vs_demo_pos_pct", "regen_vs_demo_dur_pct",
+                                        "demo_vs_truth_pos_pct"]].mean().round(2))
+    print(f"wrote {out} and {out.with_name(out.stem + '_summary.csv')}")
 
 
 if __name__ == "__main__":

@@ -129,12 +129,17 @@ def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "h
                 holdout: Sequence[str] = (), adapt: Sequence[str] = ADAPTABLE,
                 encoder_kwargs: Mapping | None = None, thmm_kwargs: Mapping | None = None,
                 phmm_kwargs: Mapping | None = None, dependency_kwargs: Mapping | None = None,
-                vocabulary: Vocabulary | None = None) -> PrimitiveLibrary:
+                vocabulary: Vocabulary | None = None,
+                thmms: Mapping[str, TimeBasedHMM] | None = None) -> PrimitiveLibrary:
     """Fit the whole motion side of the system from demonstrations.
 
     ``features`` is a feature name or a configured :class:`InvariantEncoder`;
     ``dependency`` a model name (``gmm``, ``linear``, ``none``) or a factory returning a new
     unfitted dependency model (e.g. a ``functools.partial`` from a config).
+    ``phmm_kwargs`` go to every :class:`~phmm_pyro.phmm.ParametricHMM` (e.g.
+    ``parametrisation``, ``theta_words``, ``relevance``). ``thmms``: tHMMs already fitted on
+    this dataset with these features (e.g. reused across an ablation of the dependency
+    model); by default they are fitted here.
     """
     if isinstance(features, InvariantEncoder):
         if encoder_kwargs:
@@ -155,8 +160,13 @@ def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "h
             st.append(z.start)
         seqs[name], thetas[name] = s, np.array(th)
         starts[name] = mean_start_pose(st)
-    template = TimeBasedHMM(n_states=n_states, time_axis=time_axis, **(thmm_kwargs or {}))
-    thmms = fit_thmms(seqs, template=template)
+    if thmms is None:
+        template = TimeBasedHMM(n_states=n_states, time_axis=time_axis, **(thmm_kwargs or {}))
+        thmms = fit_thmms(seqs, template=template)
+    else:
+        missing = [n for n in dataset.primitives if n not in thmms]
+        if missing:
+            raise ValueError(f"thmms has no model for primitive(s) {missing}")
     names = theta_names(vocabulary.words, dataset.env_names)
     phmms = {}
     for name in dataset.primitives:

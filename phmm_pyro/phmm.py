@@ -49,8 +49,8 @@ from .models.thmm import (
     left_to_right_mask,
 )
 
-__all__ = ["ADAPTABLE", "ParametricHMM", "Parameterisation", "adapt_to_demos",
-           "fit_dependency"]
+__all__ = ["ADAPTABLE", "PARAMETRISATIONS", "THETA_WORDS", "ParametricHMM", "Parameterisation",
+           "ThetaDesign", "adapt_to_demos", "fit_dependency", "make_layout"]
 
 ADAPTABLE = ("transitions", "means", "covariances")
 _EPS = 1e-6
@@ -106,10 +106,7 @@ class _Layout:
     """phi(lambda): the flat vector of the adapted parameters, and its inverse."""
 
     def __init__(self, bar: THMMParams, adapt: Sequence[str]):
-        unknown = set(adapt) - set(ADAPTABLE)
-        if unknown:
-            raise ValueError(f"unknown adaptable parameters {sorted(unknown)}; expected a "
-                             f"subset of {ADAPTABLE}")
+        _check_adapt(adapt)
         self.adapt = tuple(a for a in ADAPTABLE if a in adapt)
         self.N, self.K, self.D = bar.means.shape
         self.iu = torch.triu_indices(self.D, self.D)
@@ -146,6 +143,13 @@ class _Layout:
                 parts.append(p.covs[..., self.iu[0], self.iu[1]].reshape(*lead, -1))
         return torch.cat(parts, -1)
 
+    def encode(self, p: THMMParams, bar: THMMParams, thmm=None,
+               sequences=None) -> torch.Tensor:
+        return self.flatten(p) - self.flatten(bar)
+
+    def decode(self, f: torch.Tensor, bar: THMMParams):
+        return self.unflatten(self.flatten(bar)[None] + f, bar)
+
     def unflatten(self, vec: torch.Tensor, bar: THMMParams):
         """Parameters (raw, before projection) from (Q, size); unadapted parts from bar."""
         Q = vec.shape[0]
@@ -167,6 +171,301 @@ class _Layout:
                 c[..., self.iu[1], self.iu[0]] = chunk.reshape(Q, self.N, self.K, -1)
                 covs = c
         return log_dur, means, covs
+
+
+class _RelativeLayout:
+    """Per-state changes in units that mean the same in every primitive (``relative``).
+
+    - transitions: log ratio of each state's expected duration (as in ``state``);
+    - means: the time (phase) dimension additively; the speed (dimension 1, positive) as a
+      log gain ``log(mu_d / mu_bar)``; every signed feature (heading, curvature) as a gain on
+      its magnitude ``c - 1`` with ``c = (mu_d mu_bar + e^2) / (mu_bar^2 + e^2)``
+      (``e = signed_floor``), so that mirrored primitives (left / right) agree in sign;
+    - covariances: in the units of the primitive's own spread (signed by the mean, for the
+      same reason), after removing the mean gains, which scale them already.
+    """
+
+    def __init__(self, bar: THMMParams, adapt: Sequence[str], signed_floor: float = 0.1):
+        _check_adapt(adapt)
+        self.adapt = tuple(a for a in ADAPTABLE if a in adapt)
+        self.N, self.K, self.D = bar.means.shape
+        if self.D < 3:
+            raise ValueError("relative parametrisations need time, speed and a signed feature")
+        self.e2 = float(signed_floor) ** 2
+        self.iu = torch.triu_indices(self.D, self.D)
+        self.sizes = {"transitions": self.N, "means": self.N * self.K * self.D,
+                      "covariances": self.N * self.K * self.iu.shape[1]}
+
+    @property
+    def size(self) -> int:
+        return sum(self.sizes[a] for a in self.adapt)
+
+    def names(self) -> list[str]:
+        out = []
+        for a in self.adapt:
+            if a == "transitions":
+                out += [f"log_duration_ratio[{i}]" for i in range(self.N)]
+            elif a == "means":
+                kinds = ["phase_shift", "log_speed_gain"] + ["gain"] * (self.D - 2)
+                out += [f"{kinds[d]}[{i},{k},{d}]" for i in range(self.N)
+                        for k in range(self.K) for d in range(self.D)]
+            else:
+                out += [f"rel_cov[{i},{k},{r},{c}]" for i in range(self.N)
+                        for k in range(self.K) for r, c in self.iu.T.tolist()]
+        return out
+
+    def _gains(self, means, bar):
+        """Per-state gain of each dimension (..., N, K, D): 1 (time), speed ratio, gains."""
+        mb = bar.means
+        g = torch.ones_like(means)
+        g[..., 1] = means[..., 1].clamp_min(_EPS) / mb[..., 1].clamp_min(_EPS)
+        g[..., 2:] = (means[..., 2:] * mb[..., 2:] + self.e2) / (mb[..., 2:] ** 2 + self.e2)
+        return g
+
+    @staticmethod
+    def _cov_scale(g):
+        return g.abs().clamp_min(0.05)
+
+    def _unit(self, bar):
+        """The primitive's own signed spread per dimension (N, K, D)."""
+        sd = torch.sqrt(torch.diagonal(bar.covs, dim1=-2, dim2=-1))
+        sign = torch.ones_like(sd)
+        sign[..., 2:] = torch.where(bar.means[..., 2:] < 0, -1.0, 1.0)
+        return sd * sign
+
+    def encode(self, p: THMMParams, bar: THMMParams, thmm=None,
+               sequences=None) -> torch.Tensor:
+        lead = p.means.shape[:-3]
+        parts = []
+        g = self._gains(p.means, bar)
+        for a in self.adapt:
+            if a == "transitions":
+                parts.append(_log_duration(torch.diagonal(p.trans, dim1=-2, dim2=-1)) -
+                             _log_duration(torch.diagonal(bar.trans)))
+            elif a == "means":
+                m = torch.empty_like(p.means)
+                m[..., 0] = p.means[..., 0] - bar.means[..., 0]
+                m[..., 1] = torch.log(g[..., 1])
+                m[..., 2:] = g[..., 2:] - 1.0
+                parts.append(m.reshape(*lead, -1))
+            else:
+                s = self._cov_scale(g) if "means" in self.adapt else torch.ones_like(g)
+                u = self._unit(bar)
+                c = p.covs / (s[..., :, None] * s[..., None, :])
+                rel = (c - bar.covs) / (u[..., :, None] * u[..., None, :])
+                parts.append(rel[..., self.iu[0], self.iu[1]].reshape(*lead, -1))
+        return torch.cat(parts, -1)
+
+    def decode(self, f: torch.Tensor, bar: THMMParams):
+        Q = f.shape[0]
+        pos = 0
+        log_dur = _log_duration(torch.diagonal(bar.trans)).expand(Q, self.N).clone()
+        means = bar.means.expand(Q, *bar.means.shape).clone()
+        covs = bar.covs.expand(Q, *bar.covs.shape).clone()
+        g = torch.ones_like(means)
+        for a in self.adapt:
+            n = self.sizes[a]
+            chunk = f[:, pos:pos + n]
+            pos += n
+            if a == "transitions":
+                log_dur = log_dur + chunk
+            elif a == "means":
+                m = chunk.reshape(Q, self.N, self.K, self.D)
+                g[..., 1] = torch.exp(m[..., 1])
+                g[..., 2:] = 1.0 + m[..., 2:]
+                means[..., 0] = bar.means[..., 0] + m[..., 0]
+                means[..., 1:] = bar.means[..., 1:] * g[..., 1:]
+            else:
+                u = self._unit(bar)
+                r = torch.zeros(Q, self.N, self.K, self.D, self.D, dtype=f.dtype)
+                r[..., self.iu[0], self.iu[1]] = chunk.reshape(Q, self.N, self.K, -1)
+                r[..., self.iu[1], self.iu[0]] = chunk.reshape(Q, self.N, self.K, -1)
+                covs = bar.covs + r * (u[..., :, None] * u[..., None, :])
+        s = self._cov_scale(g)
+        covs = covs * (s[..., :, None] * s[..., None, :])
+        return log_dur, means, covs
+
+
+class _EffectsLayout:
+    """A few effect coordinates that mean the same in every primitive (``effects``).
+
+    Per demo, with state weights ``w_i`` = the trained model's share of the motion:
+
+    - ``log_duration_ratio``: log of the expected duration over the trained model's;
+    - ``log_speed_gain``: log of the w-weighted mean speed over the trained one's;
+    - ``log_gain[j]`` per signed feature j: the least-squares gain of the demo's state means
+      on the trained ones, ``c = (sum w mu_d mu_bar + e^2) / (sum w mu_bar^2 + e^2)``
+      (shrunk to 1 where the feature is ~0, e.g. going straight), as a log.
+
+    The primitive's own trained parameters are the loadings: the query's model is the
+    trained one with every state duration scaled by the duration ratio, the speed and the
+    signed features scaled by their gains (means, and covariances by the same scales), the
+    phase means unchanged. Nothing is indexed by state, so a shared model transfers between
+    primitives whose states mean different phases of motion.
+    """
+
+    def __init__(self, bar: THMMParams, adapt: Sequence[str], signed_floor: float = 0.1):
+        _check_adapt(adapt)
+        self.adapt = tuple(a for a in ADAPTABLE if a in adapt)
+        self.N, self.K, self.D = bar.means.shape
+        if self.D < 3:
+            raise ValueError("relative parametrisations need time, speed and a signed feature")
+        self.e2 = float(signed_floor) ** 2
+
+    @property
+    def size(self) -> int:
+        return self.D
+
+    def names(self) -> list[str]:
+        return ["log_duration_ratio", "log_speed_gain"] + [
+            f"log_gain[{d}]" for d in range(2, self.D)]
+
+    def encode(self, p: THMMParams, bar: THMMParams, thmm=None,
+               sequences=None) -> torch.Tensor:
+        """The coordinates of each demo, measured on the demo itself on the phase grid.
+
+        One EM step from lambda_bar mis-estimates global gains (a fast demo's samples are
+        pulled towards the fast states, so the adapted speed gain came out at 0.2 where the
+        demo's is 0.5, and the path length with it), hence the coordinates are read from
+        the demonstrations: ``log(T_d / T_bar)``, ``log(mean speed_d / mean speed_bar)`` and
+        the least-squares gain of the demo's signed features on the trained model's mean
+        profile at the demo's phases.
+        """
+        if thmm is None or sequences is None:
+            raise ValueError("the effects parametrisation measures its coordinates on the "
+                             "demonstrations: pass thmm and sequences")
+        t_bar, mean_bar, _ = thmm.generate(params=bar)
+        T_bar = float(t_bar[-1])
+        phase_bar = t_bar / T_bar
+        v_bar = float(np.trapezoid(mean_bar[:, 0], t_bar) / T_bar)
+        rows = []
+        for seq in sequences:
+            seq = np.asarray(seq, dtype=np.float64)
+            t = seq[:, 0] - seq[0, 0]
+            T = float(t[-1])
+            v = float(np.trapezoid(seq[:, 1], t) / T)
+            ref = np.stack([np.interp(t / T, phase_bar, mean_bar[:, j])
+                            for j in range(mean_bar.shape[1])], 1)  # features, no time
+            gains = []
+            for j in range(2, self.D):
+                num = float(np.mean(seq[:, j] * ref[:, j - 1])) + self.e2
+                den = float(np.mean(ref[:, j - 1] ** 2)) + self.e2
+                gains.append(np.log(max(num / den, 0.05)))
+            rows.append([np.log(T / T_bar), np.log(max(v, 1e-12) / v_bar), *gains])
+        return torch.as_tensor(np.array(rows), dtype=DTYPE)
+
+    def decode(self, f: torch.Tensor, bar: THMMParams):
+        Q = f.shape[0]
+        log_dur = _log_duration(torch.diagonal(bar.trans)).expand(Q, self.N) + f[:, :1]
+        scale = torch.ones(Q, self.D, dtype=f.dtype)
+        scale[:, 1:] = torch.exp(f[:, 1:])
+        means = bar.means[None] * scale[:, None, None, :]
+        covs = bar.covs[None] * (scale[:, None, None, :, None] * scale[:, None, None, None, :])
+        return log_dur, means, covs
+
+
+PARAMETRISATIONS = ("state", "relative", "effects")
+
+
+def make_layout(bar: THMMParams, adapt: Sequence[str] = ADAPTABLE,
+                parametrisation: str = "state", signed_floor: float = 0.1):
+    """The map between tHMM parameters and f for a parametrisation.
+
+    ``state``: f indexed by state, additive (log state durations, means, covariances);
+    ``relative``: indexed by state, in relative units (log duration ratios, log speed gains,
+    gains on the magnitude of signed features); ``effects``: a few coordinates shared by
+    every primitive, with the primitive's own parameters as loadings.
+    Every layout has ``size``, ``names()``, ``encode(params, bar) -> f`` and
+    ``decode(f, bar) -> (log_durations, means, covs)`` (raw, before projection).
+    """
+    if parametrisation == "state":
+        return _Layout(bar, adapt)
+    if parametrisation == "relative":
+        return _RelativeLayout(bar, adapt, signed_floor)
+    if parametrisation == "effects":
+        return _EffectsLayout(bar, adapt, signed_floor)
+    raise ValueError(f"unknown parametrisation {parametrisation!r}; expected one of "
+                     f"{list(PARAMETRISATIONS)}")
+
+
+def _check_adapt(adapt):
+    unknown = set(adapt) - set(ADAPTABLE)
+    if unknown:
+        raise ValueError(f"unknown adaptable parameters {sorted(unknown)}; expected a "
+                         f"subset of {ADAPTABLE}")
+
+
+THETA_WORDS = ("all", "modifiers", "interactions")
+
+
+class ThetaDesign:
+    """What a shared dependency model sees of theta.
+
+    The words that name a primitive are constant within it; the words that modify it
+    (``fast``, ``slow``) and the environment vary within primitives. The split is read off
+    the training theta: a component is a modifier when it varies within some primitive.
+
+    - ``all``: theta as it is (the paper);
+    - ``modifiers``: the modifiers only (every primitive shares one effect of them);
+    - ``interactions``: the modifiers, and each modifier times each naming word (the effect
+      of a modifier may depend on the words that name the primitive: a box matters to the
+      primitives whose name mentions it).
+
+    ``mode="all"`` is the identity map.
+    """
+
+    def __init__(self, mode: str = "all", modifiers: Sequence[int] = (),
+                 naming: Sequence[int] = (), n_theta: int | None = None):
+        if mode not in THETA_WORDS:
+            raise ValueError(f"theta_words must be one of {list(THETA_WORDS)}, got {mode!r}")
+        self.mode = mode
+        self.modifiers = [int(i) for i in modifiers]
+        self.naming = [int(i) for i in naming]
+        self.n_theta = n_theta
+
+    @classmethod
+    def from_groups(cls, mode: str, thetas: Sequence[np.ndarray]) -> ThetaDesign:
+        """Split theta's components given the theta (S_g, P) of each primitive."""
+        P = thetas[0].shape[1]
+        varies = np.zeros(P, dtype=bool)
+        used = np.zeros(P, dtype=bool)
+        for th in thetas:
+            varies |= th.std(0) > 1e-12
+            used |= np.abs(th).max(0) > 0
+        modifiers = np.flatnonzero(varies).tolist()
+        naming = np.flatnonzero(used & ~varies).tolist()
+        return cls(mode, modifiers, naming, P)
+
+    def transform(self, theta: np.ndarray) -> np.ndarray:
+        if self.mode == "all":
+            return theta
+        m = theta[:, self.modifiers]
+        if self.mode == "modifiers":
+            return m
+        inter = (m[:, :, None] * theta[:, None, self.naming]).reshape(len(theta), -1)
+        return np.concatenate([m, inter], 1)
+
+    def given(self, given):
+        """Indices of the known design features, given the known theta components."""
+        if given is None or self.mode == "all":
+            return given
+        known = set(int(i) for i in given)
+        out = [j for j, i in enumerate(self.modifiers) if i in known]
+        if self.mode == "interactions":
+            nm = len(self.modifiers)
+            for j, i in enumerate(self.modifiers):
+                for k, w in enumerate(self.naming):
+                    if i in known and w in known:
+                        out.append(nm + j * len(self.naming) + k)
+        return out
+
+    def state_dict(self) -> dict:
+        return {"mode": self.mode, "modifiers": self.modifiers, "naming": self.naming,
+                "n_theta": self.n_theta}
+
+    @classmethod
+    def from_state(cls, state: Mapping) -> ThetaDesign:
+        return cls(state["mode"], state["modifiers"], state["naming"], state["n_theta"])
 
 
 @dataclass
@@ -212,14 +511,40 @@ class ParametricHMM:
         Covariance eigenvalues stay above this fraction of the trained covariance's smallest.
     theta_names : sequence of str, optional
         Names of theta's components (for extrapolation reports).
+    parametrisation : {"state", "relative", "effects"}
+        What f is (:func:`make_layout`): per-state additive changes (the first
+        implementation), per-state relative changes, or a few effect coordinates shared by
+        every primitive with this primitive's own parameters as loadings.
+    signed_floor : float
+        ``e`` of the gains on signed features (feature units, radians for heading): below
+        it a state mean counts as zero and its gain as 1.
+    theta_words : {"all", "modifiers", "interactions"}
+        What a dependency model sees of theta (:class:`ThetaDesign`); set for every PHMM of
+        a library by :func:`fit_dependency`.
+    anchor : bool
+        Centre the dependency's prediction on this primitive's own demos: the query's change
+        is ``E[f | theta] - mean_d E[f | theta_d] + offset``, so that a shared model's
+        constant response to the words naming the primitive (which its centred samples
+        never constrain) cancels. False: ``E[f | theta] + offset`` (the first
+        implementation).
     """
 
     def __init__(self, thmm: TimeBasedHMM, adapt: Sequence[str] = ADAPTABLE,
                  n_adapt_iter: int = 1, relevance: float = 2.0, duration_bound: float = 1.5,
-                 eig_floor: float = 0.1, theta_names: Sequence[str] | None = None):
+                 eig_floor: float = 0.1, theta_names: Sequence[str] | None = None,
+                 parametrisation: str = "effects", signed_floor: float = 0.1,
+                 theta_words: str = "interactions", anchor: bool = True):
         thmm._check_fitted()
+        if theta_words not in THETA_WORDS:
+            raise ValueError(f"theta_words must be one of {list(THETA_WORDS)}, got "
+                             f"{theta_words!r}")
         self.thmm = thmm
-        self.layout = _Layout(thmm.params_, adapt)
+        self.parametrisation = parametrisation
+        self.signed_floor = float(signed_floor)
+        self.layout = make_layout(thmm.params_, adapt, parametrisation, signed_floor)
+        self.theta_words = theta_words
+        self.anchor = bool(anchor)
+        self.design = ThetaDesign("all")
         self.n_adapt_iter = n_adapt_iter
         self.relevance = relevance
         self.duration_bound = duration_bound
@@ -236,8 +561,10 @@ class ParametricHMM:
         if not np.isfinite(theta).all():
             raise ValueError("theta contains NaN or inf")
         self.adapted_ = adapt_to_demos(self.thmm, sequences, self.n_adapt_iter, self.relevance)
-        bar_vec = self.layout.flatten(self.thmm.params_)
-        raw = self.layout.flatten(self.adapted_) - bar_vec
+        raw = self.layout.encode(self.adapted_, self.thmm.params_, thmm=self.thmm,
+                                 sequences=sequences)
+        if not torch.isfinite(raw).all():
+            raise FloatingPointError("non-finite samples of f (a degenerate adapted model)")
         self.f_offset_ = raw.mean(0)  # the systematic one-step offset, removed
         self.f_ = (raw - self.f_offset_).numpy()
         self.theta_ = theta
@@ -251,17 +578,36 @@ class ParametricHMM:
         from .dependency import NoDependency
 
         self.fit_samples(sequences, theta)
-        self.dependency = (dependency if dependency is not None else NoDependency())
-        self.dependency.fit(self.theta_, self.f_)
-        return self
+        self.design = ThetaDesign("all")
+        dep = (dependency if dependency is not None else NoDependency())
+        dep.fit(self.theta_, self.f_)
+        return self.set_dependency(dep, theta_range=(self.theta_.min(0), self.theta_.max(0)))
 
-    def set_dependency(self, dependency):
-        """Use an already fitted (e.g. shared) dependency model."""
+    def set_dependency(self, dependency, design: ThetaDesign | None = None,
+                       theta_range=None):
+        """Use an already fitted (e.g. shared) dependency model.
+
+        ``design``: the map from theta to what the dependency was fitted on (default: the
+        PHMM's current one); ``theta_range``: (min, max) of the training theta, for
+        extrapolation flags (default: the dependency's own range).
+        """
         if getattr(dependency, "n_f_", None) != self.layout.size:
             raise ValueError(f"the dependency predicts {getattr(dependency, 'n_f_', None)} "
                              f"values, this PHMM needs {self.layout.size}")
+        if design is not None:
+            self.design = design
         self.dependency = dependency
+        if theta_range is None:
+            theta_range = (dependency.theta_min_, dependency.theta_max_)
+        self.theta_range_ = tuple(np.asarray(r, dtype=np.float64) for r in theta_range)
+        self.f_anchor_ = torch.zeros(self.layout.size, dtype=DTYPE)
+        if self.anchor and hasattr(self, "theta_"):
+            self.f_anchor_ = torch.as_tensor(self._predict(self.theta_, None).mean(0),
+                                             dtype=DTYPE)
         return self
+
+    def _predict(self, theta, given):
+        return self.dependency.predict(self.design.transform(theta), self.design.given(given))
 
     # Parameters of a query ------------------------------------------------------------------
     def _check(self):
@@ -278,16 +624,20 @@ class ParametricHMM:
         theta = np.atleast_2d(np.asarray(theta, dtype=np.float64))
         from .dependency import NoDependency
 
-        f = torch.as_tensor(self.dependency.predict(theta, given), dtype=DTYPE)
+        if theta.shape[1] != len(self.theta_range_[0]):
+            raise ValueError(f"expected theta with {len(self.theta_range_[0])} components, "
+                             f"got {theta.shape[1]}")
+        f = torch.as_tensor(self._predict(theta, given), dtype=DTYPE)
         if not isinstance(self.dependency, NoDependency):
             # The primitive's own mean adaptation offset: the intercept of its dependency
-            # (kept out of the centred samples, so a shared model never learns it).
-            f = f + self.f_offset_
-        vec = self.layout.flatten(self.thmm.params_)[None] + f
-        if not torch.isfinite(vec).all():
+            # (kept out of the centred samples, so a shared model never learns it); the
+            # anchor removes the dependency's mean response over this primitive's demos.
+            f = f - self.f_anchor_ + self.f_offset_
+        if not torch.isfinite(f).all():
             raise FloatingPointError("the dependency model returned non-finite values")
-        params, clipped, floored = self._project(vec)
-        lo, hi = self.dependency.theta_min_, self.dependency.theta_max_
+        params, clipped, floored = self._project(
+            *self.layout.decode(f, self.thmm.params_))
+        lo, hi = self.theta_range_
         names = self.theta_names or [f"theta[{i}]" for i in range(theta.shape[1])]
         known = range(theta.shape[1]) if given is None else given
         extra = [[names[i] for i in known if theta[q, i] < lo[i] - 1e-12 or
@@ -295,12 +645,12 @@ class ParametricHMM:
         gw = None
         if group_weights and hasattr(self.dependency, "group_weights") and \
                 getattr(self.dependency, "groups_", None) is not None:
-            gw = self.dependency.group_weights(theta, given)
+            gw = self.dependency.group_weights(self.design.transform(theta),
+                                               self.design.given(given))
         return Parameterisation(params, extra, clipped, floored, gw)
 
-    def _project(self, vec):
+    def _project(self, log_dur, means, covs):
         bar = self.thmm.params_
-        log_dur, means, covs = self.layout.unflatten(vec, bar)
         lo, hi = self.state_duration_range_
         dur = torch.exp(log_dur)
         bounded = torch.minimum(torch.maximum(dur, lo / self.duration_bound),
@@ -361,21 +711,31 @@ def fit_dependency(phmms: Mapping[str, ParametricHMM], kind="gmm",
     unknown = set(holdout) - set(phmms)
     if unknown:
         raise ValueError(f"holdout names unknown primitives {sorted(unknown)}")
+    modes = {p.theta_words for p in phmms.values()}
+    sizes = {p.layout.size for p in phmms.values()}
+    if len(modes) > 1 or len(sizes) > 1:
+        raise ValueError("the PHMMs of one library must share theta_words and the "
+                         f"parametrisation's size; got {sorted(modes)} and {sorted(sizes)}")
+    mode = modes.pop()
     out = {}
     if sharing == "per_primitive":
+        # Within one primitive the naming words are constant: only the modifiers inform.
+        design = ThetaDesign.from_groups("all" if mode == "all" else "modifiers",
+                                         [p.theta_ for p in phmms.values()])
         for name, p in phmms.items():
-            dep = new().fit(p.theta_, p.f_, groups=[name] * len(p.f_))
-            p.set_dependency(dep)
+            dep = new().fit(design.transform(p.theta_), p.f_, groups=[name] * len(p.f_))
+            p.set_dependency(dep, design, (p.theta_.min(0), p.theta_.max(0)))
             out[name] = dep
         return out
     train = [n for n in phmms if n not in set(holdout)]
     if not train:
         raise ValueError("every primitive is held out; nothing to fit the shared model on")
+    design = ThetaDesign.from_groups(mode, [phmms[n].theta_ for n in train])
     theta = np.concatenate([phmms[n].theta_ for n in train])
     f = np.concatenate([phmms[n].f_ for n in train])
     groups = [n for n in train for _ in range(len(phmms[n].f_))]
-    dep = new().fit(theta, f, groups=groups)
+    dep = new().fit(design.transform(theta), f, groups=groups)
     for name, p in phmms.items():
-        p.set_dependency(dep)
+        p.set_dependency(dep, design, (theta.min(0), theta.max(0)))
         out[name] = dep
     return out
