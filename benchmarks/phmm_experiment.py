@@ -34,6 +34,7 @@ its own adapted parameters.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import time
 import warnings
@@ -45,6 +46,7 @@ from omegaconf import OmegaConf
 
 from phmm_pyro.data import ADVERBS, DemonstrationSet, make_navigation_dataset
 from phmm_pyro.data.navigation import ScenarioConfig, ground_truth
+from phmm_pyro.dependency import GMMDependency, LinearDependency, NoDependency
 from phmm_pyro.evaluation import trajectory_errors
 from phmm_pyro.invariants import InvariantEncoder
 from phmm_pyro.language import Vocabulary
@@ -61,13 +63,19 @@ PERTURBED = ScenarioConfig(rate=30.0, normal_speed=0.4, adverb_factor=(("fast", 
                            box_unit=0.25, box_y=1.0, clearance=0.8, straight_length=2.0,
                            turn_radius=0.6, turn_lead=0.3, beside_length=0.4,
                            duration_jitter=0.1, warp=0.2, lateral_dev=0.02, noise=0.001)
+# Dependency models by name: the paper's GMM (k-means++ components), and the GMM with one
+# component per training primitive (``init=groups``), kept as fitted or refined by EM.
+DEPENDENCIES = {"none": NoDependency, "linear": LinearDependency, "gmm": GMMDependency,
+                "gmm_groups": functools.partial(GMMDependency, init="groups", max_iter=0),
+                "gmm_groups_em": functools.partial(GMMDependency, init="groups", max_iter=200)}
 SCENARIOS = {"default": ScenarioConfig(), "perturbed": PERTURBED}
 DEFAULTS = {"out": "phmm.csv", "seeds": [0], "scenario": "default", "features": "heading",
             "time_axis": "phase", "n_states": 8,
             "parametrisations": ["state", "relative", "effects"],
             "dependencies": ["none", "linear", "gmm"],
             "sharings": ["shared", "per_primitive"],
-            "theta_words": ["all", "interactions"],
+            "theta_words": ["all", "modifiers", "interactions"],
+            "theta_words_for": ["effects"], "baselines": False, "first_implementation": True,
             "protocols": ["paper", "new_primitive"], "regeneration": False}
 
 
@@ -84,16 +92,37 @@ def new_primitive_dataset(data: DemonstrationSet, primitive=HELD_OUT, n_demos=3,
     return DemonstrationSet([d for d in data if d.primitive != primitive] + plain)
 
 
-def evaluate(lib, cfg, primitives, boxes):
+def library_generator(lib):
+    def generate(p, a, boxes):
+        thetas = np.stack([lib.theta(sentence(p, a), {"box_size": b})[0] for b in boxes])
+        return [(m.xy, m.duration) for m in lib.generate_many(p, thetas)]
+    return generate
+
+
+def baseline_generator(baseline):
+    def generate(p, a, boxes):
+        out = []
+        for b in boxes:
+            _, xy, duration = baseline.generate(p, baseline.theta(sentence(p, a),
+                                                                  {"box_size": b}))
+            out.append((xy, duration))
+        return out
+    return generate
+
+
+def evaluate(generate, cfg, primitives, boxes):
+    """Metrics of every (primitive, adverb, box) against the scenario's ground truth;
+    ``generate(primitive, adverb, boxes) -> [(xy, duration)]``."""
+    if not callable(generate):
+        generate = library_generator(generate)
     rows = []
     for p in primitives:
         for a in ADVERBS:
-            thetas = np.stack([lib.theta(sentence(p, a), {"box_size": b})[0] for b in boxes])
-            for b, m in zip(boxes, lib.generate_many(p, thetas), strict=True):
+            for b, (xy, duration) in zip(boxes, generate(p, a, boxes), strict=True):
                 t, true_xy = ground_truth(p, a, b, cfg=cfg)
                 rows.append({"primitive": p, "adverb": a or "none", "box_size": b,
-                             "duration_s": m.duration,
-                             **trajectory_errors(m.xy, m.duration, true_xy, t[-1])})
+                             "duration_s": duration,
+                             **trajectory_errors(xy, duration, true_xy, t[-1])})
     return pd.DataFrame(rows)
 
 
@@ -159,10 +188,13 @@ def configurations(cfg):
             cfg.parametrisations, cfg.theta_words, cfg.dependencies, cfg.sharings):
         if dep == "none" and (par != cfg.parametrisations[0] or words != cfg.theta_words[0]):
             continue  # the plain tHMM does not depend on f's parametrisation or theta
-        if sharing == "per_primitive" and words == "interactions" and "modifiers" in \
-                cfg.theta_words:
-            continue  # per primitive, interactions reduce to the modifiers
-        yield par, words, dep, sharing
+        if words != cfg.theta_words[0] and (sharing != "shared" or par not in
+                                            cfg.theta_words_for):
+            continue  # theta's words matter to a shared model; ablated on chosen ones
+        yield par, words, dep, sharing, True
+    if cfg.first_implementation:
+        # The first implementation: state-indexed f, all words, paper GMM, no anchor.
+        yield "state", "all", "gmm", "shared", False
 
 
 def run_protocol(protocol, seed, cfg, scen):
@@ -179,14 +211,15 @@ def run_protocol(protocol, seed, cfg, scen):
     thmms = fit_thmms(seqs, template=template)
     thmm_s = time.perf_counter() - start
     rows = []
-    for par, words, dep, sharing in configurations(cfg):
+    for par, words, dep, sharing, anchor in configurations(cfg):
         if protocol == "new_primitive" and sharing == "per_primitive" and dep != "none":
             continue  # three plain demos: a per-primitive dependency has nothing to learn
         start = time.perf_counter()
-        lib = fit_library(data, features=encoder, dependency=dep, sharing=sharing,
+        lib = fit_library(data, features=encoder, dependency=DEPENDENCIES[dep], sharing=sharing,
                           holdout=[HELD_OUT] if sharing == "shared" else [],
                           vocabulary=vocab, thmms=thmms,
-                          phmm_kwargs={"parametrisation": par, "theta_words": words})
+                          phmm_kwargs={"parametrisation": par, "theta_words": words,
+                                       "anchor": anchor})
         fit_s = time.perf_counter() - start + thmm_s
         others = [p for p in lib.primitives if p != HELD_OUT]
         seen = evaluate(lib, scen, others, (1.0, 2.0, 3.0))
@@ -194,7 +227,8 @@ def run_protocol(protocol, seed, cfg, scen):
         extra = evaluate(lib, scen, lib.primitives, (0.8, 4.0, 5.0))
         base = {"protocol": protocol, "scenario": cfg.scenario, "seed": seed,
                 "parametrisation": par if dep != "none" else "-",
-                "theta_words": words if dep != "none" else "-",
+                "theta_words": (words if anchor else f"{words}, no anchor")
+                if dep != "none" else "-",
                 "dependency": dep, "sharing": sharing, "fit_seconds": fit_s}
         order = orderings(lib, scen)
         for group, sub in (("seen", seen), ("held_out", held), ("extrapolated", extra)):
@@ -202,21 +236,48 @@ def run_protocol(protocol, seed, cfg, scen):
             if group == "held_out":
                 row.update(order)
             rows.append(row)
-        per = pd.concat([seen, held[held.box_size <= 3.0]]).groupby("primitive")
-        worst = per[["position_error_pct", "duration_error_pct"]].mean()
-        rows.append({**base, "group": "per_primitive_worst", "n": len(worst),
-                     "position_error_pct": float(worst.position_error_pct.max()),
-                     "duration_error_pct": float(worst.duration_error_pct.max()),
-                     "position_error_pct_max": float(per.position_error_pct.max().max()),
-                     "duration_error_pct_max": float(per.duration_error_pct.max().max()),
-                     "worst_primitive": str(worst.position_error_pct.idxmax())})
+        rows += per_primitive_rows(base, seen, held)
         print(f"{protocol} seed={seed} {par}/{words}/{dep}/{sharing}: held-out "
               f"{rows[-3]['position_error_pct']:.2f} % / {rows[-3]['duration_error_pct']:.2f} "
               f"%, seen {rows[-4]['position_error_pct']:.2f} / "
               f"{rows[-4]['duration_error_pct']:.2f}, ordered {order['durations_ordered']} "
               f"{order['marginal_ordered']}, extent {order['extent_m']} "
               f"(slope {order['extent_slope_ratio']:.2f}) [{fit_s:.1f} s]", flush=True)
+    if cfg.baselines:
+        from phmm_pyro.baselines import DirectGMR, NearestDemonstration
+
+        rate = scen.rate
+        for name, b in (("nearest demonstration", NearestDemonstration(data, vocab)),
+                        ("direct GMR", DirectGMR(data, vocab, features=encoder, rate=rate,
+                                                 seed=seed))):
+            gen = baseline_generator(b)
+            others = [p for p in data.primitives if p != HELD_OUT]
+            seen = evaluate(gen, scen, others, (1.0, 2.0, 3.0))
+            held = evaluate(gen, scen, [HELD_OUT], held_boxes)
+            extra = evaluate(gen, scen, data.primitives, (0.8, 4.0, 5.0))
+            base = {"protocol": protocol, "scenario": cfg.scenario, "seed": seed,
+                    "parametrisation": "-", "theta_words": "-", "dependency": name,
+                    "sharing": "-", "fit_seconds": np.nan}
+            for group, sub in (("seen", seen), ("held_out", held), ("extrapolated", extra)):
+                rows.append({**base, "group": group, **summarise(sub)})
+            rows += per_primitive_rows(base, seen, held)
+            print(f"{protocol} seed={seed} {name}: held-out {rows[-3]['position_error_pct']:.2f}"
+                  f" % / {rows[-3]['duration_error_pct']:.2f} %, seen "
+                  f"{rows[-4]['position_error_pct']:.2f} / {rows[-4]['duration_error_pct']:.2f}",
+                  flush=True)
     return rows, data, lib
+
+
+def per_primitive_rows(base, seen, held):
+    per = pd.concat([seen, held[held.box_size <= 3.0]]).groupby("primitive")
+    worst = per[["position_error_pct", "duration_error_pct"]].mean()
+    return [{**base, "group": "per_primitive_worst", "n": len(worst),
+             "position_error_pct": float(worst.position_error_pct.max()),
+             "duration_error_pct": float(worst.duration_error_pct.max()),
+             "position_error_pct_max": float(per.position_error_pct.max().max()),
+             "duration_error_pct_max": float(per.duration_error_pct.max().max()),
+             "worst_primitive": str(worst.position_error_pct.idxmax()),
+             "worst_duration_primitive": str(worst.duration_error_pct.idxmax())}]
 
 
 def main():
@@ -237,8 +298,9 @@ def main():
             pd.DataFrame(rows).to_csv(out, index=False)
     table = pd.DataFrame(rows)
     keys = ["protocol", "parametrisation", "theta_words", "dependency", "sharing", "group"]
-    num = [c for c in table.columns if c not in keys + ["scenario", "seed", "worst_primitive",
-                                                        "extent_m", "true_extent_m"]]
+    num = [c for c in table.columns if c not in keys + [
+        "scenario", "seed", "worst_primitive", "worst_duration_primitive", "extent_m",
+        "true_extent_m"]]
     num = [c for c in num if pd.api.types.is_numeric_dtype(table[c]) or
            pd.api.types.is_bool_dtype(table[c])]
     g = table.groupby(keys, sort=False)[num]

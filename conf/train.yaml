@@ -1,12 +1,13 @@
 # python scripts/train.py model=generalized [dependency=linear] [sharing=per_primitive]
 #   [language=naive] [data=lasa | data=file data.path=demos.csv] [features=curvature]
-#   [time_axis=absolute] [n_states=12] [holdout='[go behind the box left]'] [seed=1]
+#   [parametrisation=state|relative|effects] [time_axis=absolute] [n_states=12] [holdout='[go behind the box left]'] [seed=1]
 #   [experiment=paper] [hydra.run.dir=DIR]
 defaults:
   - data: navigation
   - features: heading
   - time_axis: phase
   - dependency: gmm
+  - parametrisation: effects
   - sharing: shared
   - language: latent
   - model: generalized
@@ -23,6 +24,8 @@ thmm:
   covariance_prior: 0.001
   max_iter: 100
 phmm:
+  theta_words: all      # all | modifiers | interactions: what the dependency sees of theta
+  anchor: true          # centre predictions on the primitive's own demos
   relevance: 2.0
   duration_bound: 1.5
   eig_floor: 0.1

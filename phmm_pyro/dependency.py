@@ -147,6 +147,14 @@ class GMMDependency(_Base):
     max_iter, tol : EM stopping.
     seed : int
         Seeds the k-means++ initialisation.
+    init : {"kmeans", "groups"}
+        ``kmeans``: seeded k-means++ (the paper's mixture; its components need not follow
+        primitives). ``groups``: one component per group label passed to :meth:`fit` (one per
+        training primitive), fitted on its own samples and then refined by EM (``max_iter``
+        iterations; 0 keeps the per-group fit). Then a query's responsibilities follow how
+        close its theta is to each primitive's, the words naming the primitive included, so
+        an unseen primitive borrows the effects of its closest-named ones, the same on every
+        seed.
 
     Attributes
     ----------
@@ -158,9 +166,12 @@ class GMMDependency(_Base):
     kind = "gmm"
 
     def __init__(self, n_components: int = 8, reg: float = 0.1, max_iter: int = 200,
-                 tol: float = 1e-8, seed: int = 0):
+                 tol: float = 1e-8, seed: int = 0, init: str = "kmeans"):
         if n_components < 1:
             raise ValueError("n_components must be >= 1")
+        if init not in ("kmeans", "groups"):
+            raise ValueError(f"init must be 'kmeans' or 'groups', got {init!r}")
+        self.init = init
         self.n_components = n_components
         self.reg = reg
         self.max_iter = max_iter
@@ -174,24 +185,36 @@ class GMMDependency(_Base):
         self.std_[self.std_ < 1e-12] = 1.0
         z = (x - self.mean_) / self.std_
         S, D = z.shape
-        K = min(self.n_components, S)
-        rng = np.random.default_rng(self.seed)
-        resp = _kmeans_resp(z, K, rng)
+        if self.init == "groups":
+            if groups is None:
+                raise ValueError("init='groups' needs the group label of every sample")
+            labels = np.asarray(groups)
+            if labels.shape != (S,):
+                raise ValueError(f"expected {S} group labels, got shape {labels.shape}")
+            uniq = list(dict.fromkeys(labels.tolist()))
+            resp = (labels[:, None] == np.array(uniq, dtype=labels.dtype)[None]).astype(float)
+        else:
+            K = min(self.n_components, S)
+            resp = _kmeans_resp(z, K, np.random.default_rng(self.seed))
         eye = np.eye(D)
         history = []
-        for _ in range(self.max_iter):
+
+        def m_step(resp):
             nk = resp.sum(0) + 1e-12
-            w = nk / S
             mu = (resp.T @ z) / nk[:, None]
             diff = z[None] - mu[:, None]  # (K, S, D)
             cov = np.einsum("sk,ksd,kse->kde", resp, diff, diff) / nk[:, None, None]
-            cov = cov + self.reg * eye
+            return nk / S, mu, cov + self.reg * eye
+
+        w, mu, cov = m_step(resp)
+        for _ in range(self.max_iter):
             logp = _log_gauss(z, mu, cov) + np.log(w)  # (S, K)
             ll = np.logaddexp.reduce(logp, axis=1)
             history.append(float(ll.sum()))
             resp = np.exp(logp - ll[:, None])
             if len(history) > 1 and abs(history[-1] - history[-2]) <= self.tol * abs(history[-2]):
                 break
+            w, mu, cov = m_step(resp)
         self.weights_, self.means_, self.covs_ = w, mu, cov
         self.history_ = history
         self.train_resp_ = resp
@@ -276,10 +299,13 @@ DEPENDENCY_MODELS = {"gmm": GMMDependency, "linear": LinearDependency, "none": N
 
 
 def make_dependency(kind: str = "gmm", **kwargs):
-    """A dependency model by name: ``gmm``, ``linear`` or ``none``."""
+    """A dependency model by name: ``gmm``, ``linear``, ``none``, or ``gmm_groups`` (the GMM
+    with one component per training primitive, ``init="groups", max_iter=0``)."""
+    if kind == "gmm_groups":
+        return GMMDependency(**{"init": "groups", "max_iter": 0, **kwargs})
     if kind not in DEPENDENCY_MODELS:
         raise ValueError(f"unknown dependency model {kind!r}; expected one of "
-                         f"{sorted(DEPENDENCY_MODELS)}")
+                         f"{sorted([*DEPENDENCY_MODELS, 'gmm_groups'])}")
     return DEPENDENCY_MODELS[kind](**kwargs)
 
 

@@ -124,7 +124,7 @@ def mean_start_pose(starts) -> np.ndarray:
 
 
 def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "heading",
-                n_states: int = 8, time_axis: str = "phase", dependency="gmm",
+                n_states: int = 8, time_axis: str = "phase", dependency="gmm_groups",
                 sharing: str = "shared",
                 holdout: Sequence[str] = (), adapt: Sequence[str] = ADAPTABLE,
                 encoder_kwargs: Mapping | None = None, thmm_kwargs: Mapping | None = None,
@@ -134,7 +134,8 @@ def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "h
     """Fit the whole motion side of the system from demonstrations.
 
     ``features`` is a feature name or a configured :class:`InvariantEncoder`;
-    ``dependency`` a model name (``gmm``, ``linear``, ``none``) or a factory returning a new
+    ``dependency`` a model name (``gmm_groups``, ``gmm``, ``linear``, ``none``; see
+    :func:`~phmm_pyro.dependency.make_dependency`) or a factory returning a new
     unfitted dependency model (e.g. a ``functools.partial`` from a config).
     ``phmm_kwargs`` go to every :class:`~phmm_pyro.phmm.ParametricHMM` (e.g.
     ``parametrisation``, ``theta_words``, ``relevance``). ``thmms``: tHMMs already fitted on
@@ -168,9 +169,12 @@ def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "h
         if missing:
             raise ValueError(f"thmms has no model for primitive(s) {missing}")
     names = theta_names(vocabulary.words, dataset.env_names)
+    phmm_kwargs = dict(phmm_kwargs or {})
+    # A gain on the lateral slope, tan(heading), means something for headings only.
+    phmm_kwargs.setdefault("signed_gain", "slope" if encoder.features == "heading" else "scale")
     phmms = {}
     for name in dataset.primitives:
-        p = ParametricHMM(thmms[name], adapt=adapt, theta_names=names, **(phmm_kwargs or {}))
+        p = ParametricHMM(thmms[name], adapt=adapt, theta_names=names, **phmm_kwargs)
         phmms[name] = p.fit_samples(seqs[name], thetas[name])
     fit_dependency(phmms, dependency, sharing, holdout, **(dependency_kwargs or {}))
     kind = next(iter(phmms.values())).dependency.kind

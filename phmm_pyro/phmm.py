@@ -289,28 +289,42 @@ class _RelativeLayout:
 class _EffectsLayout:
     """A few effect coordinates that mean the same in every primitive (``effects``).
 
-    Per demo, with state weights ``w_i`` = the trained model's share of the motion:
+    Per demo, measured on the demonstration itself against the trained model's mean
+    profile at the demo's phases (a common phase grid, so no state index is involved):
 
-    - ``log_duration_ratio``: log of the expected duration over the trained model's;
-    - ``log_speed_gain``: log of the w-weighted mean speed over the trained one's;
-    - ``log_gain[j]`` per signed feature j: the least-squares gain of the demo's state means
-      on the trained ones, ``c = (sum w mu_d mu_bar + e^2) / (sum w mu_bar^2 + e^2)``
-      (shrunk to 1 where the feature is ~0, e.g. going straight), as a log.
+    - ``log_duration_ratio``: ``log(T_d / T_bar)``, T_bar the trained model's expected
+      duration;
+    - ``log_speed_gain``: log of the demo's mean speed over the trained profile's;
+    - ``gain[j] - 1`` per signed feature j: the least-squares gain of the demo's feature on
+      the trained profile, ``c = (sum u_d u_bar + e^2) / (sum u_bar^2 + e^2)`` (shrunk to 1
+      where the feature is ~0, e.g. going straight), with ``u = tan(feature)`` for
+      ``signed_gain="slope"`` (heading: the lateral slope relative to the start direction,
+      which a detour scales in proportion to its lateral extent; 0 and +-90 degrees are
+      fixed points, so a turn keeps its angle) or ``u = feature`` for ``"scale"``.
 
     The primitive's own trained parameters are the loadings: the query's model is the
-    trained one with every state duration scaled by the duration ratio, the speed and the
-    signed features scaled by their gains (means, and covariances by the same scales), the
-    phase means unchanged. Nothing is indexed by state, so a shared model transfers between
-    primitives whose states mean different phases of motion.
+    trained one with every state's expected duration scaled by the duration ratio, the speed
+    means and the signed feature means scaled by their gains (covariances by the local
+    derivative of the same maps), the phase means unchanged.
+
+    One EM step from lambda_bar mis-estimates such global gains (a fast demo's samples are
+    pulled towards the trained model's fast states: the adapted speed gain came out at 0.2
+    where the demo's is 0.5, and the path length with it), hence the demo-side measurement.
     """
 
-    def __init__(self, bar: THMMParams, adapt: Sequence[str], signed_floor: float = 0.1):
+    _SLOPE_CLIP = 1.4  # rad: |heading| beyond ~80 degrees enters the slope fit as 80
+
+    def __init__(self, bar: THMMParams, adapt: Sequence[str], signed_floor: float = 0.1,
+                 signed_gain: str = "slope"):
         _check_adapt(adapt)
+        if signed_gain not in ("slope", "scale"):
+            raise ValueError(f"signed_gain must be 'slope' or 'scale', got {signed_gain!r}")
         self.adapt = tuple(a for a in ADAPTABLE if a in adapt)
         self.N, self.K, self.D = bar.means.shape
         if self.D < 3:
             raise ValueError("relative parametrisations need time, speed and a signed feature")
         self.e2 = float(signed_floor) ** 2
+        self.signed_gain = signed_gain
 
     @property
     def size(self) -> int:
@@ -318,19 +332,16 @@ class _EffectsLayout:
 
     def names(self) -> list[str]:
         return ["log_duration_ratio", "log_speed_gain"] + [
-            f"log_gain[{d}]" for d in range(2, self.D)]
+            f"{self.signed_gain}_gain_minus_1[{d}]" for d in range(2, self.D)]
+
+    def _u(self, x):
+        if self.signed_gain == "scale":
+            return x
+        return np.tan(np.clip(x, -self._SLOPE_CLIP, self._SLOPE_CLIP))
 
     def encode(self, p: THMMParams, bar: THMMParams, thmm=None,
                sequences=None) -> torch.Tensor:
-        """The coordinates of each demo, measured on the demo itself on the phase grid.
-
-        One EM step from lambda_bar mis-estimates global gains (a fast demo's samples are
-        pulled towards the fast states, so the adapted speed gain came out at 0.2 where the
-        demo's is 0.5, and the path length with it), hence the coordinates are read from
-        the demonstrations: ``log(T_d / T_bar)``, ``log(mean speed_d / mean speed_bar)`` and
-        the least-squares gain of the demo's signed features on the trained model's mean
-        profile at the demo's phases.
-        """
+        """(D_demos, size) coordinates of each demo (``sequences``: [t, features] arrays)."""
         if thmm is None or sequences is None:
             raise ValueError("the effects parametrisation measures its coordinates on the "
                              "demonstrations: pass thmm and sequences")
@@ -348,19 +359,32 @@ class _EffectsLayout:
                             for j in range(mean_bar.shape[1])], 1)  # features, no time
             gains = []
             for j in range(2, self.D):
-                num = float(np.mean(seq[:, j] * ref[:, j - 1])) + self.e2
-                den = float(np.mean(ref[:, j - 1] ** 2)) + self.e2
-                gains.append(np.log(max(num / den, 0.05)))
+                ud, ub = self._u(seq[:, j]), self._u(ref[:, j - 1])
+                c = (float(np.mean(ud * ub)) + self.e2) / (float(np.mean(ub ** 2)) + self.e2)
+                gains.append(max(c, 0.05) - 1.0)
             rows.append([np.log(T / T_bar), np.log(max(v, 1e-12) / v_bar), *gains])
         return torch.as_tensor(np.array(rows), dtype=DTYPE)
 
     def decode(self, f: torch.Tensor, bar: THMMParams):
         Q = f.shape[0]
         log_dur = _log_duration(torch.diagonal(bar.trans)).expand(Q, self.N) + f[:, :1]
-        scale = torch.ones(Q, self.D, dtype=f.dtype)
-        scale[:, 1:] = torch.exp(f[:, 1:])
-        means = bar.means[None] * scale[:, None, None, :]
-        covs = bar.covs[None] * (scale[:, None, None, :, None] * scale[:, None, None, None, :])
+        c = (1.0 + f[:, 2:]).clamp_min(0.05)[:, None, None, :]  # (Q, 1, 1, D-2)
+        means = bar.means.expand(Q, *bar.means.shape).clone()
+        scale = torch.ones_like(means)
+        scale[..., 1] = torch.exp(f[:, 1])[:, None, None]
+        means[..., 1] = bar.means[..., 1] * scale[..., 1]
+        h = bar.means[..., 2:]
+        if self.signed_gain == "scale":
+            means[..., 2:] = h * c
+            scale[..., 2:] = c.expand_as(scale[..., 2:])
+        else:
+            inside = h.abs() < 0.5 * np.pi
+            tan = torch.tan(torch.where(inside, h, torch.zeros_like(h)))
+            mapped = torch.atan(c * tan)
+            deriv = c * (1 + tan ** 2) / (1 + (c * tan) ** 2)
+            means[..., 2:] = torch.where(inside, mapped, h)
+            scale[..., 2:] = torch.where(inside, deriv, torch.ones_like(deriv))
+        covs = bar.covs[None] * (scale[..., :, None] * scale[..., None, :])
         return log_dur, means, covs
 
 
@@ -368,7 +392,8 @@ PARAMETRISATIONS = ("state", "relative", "effects")
 
 
 def make_layout(bar: THMMParams, adapt: Sequence[str] = ADAPTABLE,
-                parametrisation: str = "state", signed_floor: float = 0.1):
+                parametrisation: str = "state", signed_floor: float = 0.1,
+                signed_gain: str = "slope"):
     """The map between tHMM parameters and f for a parametrisation.
 
     ``state``: f indexed by state, additive (log state durations, means, covariances);
@@ -383,7 +408,7 @@ def make_layout(bar: THMMParams, adapt: Sequence[str] = ADAPTABLE,
     if parametrisation == "relative":
         return _RelativeLayout(bar, adapt, signed_floor)
     if parametrisation == "effects":
-        return _EffectsLayout(bar, adapt, signed_floor)
+        return _EffectsLayout(bar, adapt, signed_floor, signed_gain)
     raise ValueError(f"unknown parametrisation {parametrisation!r}; expected one of "
                      f"{list(PARAMETRISATIONS)}")
 
@@ -518,6 +543,9 @@ class ParametricHMM:
     signed_floor : float
         ``e`` of the gains on signed features (feature units, radians for heading): below
         it a state mean counts as zero and its gain as 1.
+    signed_gain : {"slope", "scale"}
+        ``effects`` only: a signed feature's gain acts on ``tan(feature)`` (heading: the
+        lateral slope) or on the feature itself (curvature, angular rate).
     theta_words : {"all", "modifiers", "interactions"}
         What a dependency model sees of theta (:class:`ThetaDesign`); set for every PHMM of
         a library by :func:`fit_dependency`.
@@ -533,7 +561,8 @@ class ParametricHMM:
                  n_adapt_iter: int = 1, relevance: float = 2.0, duration_bound: float = 1.5,
                  eig_floor: float = 0.1, theta_names: Sequence[str] | None = None,
                  parametrisation: str = "effects", signed_floor: float = 0.1,
-                 theta_words: str = "interactions", anchor: bool = True):
+                 theta_words: str = "all", anchor: bool = True,
+                 signed_gain: str = "slope"):
         thmm._check_fitted()
         if theta_words not in THETA_WORDS:
             raise ValueError(f"theta_words must be one of {list(THETA_WORDS)}, got "
@@ -541,7 +570,9 @@ class ParametricHMM:
         self.thmm = thmm
         self.parametrisation = parametrisation
         self.signed_floor = float(signed_floor)
-        self.layout = make_layout(thmm.params_, adapt, parametrisation, signed_floor)
+        self.signed_gain = signed_gain
+        self.layout = make_layout(thmm.params_, adapt, parametrisation, signed_floor,
+                                  signed_gain)
         self.theta_words = theta_words
         self.anchor = bool(anchor)
         self.design = ThetaDesign("all")
@@ -579,6 +610,7 @@ class ParametricHMM:
 
         self.fit_samples(sequences, theta)
         self.design = ThetaDesign("all")
+        self.theta_range_ = None
         dep = (dependency if dependency is not None else NoDependency())
         dep.fit(self.theta_, self.f_)
         return self.set_dependency(dep, theta_range=(self.theta_.min(0), self.theta_.max(0)))
@@ -598,6 +630,11 @@ class ParametricHMM:
             self.design = design
         self.dependency = dependency
         if theta_range is None:
+            theta_range = getattr(self, "theta_range_", None)
+        if theta_range is None:
+            if self.design.mode != "all":
+                raise ValueError("pass theta_range: the dependency was fitted on a design "
+                                 "of theta, not on theta")
             theta_range = (dependency.theta_min_, dependency.theta_max_)
         self.theta_range_ = tuple(np.asarray(r, dtype=np.float64) for r in theta_range)
         self.f_anchor_ = torch.zeros(self.layout.size, dtype=DTYPE)

@@ -15,7 +15,7 @@ from .dependency import DEPENDENCY_MODELS, GMMDependency, LinearDependency, NoDe
 from .invariants import InvariantEncoder
 from .language import BigramModel, MotionLanguageModel, NaiveBayesLanguageModel, Vocabulary
 from .models.thmm import _HYPER, DTYPE, THMMParams, TimeBasedHMM
-from .phmm import ParametricHMM, _Layout
+from .phmm import ParametricHMM, ThetaDesign
 
 __all__ = ["ModelFileError"]
 
@@ -87,7 +87,8 @@ _DEP_ARRAYS = {
 def dependency_state(dep, prefix: str):
     kind = {GMMDependency: "gmm", LinearDependency: "linear", NoDependency: "none"}[type(dep)]
     hyper = {"gmm": lambda: {"n_components": dep.n_components, "reg": dep.reg,
-                             "max_iter": dep.max_iter, "tol": dep.tol, "seed": dep.seed},
+                             "max_iter": dep.max_iter, "tol": dep.tol, "seed": dep.seed,
+                             "init": getattr(dep, "init", "kmeans")},
              "linear": lambda: {"alpha": dep.alpha}, "none": dict}[kind]()
     meta = {"kind": kind, "hyper": hyper, "n_theta": dep.n_theta_, "n_f": dep.n_f_,
             "groups": None if getattr(dep, "groups_", None) is None else
@@ -132,10 +133,16 @@ def phmm_state(p: ParametricHMM, prefix: str):
     arrays.update({f"{prefix}/f_offset": p.f_offset_.numpy(), f"{prefix}/f": p.f_,
                    f"{prefix}/theta": p.theta_,
                    f"{prefix}/duration_lo": p.state_duration_range_[0].numpy(),
-                   f"{prefix}/duration_hi": p.state_duration_range_[1].numpy()})
+                   f"{prefix}/duration_hi": p.state_duration_range_[1].numpy(),
+                   f"{prefix}/f_anchor": p.f_anchor_.numpy(),
+                   f"{prefix}/theta_lo": p.theta_range_[0],
+                   f"{prefix}/theta_hi": p.theta_range_[1]})
     meta = {"thmm": tmeta, "adapt": list(p.layout.adapt), "n_adapt_iter": p.n_adapt_iter,
             "relevance": p.relevance, "duration_bound": p.duration_bound,
-            "eig_floor": p.eig_floor, "theta_names": p.theta_names}
+            "eig_floor": p.eig_floor, "theta_names": p.theta_names,
+            "parametrisation": p.parametrisation, "signed_floor": p.signed_floor,
+            "signed_gain": p.signed_gain, "theta_words": p.theta_words, "anchor": p.anchor,
+            "design": p.design.state_dict()}
     return arrays, meta
 
 
@@ -144,8 +151,15 @@ def phmm_from_state(arrays, meta, prefix: str) -> ParametricHMM:
     p = ParametricHMM(thmm, adapt=meta["adapt"], n_adapt_iter=int(meta["n_adapt_iter"]),
                       relevance=float(meta["relevance"]),
                       duration_bound=float(meta["duration_bound"]),
-                      eig_floor=float(meta["eig_floor"]), theta_names=meta["theta_names"])
-    M = _Layout(thmm.params_, meta["adapt"]).size
+                      eig_floor=float(meta["eig_floor"]), theta_names=meta["theta_names"],
+                      parametrisation=meta.get("parametrisation", "state"),
+                      signed_floor=float(meta.get("signed_floor", 0.1)),
+                      signed_gain=meta.get("signed_gain", "slope"),
+                      theta_words=meta.get("theta_words", "all"),
+                      anchor=bool(meta.get("anchor", False)))
+    if "design" in meta:
+        p.design = ThetaDesign.from_state(meta["design"])
+    M = p.layout.size
     f = np.asarray(_get(arrays, f"{prefix}/f"), dtype=np.float64)
     theta = np.asarray(_get(arrays, f"{prefix}/theta"), dtype=np.float64)
     n = f.shape[0]
@@ -157,6 +171,13 @@ def phmm_from_state(arrays, meta, prefix: str) -> ParametricHMM:
     p.state_duration_range_ = tuple(
         torch.as_tensor(_expect(_get(arrays, f"{prefix}/duration_{k}"), (N,),
                                 f"{prefix}/duration_{k}"), dtype=DTYPE) for k in ("lo", "hi"))
+    P = p.theta_.shape[1]
+    if f"{prefix}/f_anchor" in arrays:
+        p.f_anchor_ = torch.as_tensor(_expect(_get(arrays, f"{prefix}/f_anchor"), (M,),
+                                              f"{prefix}/f_anchor"), dtype=DTYPE)
+        p.theta_range_ = tuple(np.asarray(_expect(_get(arrays, f"{prefix}/theta_{k}"), (P,),
+                                                  f"{prefix}/theta_{k}"), dtype=np.float64)
+                               for k in ("lo", "hi"))
     return p
 
 

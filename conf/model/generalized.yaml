@@ -1,5 +1,8 @@
 # @package _global_
-# The paper's generalized parameter model: one GMM dependency shared across primitives.
+# The generalized parameter model: one dependency model shared across primitives, with the
+# parametrisation and dependency that transfer best (README, "parametric tHMM"): effect
+# coordinates shared by every primitive, a GMM with one component per training primitive.
 defaults:
-  - override /dependency: gmm
+  - override /dependency: gmm_groups
   - override /sharing: shared
+  - override /parametrisation: effects
