@@ -24,7 +24,10 @@ from omegaconf import OmegaConf
 
 METRICS = ["position_error_pct", "endpoint_error_m", "duration_error_pct"]
 GROUPS = ["seen", "held_out", "extrapolated"]
-KEYS = ["system", "dependency", "sharing", "n_states", "features", "time_axis", "language"]
+KEYS = ["system", "dependency", "sharing", "n_states", "features", "time_axis", "language",
+        "parametrisation", "theta_words", "protocol"]
+# Older metrics files lack the newer keys: what those runs used.
+KEY_DEFAULTS = {"parametrisation": "state", "theta_words": "all", "protocol": "complete"}
 
 
 def load_runs(sweep_dir: Path) -> pd.DataFrame:
@@ -35,7 +38,8 @@ def load_runs(sweep_dir: Path) -> pd.DataFrame:
         if cfg is None or "ground_truth" not in m:
             raise SystemExit(f"error: {path} has no config or ground-truth metrics (was it "
                              "written by scripts/train.py with evaluate=true?)")
-        row = {"system": "phmm", **{k: cfg[k] for k in KEYS[1:]}, "seed": cfg["seed"],
+        row = {"system": "phmm", **{k: cfg.get(k, KEY_DEFAULTS.get(k)) for k in KEYS[1:]},
+               "seed": cfg["seed"],
                "holdout": ",".join(cfg["holdout"]), "run": str(path.parent)}
         for g in m["ground_truth"]:
             for k in METRICS:
@@ -50,11 +54,15 @@ def baseline_runs(runs: pd.DataFrame) -> pd.DataFrame:
     from phmm_pyro.baselines import DirectGMR, NearestDemonstration, evaluate_baseline
     from phmm_pyro.data import make_navigation_dataset
     from phmm_pyro.evaluation import summarise
+    from phmm_pyro.library import few_demo_dataset
 
     rows = []
     holdout = [h for h in runs["holdout"].iloc[0].split(",") if h]
-    for seed in sorted(runs["seed"].unique()):
+    for protocol, seed in sorted({(p, s) for p, s in zip(runs["protocol"], runs["seed"],
+                                                          strict=True)}):
         data = make_navigation_dataset(seed=int(seed))
+        if protocol == "new_primitive":  # the same few demos as conf/data/...new_primitive
+            data = few_demo_dataset(data, holdout[0], 3, env={"box_size": 2.0})
         for features in sorted(runs["features"].unique()):
             systems = {"nearest demonstration": NearestDemonstration(data),
                        "direct GMR": DirectGMR(data, features=features, seed=int(seed))}
@@ -66,7 +74,8 @@ def baseline_runs(runs: pd.DataFrame) -> pd.DataFrame:
                 row = {"system": name, "dependency": "-", "sharing": "-", "n_states": 0,
                        "features": features if name == "direct GMR" else "-",
                        "time_axis": "phase" if name == "direct GMR" else "-",
-                       "language": "-", "seed": seed}
+                       "language": "-", "parametrisation": "-", "theta_words": "-",
+                       "protocol": protocol, "seed": seed}
                 for g in summary.to_dict(orient="records"):
                     for k in METRICS:
                         row[f"{g['group']}/{k}"] = g[k]
@@ -82,9 +91,10 @@ def aggregate(runs: pd.DataFrame) -> pd.DataFrame:
     out["n_seeds"] = grouped.size()
     out = out.reset_index()
     order = {"phmm": 0, "nearest demonstration": 1, "direct GMR": 2}
-    dep = {"none": 0, "linear": 1, "gmm": 2}
+    dep = {"none": 0, "linear": 1, "gmm": 2, "gmm_groups": 3}
     return out.sort_values(
-        ["system", "dependency", "sharing", "n_states", "features"],
+        ["system", "protocol", "parametrisation", "dependency", "sharing", "n_states",
+         "features"],
         key=lambda c: c.map(order) if c.name == "system" else
         c.map(dep).fillna(-1) if c.name == "dependency" else c, kind="stable",
     ).reset_index(drop=True)
@@ -93,11 +103,13 @@ def aggregate(runs: pd.DataFrame) -> pd.DataFrame:
 def to_markdown(table: pd.DataFrame) -> str:
     cols = [f"{g}/{k}" for g in GROUPS for k in ("position_error_pct", "duration_error_pct")
             if f"{g}/{k} mean" in table.columns]
-    head = ["system", "dependency", "sharing", "N", "features"] + [
+    head = ["system", "protocol", "parametrisation", "theta", "dependency", "sharing", "N",
+            "features"] + [
         c.replace("_error_pct", " %").replace("/", ": ") for c in cols]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, r in table.iterrows():
-        cells = [r["system"], r["dependency"], r["sharing"],
+        cells = [r["system"], r["protocol"], r["parametrisation"], r["theta_words"],
+                 r["dependency"], r["sharing"],
                  str(r["n_states"]) if r["n_states"] else "-", r["features"]]
         cells += [f"{r[c + ' mean']:.2f} ± {r[c + ' std']:.2f}" for c in cols]
         lines.append("| " + " | ".join(cells) + " |")

@@ -44,13 +44,13 @@ import numpy as np
 import pandas as pd
 from omegaconf import OmegaConf
 
-from phmm_pyro.data import ADVERBS, DemonstrationSet, make_navigation_dataset
+from phmm_pyro.data import ADVERBS, make_navigation_dataset
 from phmm_pyro.data.navigation import ScenarioConfig, ground_truth
 from phmm_pyro.dependency import GMMDependency, LinearDependency, NoDependency
 from phmm_pyro.evaluation import trajectory_errors
 from phmm_pyro.invariants import InvariantEncoder
 from phmm_pyro.language import Vocabulary
-from phmm_pyro.library import fit_library
+from phmm_pyro.library import few_demo_dataset, fit_library
 from phmm_pyro.models import ConvergenceWarning, TimeBasedHMM, fit_thmms
 
 HELD_OUT = "go behind the box left"
@@ -83,13 +83,9 @@ def sentence(primitive, adverb):
     return primitive if adverb is None else f"{primitive} {adverb}"
 
 
-def new_primitive_dataset(data: DemonstrationSet, primitive=HELD_OUT, n_demos=3, box=2.0):
+def new_primitive_dataset(data, primitive=HELD_OUT, n_demos=3, box=2.0):
     """``primitive`` taught from its first ``n_demos`` plain demos at ``box``; others kept."""
-    plain = [d for d in data.by_primitive(primitive)
-             if d.sentence == primitive and d.env["box_size"] == box][:n_demos]
-    if len(plain) < n_demos:
-        raise ValueError(f"only {len(plain)} plain demos of {primitive!r} at box {box}")
-    return DemonstrationSet([d for d in data if d.primitive != primitive] + plain)
+    return few_demo_dataset(data, primitive, n_demos, env={"box_size": box})
 
 
 def library_generator(lib):

@@ -1,7 +1,8 @@
 # python scripts/train.py model=generalized [dependency=linear] [sharing=per_primitive]
 #   [language=naive] [data=lasa | data=file data.path=demos.csv] [features=curvature]
-#   [parametrisation=state|relative|effects] [time_axis=absolute] [n_states=12] [holdout='[go behind the box left]'] [seed=1]
-#   [experiment=paper] [hydra.run.dir=DIR]
+#   [parametrisation=state|relative|effects] [time_axis=absolute] [n_states=12]
+#   [holdout='[go behind the box left]'] [seed=1] [experiment=paper|new_primitive]
+#   [hydra.run.dir=DIR]
 defaults:
   - data: navigation
   - features: heading
@@ -18,6 +19,7 @@ seed: 0
 n_states: 8
 # primitives left out of the shared dependency fit (their own tHMMs are still trained)
 holdout: []
+protocol: complete      # a label for comparison tables (experiment presets set it)
 thmm:
   n_components: 1
   transition_prior: 1.01

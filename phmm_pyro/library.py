@@ -23,7 +23,8 @@ from .language import Vocabulary
 from .models import TimeBasedHMM, fit_thmms
 from .phmm import ADAPTABLE, Parameterisation, ParametricHMM, fit_dependency
 
-__all__ = ["GeneratedMotion", "PrimitiveLibrary", "fit_library", "mean_start_pose"]
+__all__ = ["GeneratedMotion", "PrimitiveLibrary", "few_demo_dataset", "fit_library",
+           "mean_start_pose"]
 
 
 @dataclass
@@ -121,6 +122,32 @@ def mean_start_pose(starts) -> np.ndarray:
     st = np.asarray(starts, dtype=np.float64)
     phi = float(np.arctan2(np.mean(np.sin(st[:, 2])), np.mean(np.cos(st[:, 2]))))
     return np.array([st[:, 0].mean(), st[:, 1].mean(), phi])
+
+
+def few_demo_dataset(dataset: DemonstrationSet, primitive: str, n_demos: int = 3,
+                     sentence: str | None = None, env: Mapping[str, float] | None = None
+                     ) -> DemonstrationSet:
+    """The few-demo protocol: ``primitive`` keeps only its first ``n_demos`` demonstrations
+    described by ``sentence`` (default: the primitive's plain name, no modifier) in ``env``
+    (default: any); every other primitive keeps all its demonstrations. A primitive taught
+    this way gets the effect of the other words and of the environment from the shared
+    dependency model only (hold it out of it)."""
+    if primitive not in dataset.primitives:
+        raise ValueError(f"unknown primitive {primitive!r}; have {list(dataset.primitives)}")
+    if n_demos < 1:
+        raise ValueError(f"n_demos must be >= 1, got {n_demos}")
+    sentence = primitive if sentence is None else sentence
+    env = dict(env or {})
+
+    def match(d):
+        return d.sentence == sentence and all(
+            np.isclose(d.env.get(k, np.nan), float(v)) for k, v in env.items())
+
+    kept = [d for d in dataset.by_primitive(primitive) if match(d)][:n_demos]
+    if len(kept) < n_demos:
+        raise ValueError(f"{primitive!r} has {len(kept)} demonstrations described as "
+                         f"{sentence!r} with environment {env}, fewer than n_demos={n_demos}")
+    return DemonstrationSet([d for d in dataset if d.primitive != primitive] + kept)
 
 
 def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "heading",

@@ -52,7 +52,12 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
             config=OmegaConf.to_container(cfg, resolve=True))
     fit_s = time.perf_counter() - t1
     t2 = _stage(3, n, "evaluating")
-    metrics = {"config": {"dependency": instantiate(cfg.dependency)().kind,
+    dep = instantiate(cfg.dependency)()
+    metrics = {"config": {"dependency": dep.kind + (
+                              "_groups" if getattr(dep, "init", None) == "groups" else ""),
+                          "parametrisation": cfg.phmm.get("parametrisation", "state"),
+                          "theta_words": cfg.phmm.get("theta_words", "all"),
+                          "protocol": cfg.get("protocol", "complete"),
                           "sharing": cfg.sharing.mode, "n_states": int(cfg.n_states),
                           "features": cfg.features.features, "time_axis": cfg.time_axis.name,
                           "language": cfg.language._target_.rsplit(".", 1)[-1],
