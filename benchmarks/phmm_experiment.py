@@ -182,8 +182,9 @@ def summarise(sub):
 def configurations(cfg):
     for par, words, dep, sharing in itertools.product(
             cfg.parametrisations, cfg.theta_words, cfg.dependencies, cfg.sharings):
-        if dep == "none" and (par != cfg.parametrisations[0] or words != cfg.theta_words[0]):
-            continue  # the plain tHMM does not depend on f's parametrisation or theta
+        if dep == "none" and (par != cfg.parametrisations[0] or words != cfg.theta_words[0]
+                              or sharing != cfg.sharings[0]):
+            continue  # the plain tHMM does not depend on f's parametrisation, theta, sharing
         if words != cfg.theta_words[0] and (sharing != "shared" or par not in
                                             cfg.theta_words_for):
             continue  # theta's words matter to a shared model; ablated on chosen ones
