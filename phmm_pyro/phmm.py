@@ -53,6 +53,10 @@ __all__ = ["ADAPTABLE", "PARAMETRISATIONS", "THETA_WORDS", "ParametricHMM", "Par
            "ThetaDesign", "adapt_to_demos", "fit_dependency", "make_layout"]
 
 ADAPTABLE = ("transitions", "means", "covariances")
+# A predicted change of f is kept within F_BOUND ranges of the training samples on either
+# side of them: far beyond, an extrapolating dependency gives nonsense (a log speed gain of
+# 1e5 at box size -4e5), well inside it, box 5 from boxes 1-3 is left alone.
+F_BOUND = 2.0
 _EPS = 1e-6
 
 
@@ -506,6 +510,11 @@ class Parameterisation:
         A state's duration hit the bound.
     covariance_floored : ndarray (Q,) bool
         A covariance eigenvalue was raised to the floor.
+    group_weights : list of dict, optional
+        Which training primitives the dependency leaned on (``group_weights=True``).
+    f_clipped : ndarray (Q,) bool
+        The predicted change left the bound ``F_BOUND`` ranges of the dependency's training
+        samples around them (far extrapolation) and was clipped.
     """
 
     params: THMMParams
@@ -513,6 +522,7 @@ class Parameterisation:
     duration_clipped: np.ndarray
     covariance_floored: np.ndarray
     group_weights: list | None = field(default=None)
+    f_clipped: np.ndarray | None = field(default=None)
 
 
 class ParametricHMM:
@@ -616,12 +626,14 @@ class ParametricHMM:
         return self.set_dependency(dep, theta_range=(self.theta_.min(0), self.theta_.max(0)))
 
     def set_dependency(self, dependency, design: ThetaDesign | None = None,
-                       theta_range=None):
+                       theta_range=None, f_range=None):
         """Use an already fitted (e.g. shared) dependency model.
 
         ``design``: the map from theta to what the dependency was fitted on (default: the
         PHMM's current one); ``theta_range``: (min, max) of the training theta, for
-        extrapolation flags (default: the dependency's own range).
+        extrapolation flags (default: the dependency's own range); ``f_range``: (min, max)
+        of the dependency's training samples of f (default: this primitive's), around which
+        predictions are bounded.
         """
         if getattr(dependency, "n_f_", None) != self.layout.size:
             raise ValueError(f"the dependency predicts {getattr(dependency, 'n_f_', None)} "
@@ -638,6 +650,11 @@ class ParametricHMM:
             theta_range = (dependency.theta_min_, dependency.theta_max_)
         self.theta_range_ = tuple(np.asarray(r, dtype=np.float64) for r in theta_range)
         self.f_anchor_ = torch.zeros(self.layout.size, dtype=DTYPE)
+        if f_range is None:
+            f_range = getattr(self, "f_range_", None)
+        if f_range is None:
+            f_range = (self.f_.min(0), self.f_.max(0))
+        self.f_range_ = tuple(torch.as_tensor(np.asarray(r), dtype=DTYPE) for r in f_range)
         if self.anchor and hasattr(self, "theta_"):
             self.f_anchor_ = torch.as_tensor(self._predict(self.theta_, None).mean(0),
                                              dtype=DTYPE)
@@ -665,7 +682,16 @@ class ParametricHMM:
             raise ValueError(f"expected theta with {len(self.theta_range_[0])} components, "
                              f"got {theta.shape[1]}")
         f = torch.as_tensor(self._predict(theta, given), dtype=DTYPE)
+        f_clipped = np.zeros(len(theta), dtype=bool)
+        if not torch.isfinite(f).all():
+            raise FloatingPointError("the dependency model returned non-finite values")
         if not isinstance(self.dependency, NoDependency):
+            lo, hi = self.f_range_
+            width = hi - lo
+            bounded = torch.minimum(torch.maximum(f - self.f_anchor_, lo - F_BOUND * width),
+                                    hi + F_BOUND * width) + self.f_anchor_
+            f_clipped = (bounded != f).any(-1).numpy()
+            f = bounded
             # The primitive's own mean adaptation offset: the intercept of its dependency
             # (kept out of the centred samples, so a shared model never learns it); the
             # anchor removes the dependency's mean response over this primitive's demos.
@@ -684,7 +710,7 @@ class ParametricHMM:
                 getattr(self.dependency, "groups_", None) is not None:
             gw = self.dependency.group_weights(self.design.transform(theta),
                                                self.design.given(given))
-        return Parameterisation(params, extra, clipped, floored, gw)
+        return Parameterisation(params, extra, clipped, floored, gw, f_clipped)
 
     def _project(self, log_dur, means, covs):
         bar = self.thmm.params_
@@ -761,7 +787,8 @@ def fit_dependency(phmms: Mapping[str, ParametricHMM], kind="gmm",
                                          [p.theta_ for p in phmms.values()])
         for name, p in phmms.items():
             dep = new().fit(design.transform(p.theta_), p.f_, groups=[name] * len(p.f_))
-            p.set_dependency(dep, design, (p.theta_.min(0), p.theta_.max(0)))
+            p.set_dependency(dep, design, (p.theta_.min(0), p.theta_.max(0)),
+                             (p.f_.min(0), p.f_.max(0)))
             out[name] = dep
         return out
     train = [n for n in phmms if n not in set(holdout)]
@@ -773,6 +800,6 @@ def fit_dependency(phmms: Mapping[str, ParametricHMM], kind="gmm",
     groups = [n for n in train for _ in range(len(phmms[n].f_))]
     dep = new().fit(design.transform(theta), f, groups=groups)
     for name, p in phmms.items():
-        p.set_dependency(dep, design, (theta.min(0), theta.max(0)))
+        p.set_dependency(dep, design, (theta.min(0), theta.max(0)), (f.min(0), f.max(0)))
         out[name] = dep
     return out

@@ -135,6 +135,8 @@ def phmm_state(p: ParametricHMM, prefix: str):
                    f"{prefix}/duration_lo": p.state_duration_range_[0].numpy(),
                    f"{prefix}/duration_hi": p.state_duration_range_[1].numpy(),
                    f"{prefix}/f_anchor": p.f_anchor_.numpy(),
+                   f"{prefix}/f_lo": p.f_range_[0].numpy(),
+                   f"{prefix}/f_hi": p.f_range_[1].numpy(),
                    f"{prefix}/theta_lo": p.theta_range_[0],
                    f"{prefix}/theta_hi": p.theta_range_[1]})
     meta = {"thmm": tmeta, "adapt": list(p.layout.adapt), "n_adapt_iter": p.n_adapt_iter,
@@ -178,6 +180,9 @@ def phmm_from_state(arrays, meta, prefix: str) -> ParametricHMM:
         p.theta_range_ = tuple(np.asarray(_expect(_get(arrays, f"{prefix}/theta_{k}"), (P,),
                                                   f"{prefix}/theta_{k}"), dtype=np.float64)
                                for k in ("lo", "hi"))
+        p.f_range_ = tuple(torch.as_tensor(_expect(_get(arrays, f"{prefix}/f_{k}"), (M,),
+                                                   f"{prefix}/f_{k}"), dtype=DTYPE)
+                           for k in ("lo", "hi"))
     return p
 
 
