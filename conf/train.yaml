@@ -8,7 +8,7 @@ defaults:
   - features: heading
   - time_axis: phase
   - dependency: gmm
-  - parametrisation: effects
+  - parametrisation: state
   - sharing: shared
   - language: latent
   - model: generalized
@@ -27,7 +27,7 @@ thmm:
   max_iter: 100
 phmm:
   theta_words: all      # all | modifiers | interactions: what the dependency sees of theta
-  anchor: true          # centre predictions on the primitive's own demos
+  anchor: false         # centre predictions on the primitive's own demos
   relevance: 2.0
   duration_bound: 1.5
   eig_floor: 0.1

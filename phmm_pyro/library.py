@@ -151,7 +151,7 @@ def few_demo_dataset(dataset: DemonstrationSet, primitive: str, n_demos: int = 3
 
 
 def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "heading",
-                n_states: int = 8, time_axis: str = "phase", dependency="gmm_groups",
+                n_states: int = 8, time_axis: str = "phase", dependency="gmm",
                 sharing: str = "shared",
                 holdout: Sequence[str] = (), adapt: Sequence[str] = ADAPTABLE,
                 encoder_kwargs: Mapping | None = None, thmm_kwargs: Mapping | None = None,

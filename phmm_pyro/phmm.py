@@ -570,8 +570,8 @@ class ParametricHMM:
     def __init__(self, thmm: TimeBasedHMM, adapt: Sequence[str] = ADAPTABLE,
                  n_adapt_iter: int = 1, relevance: float = 2.0, duration_bound: float = 1.5,
                  eig_floor: float = 0.1, theta_names: Sequence[str] | None = None,
-                 parametrisation: str = "effects", signed_floor: float = 0.1,
-                 theta_words: str = "all", anchor: bool = True,
+                 parametrisation: str = "state", signed_floor: float = 0.1,
+                 theta_words: str = "all", anchor: bool = False,
                  signed_gain: str = "slope"):
         thmm._check_fitted()
         if theta_words not in THETA_WORDS:

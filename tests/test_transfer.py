@@ -17,6 +17,9 @@ from phmm_pyro.models import ConvergenceWarning, THMMParams, TimeBasedHMM
 from phmm_pyro.phmm import ParametricHMM, ThetaDesign, make_layout
 
 HELD_OUT = "go behind the box left"
+# model=generalized: what transfers (README, "parametric tHMM")
+GENERALIZED = {"dependency": "gmm_groups",
+               "phmm_kwargs": {"parametrisation": "effects", "anchor": True}}
 PRIMS = ("turn left", "go behind the box right", "go to the left of the box", HELD_OUT)
 
 
@@ -33,7 +36,7 @@ def small():
 
 @pytest.fixture(scope="module")
 def generalized(small):
-    return _quiet_fit(small, holdout=[HELD_OUT])  # the defaults: effects + gmm_groups
+    return _quiet_fit(small, holdout=[HELD_OUT], **GENERALIZED)
 
 
 def _random_params(rng, N=5, D=3, lead=()):
@@ -220,7 +223,7 @@ def test_held_out_primitive_through_the_shared_model(generalized):
 def test_new_primitive_from_three_plain_demos():
     data = few_demo_dataset(make_navigation_dataset(seed=1), HELD_OUT, 3,
                             env={"box_size": 2.0})
-    lib = _quiet_fit(data, holdout=[HELD_OUT])
+    lib = _quiet_fit(data, holdout=[HELD_OUT], **GENERALIZED)
     errs, ext = [], []
     for a in (None, "fast", "slow"):
         for box in (1.0, 2.0, 3.0, 5.0):

@@ -6,3 +6,5 @@ defaults:
   - override /dependency: gmm_groups
   - override /sharing: shared
   - override /parametrisation: effects
+phmm:
+  anchor: true
