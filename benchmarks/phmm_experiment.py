@@ -2,9 +2,16 @@
 
     python benchmarks/phmm_experiment.py out=phmm.csv [seeds=[0,1,2,3,4]]
         [scenario=default|perturbed] [parametrisations=[state,relative,effects]]
-        [dependencies=[none,linear,gmm]] [sharings=[shared,per_primitive]]
-        [theta_words=[all,modifiers,interactions]] [protocols=[paper,new_primitive]]
-        [regeneration=true] [features=heading] [time_axis=phase] [n_states=8]
+        [dependencies=[none,linear,gmm,gmm_groups,gmm_groups_em]]
+        [sharings=[shared,per_primitive]] [theta_words=[all,modifiers,interactions]]
+        [theta_words_for=[effects]] [protocols=[paper,new_primitive]] [baselines=true]
+        [regeneration=true] [first_implementation=true] [features=heading]
+        [time_axis=phase] [n_states=8]
+
+Without options: one seed, every parametrisation x dependency x sharing, the theta words of
+the shared ``effects`` models, and the first implementation's row (state, gmm, no anchor).
+The README's tables: ``seeds=[0,1,2,3,4] parametrisations=[effects] theta_words=[all]
+baselines=true regeneration=true``, on ``scenario=default`` and ``scenario=perturbed``.
 
 Protocols (DESIGN.md sections 6 and 8):
 
@@ -72,7 +79,7 @@ SCENARIOS = {"default": ScenarioConfig(), "perturbed": PERTURBED}
 DEFAULTS = {"out": "phmm.csv", "seeds": [0], "scenario": "default", "features": "heading",
             "time_axis": "phase", "n_states": 8,
             "parametrisations": ["state", "relative", "effects"],
-            "dependencies": ["none", "linear", "gmm"],
+            "dependencies": ["none", "linear", "gmm", "gmm_groups"],
             "sharings": ["shared", "per_primitive"],
             "theta_words": ["all", "modifiers", "interactions"],
             "theta_words_for": ["effects"], "baselines": False, "first_implementation": True,

@@ -243,3 +243,30 @@ def test_phmm_rejects_unknown_theta_words(small):
     lib = _quiet_fit(small.select(["turn left"]), dependency="none", sharing="per_primitive")
     with pytest.raises(ValueError, match="theta_words"):
         ParametricHMM(lib.phmms["turn left"].thmm, theta_words="nouns")
+
+
+def test_state_round_trip_keeps_parametrisation_design_and_anchor(small):
+    """A PHMM with the effects parametrisation and an interactions design, saved through
+    its state and loaded, gives the same parameters for any query."""
+    from phmm_pyro.serialization import (
+        dependency_from_state,
+        dependency_state,
+        phmm_from_state,
+        phmm_state,
+    )
+
+    lib = _quiet_fit(small, holdout=[HELD_OUT], dependency="gmm_groups",
+                     phmm_kwargs={"parametrisation": "effects", "anchor": True,
+                                  "theta_words": "interactions"})
+    p = lib.phmms[HELD_OUT]
+    arrays, meta = phmm_state(p, "p")
+    darrays, dmeta = dependency_state(p.dependency, "d")
+    arrays.update(darrays)
+    q = phmm_from_state(arrays, meta, "p")
+    q.set_dependency(dependency_from_state(arrays, dmeta, "d"))
+    assert q.parametrisation == "effects" and q.design.mode == "interactions"
+    theta = np.stack([lib.theta(f"{HELD_OUT} slow", {"box_size": b})[0] for b in (1.0, 4.5)])
+    a, b = p.parameters(theta), q.parameters(theta)
+    for x, y in zip(a.params, b.params, strict=True):
+        torch.testing.assert_close(x, y)
+    assert a.extrapolated == b.extrapolated == [[], ["env:box_size"]]
