@@ -23,7 +23,8 @@ from .language import Vocabulary
 from .models import TimeBasedHMM, fit_thmms
 from .phmm import ADAPTABLE, Parameterisation, ParametricHMM, fit_dependency
 
-__all__ = ["GeneratedMotion", "PrimitiveLibrary", "fit_library", "mean_start_pose"]
+__all__ = ["GeneratedMotion", "PrimitiveLibrary", "few_demo_dataset", "fit_library",
+           "mean_start_pose"]
 
 
 @dataclass
@@ -129,18 +130,50 @@ class PrimitiveLibrary:
         return out
 
 
+def few_demo_dataset(dataset: DemonstrationSet, primitive: str, n_demos: int = 3,
+                     sentence: str | None = None, env: Mapping[str, float] | None = None
+                     ) -> DemonstrationSet:
+    """The few-demo protocol: ``primitive`` keeps only its first ``n_demos`` demonstrations
+    described by ``sentence`` (default: the primitive's plain name, no modifier) in ``env``
+    (default: any); every other primitive keeps all its demonstrations. A primitive taught
+    this way gets the effect of the other words and of the environment from the shared
+    dependency model only (hold it out of it)."""
+    if primitive not in dataset.primitives:
+        raise ValueError(f"unknown primitive {primitive!r}; have {list(dataset.primitives)}")
+    if n_demos < 1:
+        raise ValueError(f"n_demos must be >= 1, got {n_demos}")
+    sentence = primitive if sentence is None else sentence
+    env = dict(env or {})
+
+    def match(d):
+        return d.sentence == sentence and all(
+            np.isclose(d.env.get(k, np.nan), float(v)) for k, v in env.items())
+
+    kept = [d for d in dataset.by_primitive(primitive) if match(d)][:n_demos]
+    if len(kept) < n_demos:
+        raise ValueError(f"{primitive!r} has {len(kept)} demonstrations described as "
+                         f"{sentence!r} with environment {env}, fewer than n_demos={n_demos}")
+    return DemonstrationSet([d for d in dataset if d.primitive != primitive] + kept)
+
+
 def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "heading",
                 n_states: int = 8, time_axis: str = "phase", dependency="gmm",
                 sharing: str = "shared",
                 holdout: Sequence[str] = (), adapt: Sequence[str] = ADAPTABLE,
                 encoder_kwargs: Mapping | None = None, thmm_kwargs: Mapping | None = None,
                 phmm_kwargs: Mapping | None = None, dependency_kwargs: Mapping | None = None,
-                vocabulary: Vocabulary | None = None) -> PrimitiveLibrary:
+                vocabulary: Vocabulary | None = None,
+                thmms: Mapping[str, TimeBasedHMM] | None = None) -> PrimitiveLibrary:
     """Fit the whole motion side of the system from demonstrations.
 
     ``features`` is a feature name or a configured :class:`InvariantEncoder`;
-    ``dependency`` a model name (``gmm``, ``linear``, ``none``) or a factory returning a new
+    ``dependency`` a model name (``gmm_groups``, ``gmm``, ``linear``, ``none``; see
+    :func:`~phmm_pyro.dependency.make_dependency`) or a factory returning a new
     unfitted dependency model (e.g. a ``functools.partial`` from a config).
+    ``phmm_kwargs`` go to every :class:`~phmm_pyro.phmm.ParametricHMM` (e.g.
+    ``parametrisation``, ``theta_words``, ``relevance``). ``thmms``: tHMMs already fitted on
+    this dataset with these features (e.g. reused across an ablation of the dependency
+    model); by default they are fitted here.
     """
     if isinstance(features, InvariantEncoder | PositionEncoder):
         if encoder_kwargs:
@@ -163,12 +196,20 @@ def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "h
             st.append(z.start)
         seqs[name], thetas[name] = s, np.array(th)
         starts[name] = encoder.mean_start(st)
-    template = TimeBasedHMM(n_states=n_states, time_axis=time_axis, **(thmm_kwargs or {}))
-    thmms = fit_thmms(seqs, template=template)
+    if thmms is None:
+        template = TimeBasedHMM(n_states=n_states, time_axis=time_axis, **(thmm_kwargs or {}))
+        thmms = fit_thmms(seqs, template=template)
+    else:
+        missing = [n for n in dataset.primitives if n not in thmms]
+        if missing:
+            raise ValueError(f"thmms has no model for primitive(s) {missing}")
     names = theta_names(vocabulary.words, dataset.env_names)
+    phmm_kwargs = dict(phmm_kwargs or {})
+    # A gain on the lateral slope, tan(heading), means something for headings only.
+    phmm_kwargs.setdefault("signed_gain", "slope" if encoder.features == "heading" else "scale")
     phmms = {}
     for name in dataset.primitives:
-        p = ParametricHMM(thmms[name], adapt=adapt, theta_names=names, **(phmm_kwargs or {}))
+        p = ParametricHMM(thmms[name], adapt=adapt, theta_names=names, **phmm_kwargs)
         phmms[name] = p.fit_samples(seqs[name], thetas[name])
     fit_dependency(phmms, dependency, sharing, holdout, **(dependency_kwargs or {}))
     kind = next(iter(phmms.values())).dependency.kind

@@ -66,7 +66,8 @@ _DEP_ARRAYS = {
 def dependency_state(dep, prefix: str):
     kind = {GMMDependency: "gmm", LinearDependency: "linear", NoDependency: "none"}[type(dep)]
     hyper = {"gmm": lambda: {"n_components": dep.n_components, "reg": dep.reg,
-                             "max_iter": dep.max_iter, "tol": dep.tol, "seed": dep.seed},
+                             "max_iter": dep.max_iter, "tol": dep.tol, "seed": dep.seed,
+                             "init": getattr(dep, "init", "kmeans")},
              "linear": lambda: {"alpha": dep.alpha}, "none": dict}[kind]()
     meta = {"kind": kind, "hyper": hyper, "n_theta": dep.n_theta_, "n_f": dep.n_f_,
             "groups": None if getattr(dep, "groups_", None) is None else

@@ -98,8 +98,13 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
     log.info(f"      saved {model_path}")
     t2 = _stage(3, n, "evaluating" + (f" ({int(cfg.cv_folds)}-fold cross-validation by "
                                       "demonstration)" if with_cv else ""))
+    dep = instantiate(cfg.dependency)()
     metrics = {"config": {"data": scenario.name,
-                          "dependency": instantiate(cfg.dependency)().kind,
+                          "dependency": dep.kind + (
+                              "_groups" if getattr(dep, "init", None) == "groups" else ""),
+                          "parametrisation": cfg.phmm.get("parametrisation", "state"),
+                          "theta_words": cfg.phmm.get("theta_words", "all"),
+                          "protocol": cfg.get("protocol", "complete"),
                           "sharing": cfg.sharing.mode, "n_states": int(cfg.n_states),
                           "features": _features_name(cfg), "time_axis": cfg.time_axis.name,
                           "language": cfg.language._target_.rsplit(".", 1)[-1],

@@ -1,13 +1,14 @@
 # phmm-train model=generalized [dependency=linear] [sharing=per_primitive]
 #   [language=naive] [data=lasa | data=file data.path=demos.csv | data=reach3d]
 #   [features=curvature | features=position] [time_axis=absolute] [n_states=12]
-#   [holdout='[go behind the box left]'] [seed=1] [evaluate=cv cv_folds=5] [verbose=true]
-#   [experiment=paper] [hydra.run.dir=DIR]
+#   [parametrisation=state|relative|effects] [holdout='[go behind the box left]'] [seed=1]
+#   [evaluate=cv cv_folds=5] [verbose=true] [experiment=paper|new_primitive] [hydra.run.dir=DIR]
 defaults:
   - data: navigation
   - features: heading
   - time_axis: phase
   - dependency: gmm
+  - parametrisation: state
   - sharing: shared
   - language: latent
   - model: generalized
@@ -19,6 +20,7 @@ seed: 0
 n_states: 8
 # primitives left out of the shared dependency fit (their own tHMMs are still trained)
 holdout: []
+protocol: complete      # a label for comparison tables (experiment presets set it)
 thmm:
   n_components: 1
   transition_prior: 1.01
@@ -27,6 +29,8 @@ thmm:
   backend: null         # E-step: numpy | pyro; null = the faster on the device
   device: null          # cpu | cuda; null = CUDA when available
 phmm:
+  theta_words: all      # all | modifiers | interactions: what the dependency sees of theta
+  anchor: false         # centre predictions on the primitive's own demos
   relevance: 2.0
   duration_bound: 1.5
   eig_floor: 0.1

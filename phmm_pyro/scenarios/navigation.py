@@ -28,14 +28,24 @@ class NavigationScenario(Scenario):
     name = "navigation"
     cross_validate = False  # ground truth is the better metric here; evaluate=cv turns it on
 
-    def __init__(self, seed: int = 0, n_per_primitive: int = 25, **kwargs):
+    def __init__(self, seed: int = 0, n_per_primitive: int = 25,
+                 few_demo: Mapping | None = None, **kwargs):
         self.seed = int(seed)
         self.n_per_primitive = int(n_per_primitive)
+        self.few_demo = None if few_demo is None else dict(few_demo)
         self.kwargs = dict(kwargs)
 
     def load(self):
-        return make_navigation_dataset(seed=self.seed, n_per_primitive=self.n_per_primitive,
+        """The demonstrations; with ``few_demo={"primitive": ..., "n_demos": 3, "env": {...}}``
+        that primitive keeps only its first plain demos in that environment (the few-demo
+        protocol, :func:`~phmm_pyro.library.few_demo_dataset`)."""
+        data = make_navigation_dataset(seed=self.seed, n_per_primitive=self.n_per_primitive,
                                        **self.kwargs)
+        if self.few_demo is not None:
+            from ..library import few_demo_dataset
+
+            data = few_demo_dataset(data, **self.few_demo)
+        return data
 
     def ground_truth(self, system, holdout: Sequence[str] = ()):
         lib = system.library
