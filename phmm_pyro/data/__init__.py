@@ -15,6 +15,7 @@ from .navigation import (
     BOX_SIZES,
     PRIMITIVES,
     ScenarioConfig,
+    box_obstacles,
     box_rectangle,
     ground_truth,
     ground_truth_path,
@@ -26,7 +27,7 @@ from .navigation import (
 __all__ = [
     "ENV_PREFIX", "REQUIRED_COLUMNS", "Demonstration", "DemonstrationFormatError",
     "DemonstrationSet", "load_demonstrations", "save_demonstrations", "LASA_SHAPES",
-    "load_lasa", "ADVERBS", "BOX_SIZES", "PRIMITIVES", "ScenarioConfig", "box_rectangle",
+    "load_lasa", "ADVERBS", "BOX_SIZES", "PRIMITIVES", "ScenarioConfig", "box_obstacles", "box_rectangle",
     "ground_truth", "ground_truth_path", "make_navigation_dataset", "nominal_duration",
     "sentence_for",
 ]

@@ -45,6 +45,7 @@ __all__ = [
     "ground_truth_path",
     "make_navigation_dataset",
     "box_rectangle",
+    "box_obstacles",
 ]
 
 PRIMITIVES = (
@@ -101,6 +102,16 @@ def sentence_for(primitive: str, adverb: str | None) -> str:
 def box_rectangle(box_size: float, cfg: ScenarioConfig = DEFAULT) -> tuple[float, float, float]:
     """(centre_x, centre_y, side) of the box for a given size."""
     return 0.0, cfg.box_y, cfg.box_unit * float(box_size)
+
+
+def box_obstacles(env, cfg: ScenarioConfig = DEFAULT) -> list[tuple[float, float, float, float]]:
+    """The scene's obstacles for an environment ``{"box_size": s}``, as axis-aligned
+    rectangles ``(x_min, y_min, x_max, y_max)`` (what generated detours must clear)."""
+    box = float(env["box_size"])
+    if not np.isfinite(box) or box <= 0:
+        return []
+    cx, cy, side = box_rectangle(box, cfg)
+    return [(cx - side / 2, cy - side / 2, cx + side / 2, cy + side / 2)]
 
 
 def _check_primitive(primitive: str) -> None:
