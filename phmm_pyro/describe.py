@@ -7,10 +7,13 @@
    environment values or, for an unknown feature, a grid of values (one batched pass): the
    best theta estimates the adverb and, by maximum likelihood over the grid, any unknown
    environment feature (e.g. the box size).
-3. Search word sequences over the whole vocabulary (beam search on the bigram score plus the
-   motion-language posterior of the recognised primitive), keeping those whose variant words (the words that
-   differ between the primitive's training sentences: its adverbs) are exactly those of the
-   estimated theta: the motion decides the adverb, the language models make it a sentence.
+3. Say only what the training sentences license (:func:`licensed_sentences`): a training
+   sentence of the primitive, or one with its variant words (the words that differ between
+   the primitive's training sentences: its adverbs) placed where they were taught. Among
+   those whose variant words are exactly those of the estimated theta (the motion decides
+   the adverb), the bigram score plus the motion-language posterior of the primitive
+   picks the sentence. A free search over the vocabulary said "go to the box left of the
+   box" for some demos; a licensed sentence is grammatical by construction.
 """
 
 from __future__ import annotations
@@ -21,10 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
-from .language import BigramModel
-from .language.bigram import BOS, EOS
+from .language import BigramModel, tokenize
 
-__all__ = ["Description", "describe_motion"]
+__all__ = ["Description", "describe_motion", "licensed_sentences", "variant_words"]
 
 
 @dataclass(frozen=True)
@@ -77,51 +79,53 @@ def _env_grid(lib, env, unknown_grid):
     return np.stack([m.ravel() for m in mesh], axis=1) if names else np.zeros((1, 0))
 
 
-def _beam(bigram: BigramModel, language_model, symbol: int, width: int, max_len: int):
-    """Finished sentences by beam search on
-    ``log P_bigram(s) + log P(symbol | s) + sum_k PMI(w_k, symbol)``.
+def variant_words(sentences: Sequence[str]) -> set:
+    """Words in some but not all of a primitive's training sentences (its adverbs)."""
+    sets = [set(tokenize(x)) for x in sentences]
+    return set.union(*sets) - set.intersection(*sets) if sets else set()
 
-    The posterior of the intended symbol given the words (rather than the words' likelihood,
-    which favours the shortest sentence) rewards naming what distinguishes the primitive and
-    nothing that points elsewhere; the pointwise mutual information of each word with the
-    symbol rewards the words that go with it ("box" for a detour) even where the bigram,
-    which sees one word back, would drop them; the bigram makes it read as a sentence.
+
+def licensed_sentences(training_sentences: Mapping[str, Sequence[str]],
+                       primitive: str) -> list[str]:
+    """The sentences ``describe`` may say for ``primitive``, in a stable order.
+
+    Licensed: a training sentence of the primitive, or its base (a training sentence of
+    the primitive without its variant words) with variant words inserted at a position
+    where the primitive's training sentences taught each of them - counted from the end of
+    the sentence or from its start, as taught.
     """
-    vocab = language_model.vocabulary_
-    # Pointwise mutual information of each word with the symbol: log P(w|s) - log P(w).
-    lpw = language_model.word_log_prob()
-    marginal = logsumexp(lpw + language_model.log_prior_[:, None], axis=0)
-    pmi = lpw[symbol] - marginal
+    own = list(dict.fromkeys(" ".join(tokenize(x)) for x in training_sentences[primitive]))
+    varying = variant_words(own)
+    def positions(sents):
+        out = {}  # word -> set of ("start"/"end", offset)
+        for x in sents:
+            tok = tokenize(x)
+            for i, w in enumerate(tok):
+                if w in varying:
+                    out.setdefault(w, set()).update({("start", i), ("end", len(tok) - 1 - i)})
+        return out
 
-    def recog(tokens):
-        sc = language_model.score_tokens(tokens)
-        return float(sc[symbol] - logsumexp(sc))
-
-    beams = [((), 0.0)]  # (tokens, bigram score so far)
-    finished = []
-    for _ in range(max_len):
-        nxt = []
-        for tokens, lm in beams:
-            prev = tokens[-1] if tokens else BOS
-            for w in vocab.words:
-                new = tokens + (w,)
-                nxt.append((new, lm + bigram.transition(prev, w) + pmi[vocab.index[w]]))
-        scored = [(tok, lm, lm + recog(tok)) for tok, lm in nxt]
-        scored.sort(key=lambda x: -x[2])
-        beams = [(tok, lm) for tok, lm, _ in scored[:width]]
-        for tok, lm in beams:
-            r = recog(tok)
-            if r > np.log(0.5):  # only sentences a listener would take for this primitive
-                finished.append((tok, lm + bigram.transition(tok[-1], EOS) + r))
-    finished.sort(key=lambda x: -x[1])
-    return finished
+    taught = positions(own)  # the variant words occur in the primitive's own sentences
+    bases = list(dict.fromkeys(" ".join(w for w in x.split() if w not in varying)
+                               for x in own))
+    out = list(own)
+    for base in bases:
+        tok = base.split()
+        for w in sorted(taught):
+            for side, k in sorted(taught[w]):
+                i = k if side == "start" else len(tok) - k
+                if 0 <= i <= len(tok):
+                    cand = " ".join(tok[:i] + [w] + tok[i:])
+                    if cand not in out:
+                        out.append(cand)
+    return out
 
 
 def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
                     env: Mapping[str, float] | None = None,
                     unknown: Mapping[str, Sequence[float]] | None = None,
-                    training_sentences: Mapping[str, Sequence[str]] | None = None,
-                    beam_width: int = 30, max_len: int = 8) -> Description:
+                    training_sentences: Mapping[str, Sequence[str]] | None = None
+                    ) -> Description:
     """Describe a trajectory ``(t, xy)``; see the module docstring.
 
     Parameters
@@ -131,9 +135,8 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
     bigram : fitted BigramModel
     env : known environment features
     unknown : feature -> grid of candidate values to estimate by maximum likelihood
-    training_sentences : primitive -> sentences whose word vectors are the candidate
-        theta_l (default: each primitive's own name with and without every adverb word that
-        the language model has seen)
+    training_sentences : primitive -> its training sentences (required): their word
+        vectors are the candidate theta_l, and they license what may be said
     """
     env, unknown = dict(env or {}), dict(unknown or {})
     grid = _env_grid(lib, env, unknown)
@@ -164,19 +167,20 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
     prim = names[int(np.argmax(lls))]
     _, (_, env_values), theta_hat, _ = best[prim]
     env_hat = dict(zip(lib.env_names, map(float, env_values), strict=True))
-    # Sentence search over the whole vocabulary on bigram + motion-language scores. The motion
-    # decides the words that distinguish this primitive's variants (its adverbs): a candidate
-    # must contain exactly those of the estimated theta; the language models do the rest.
-    variants = [set(lib.vocabulary.decode(lib.vocabulary.encode(s)[0]))
-                for s in set(training_sentences[prim])]
-    varying = set.union(*variants) - set.intersection(*variants)
+    # Licensed sentences with exactly the variant words (adverbs) of the estimated theta,
+    # ranked by bigram + motion-language score: the motion decides the adverb.
+    varying = variant_words(training_sentences[prim])
     wanted = set(lib.vocabulary.decode(theta_hat[: len(lib.vocabulary)])) & varying
     sym = list(language_model.symbols_).index(prim)
-    finished = _beam(bigram, language_model, sym, beam_width, max_len)
-    ranked = [(" ".join(tok), float(sc)) for tok, sc in finished
-              if set(tok) & varying == wanted]
-    if not ranked:  # the beam kept no sentence with the right words: the training sentence
-        ranked = [(best[prim][1][0], float("nan"))]
+    ranked = []
+    for cand in licensed_sentences(training_sentences, prim):
+        if set(cand.split()) & varying != wanted:
+            continue
+        sc = language_model.score_tokens(cand.split())
+        ranked.append((cand, float(bigram.log_prob(cand) + sc[sym] - logsumexp(sc))))
+    ranked.sort(key=lambda x: -x[1])
+    if not ranked:  # cannot happen: theta_hat comes from a training sentence of prim
+        ranked = [(" ".join(tokenize(best[prim][1][0])), float("nan"))]
     sentence = ranked[0][0]
     words, _ = lib.vocabulary.encode(sentence)
     theta = np.concatenate([words, list(env_hat.values())])

@@ -667,6 +667,24 @@ class MotionLanguageSystem:
                                 list(q["extrapolated"]), recog, dict(q["clamped"]),
                                 q["ambiguity"] is not None, q["ambiguity"], warnings)
 
+    def nearest_demos(self, primitive: str, theta, k: int = 5) -> list[np.ndarray]:
+        """Paths (thinned, (n, 2)) of the ``k`` demonstrations of ``primitive`` nearest to
+        ``theta`` (distance over theta's components, each scaled by its spread in the
+        primitive's demonstrations), nearest first; empty if none were stored."""
+        paths = self.demos.get(primitive, [])
+        th = getattr(self.library.phmms[primitive], "theta_", None)
+        if not paths:
+            return []
+        if th is None or len(th) != len(paths):
+            th = np.stack([e for e, _ in paths])
+            theta = np.asarray(theta)[len(self.library.vocabulary):]
+        th = np.asarray(th, dtype=np.float64)
+        spread = th.std(0)
+        use = spread > 1e-12
+        d = (((th[:, use] - np.asarray(theta, dtype=np.float64)[use]) / spread[use]) ** 2
+             ).sum(1)
+        return [paths[i][1] for i in np.argsort(d, kind="stable")[:k]]
+
     def avoids_obstacles(self, primitive: str) -> bool:
         """Whether every stored demonstration of ``primitive`` keeps clear of the
         obstacles of its own scene (:attr:`obstacles`): only then are its generated paths

@@ -67,3 +67,33 @@ def test_describe_known_environment_and_errors(system, navigation):
     with pytest.raises(ValueError, match="finite"):
         describe_motion(lib, mlm, bigram, d.t, d.xy, env={"box_size": float("nan")},
                         training_sentences=sentences)
+
+
+def test_every_description_of_the_training_demos_is_licensed(system, navigation):
+    """Over all training demos, describe says only sentences the training sentences
+    license, and each one names the recognised primitive with its estimated adverb."""
+    from phmm_pyro.describe import licensed_sentences
+
+    lib, mlm, bigram, sentences = system
+    licensed = {p: set(licensed_sentences(sentences, p)) for p in sentences}
+    grid = np.arange(0.5, 3.51, 0.5)
+    said = set()
+    for d in navigation:
+        r = describe_motion(lib, mlm, bigram, d.t, d.xy, unknown={"box_size": grid},
+                            training_sentences=sentences)
+        assert r.sentence in licensed[r.primitive], (d.demo_id, r.sentence)
+        said.add(r.sentence)
+    assert len(navigation) == 175
+    assert len(said) >= 15  # not one canned sentence: primitives x adverbs are told apart
+
+
+def test_licensed_sentences_are_training_sentences_with_taught_adverbs():
+    from phmm_pyro.describe import licensed_sentences
+
+    sents = {"go left": ["go left", "go left fast", "slow go left"],
+             "stop": ["stop", "stop fast"]}
+    assert licensed_sentences(sents, "go left")[:3] == ["go left", "go left fast",
+                                                         "slow go left"]
+    lic = set(licensed_sentences(sents, "stop"))
+    assert lic == {"stop", "stop fast", "slow stop"}
+    assert "go fast left" not in set(licensed_sentences(sents, "go left"))
