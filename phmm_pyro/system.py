@@ -137,9 +137,10 @@ class GenerationResult:
     unknown_words : tuple of str
         Words of the sentence outside the vocabulary (ignored).
     trajectory : DataFrame
-        Columns t, x, y, speed (m/s, >= 0), curvature (1/m). Speed and curvature are the
-        generated invariants (curvature = d heading / d arc length while moving, 0 at
-        rest), not derivatives of the decoded path.
+        Columns t, x, y, speed (m/s, >= 0), curvature (1/m) (3-D models: t, x, y, z,
+        speed). Speed and curvature are the generated invariants (curvature = d heading /
+        d arc length while moving, 0 at rest), not derivatives of the decoded path (except
+        for a path moved clear of an obstacle, or position features: first differences).
     theta : ndarray
         The parameter vector used (word vector, environment features after clamping).
     extrapolated : list of str
@@ -292,18 +293,23 @@ def demonstration_summary(dataset: DemonstrationSet, encoder) -> tuple[dict, dic
 
     Returns ``(stats, demos)``: ``stats[p]`` has ``duration`` (min, max) s, ``peak_speed``
     (max over demos of the encoder's smoothed speed) m/s and ``path_length`` (min, max) m;
-    ``demos[p]`` is a list of ``(theta_env (E,), xy (<= 80, 2))`` paths thinned for plots.
+    ``demos[p]`` is a list of ``(env values (E,), positions (<= 80, D))`` paths, thinned.
     """
     stats, demos = {}, {}
     for name in dataset.primitives:
         dur, peak, length, paths = [], [], [], []
         for d in dataset.by_primitive(name):
             dur.append(float(d.t[-1] - d.t[0]))
-            peak.append(float(encoder.encode(d.t, d.xy).speed.max()))
-            length.append(float(np.linalg.norm(np.diff(d.xy, axis=0), axis=1).sum()))
+            pos = np.asarray(d.pos, dtype=np.float64)
+            speed = getattr(encoder.encode(d.t, pos), "speed", None)
+            if speed is None:  # position features: smoothed first differences
+                step = np.linalg.norm(np.diff(pos, axis=0), axis=1) / np.diff(d.t)
+                speed = np.convolve(step, np.ones(5) / 5, mode="same")
+            peak.append(float(np.max(speed)))
+            length.append(float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()))
             keep = np.unique(np.linspace(0, len(d.t) - 1, min(80, len(d.t))).round().astype(int))
             paths.append((np.array([d.env[e] for e in dataset.env_names], dtype=np.float64),
-                          np.asarray(d.xy, dtype=np.float64)[keep]))
+                          pos[keep]))
         stats[name] = {"duration": [min(dur), max(dur)], "peak_speed": max(peak),
                        "path_length": [min(length), max(length)]}
         demos[name] = paths
@@ -453,8 +459,8 @@ class MotionLanguageSystem:
         self.demos = {k: list(v) for k, v in (demos or {}).items()}
         #: what generation refuses, bounds and flags (a :class:`GenerationPolicy`)
         self.policy = policy or GenerationPolicy()
-        #: env -> obstacles ``(x_min, y_min, x_max, y_max)`` generated paths must clear (the
-        #: scenario's, e.g. :func:`phmm_pyro.data.navigation.box_obstacles`); not saved
+        #: env -> obstacles ``(x_min, y_min, x_max, y_max)`` generated paths must clear;
+        #: None: those of the scenario the model was trained on (not saved)
         self.obstacles = obstacles
         self._words_index = None
 
@@ -640,32 +646,96 @@ class MotionLanguageSystem:
     def _result(self, q, motion, obstacles) -> GenerationResult:
         tr = motion.trajectory
         enc = self.library.encoder
+        moving_fraction = float(getattr(enc, "moving_fraction", 0.2))
         t = tr["t"].to_numpy()
-        speed, curv = invariant_columns(t, tr["speed"].to_numpy(), tr[enc.features].to_numpy(),
-                                        enc.features, enc.moving_fraction)
-        xy = np.column_stack([tr["x"].to_numpy(), tr["y"].to_numpy()])
+        cols = ["x", "y", "z"] if "z" in tr.columns else ["x", "y"]
+        pos = tr[cols].to_numpy()
+        planar = len(cols) == 2
+        if planar and enc.features in ("heading", "curvature", "angular_rate"):
+            speed, curv = invariant_columns(t, tr["speed"].to_numpy(),
+                                            tr[enc.features].to_numpy(), enc.features,
+                                            moving_fraction)
+        elif planar:
+            speed, curv = path_invariants(t, pos, moving_fraction)
+        else:
+            speed, curv = np.clip(tr["speed"].to_numpy(), 0.0, None), None
         warnings, strict, prim = list(q["warnings"]), q["strict"], motion.primitive
         stats = self.demo_stats.get(prim)
         if stats is not None:
-            t, xy, speed, curv = self._bound(prim, stats, t, xy, speed, curv, warnings, strict)
-        if obstacles is None and self.obstacles is not None and self.avoids_obstacles(prim):
-            obstacles = self.obstacles(q["env"])
-        if obstacles:
-            new_xy, moved = clear_obstacles(xy, obstacles, self.policy.obstacle_margin)
+            t, pos, speed, curv = self._bound(prim, stats, t, pos, speed, curv, warnings,
+                                              strict)
+        if obstacles is None and planar and self.avoids_obstacles(prim):
+            obstacles = self.scene_obstacles(q["env"])
+        if obstacles and planar:
+            new_pos, moved = clear_obstacles(pos, obstacles, self.policy.obstacle_margin)
             if moved > 0:
                 if strict:
                     raise GenerationError(f"strict: the motion passes through an obstacle "
                                           f"(it would have to move {moved:.3f} m)")
                 warnings.append(f"path moved by up to {moved:.3f} m to clear the obstacles")
-                xy = new_xy
-                speed, curv = path_invariants(t, xy, enc.moving_fraction)
-        traj = pd.DataFrame({"t": t, "x": xy[:, 0], "y": xy[:, 1], "speed": speed,
-                             "curvature": curv})
+                pos = new_pos
+                speed, curv = path_invariants(t, pos, moving_fraction)
+        data = {"t": t, **dict(zip(cols, pos.T, strict=True)), "speed": speed}
+        if curv is not None:
+            data["curvature"] = curv
+        traj = pd.DataFrame(data)
         recog = q["recognition"]
         prob = float(recog.probabilities[recog.symbols.index(prim)])
         return GenerationResult(prim, prob, float(t[-1]), q["unknown"], traj, q["theta"],
                                 list(q["extrapolated"]), recog, dict(q["clamped"]),
                                 q["ambiguity"] is not None, q["ambiguity"], warnings)
+
+    def _bound(self, prim, stats, t, pos, speed, curv, warnings, strict):
+        """Hold duration, peak speed and path length to the primitive's demonstrations."""
+        pol = self.policy
+        f = pol.duration_factor
+        d_lo, d_hi = (float(v) for v in stats["duration"])
+        l_lo, l_hi = (float(v) for v in stats["path_length"])
+        length = float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum())
+        if not (l_lo / f <= length <= l_hi * f):
+            raise GenerationError(
+                f"the {prim!r} motion would be {length:.2f} m long; its demonstrations are "
+                f"{l_lo:.2f} to {l_hi:.2f} m (allowed within a factor {f:g})")
+        v_max = pol.peak_speed_factor * float(stats["peak_speed"])
+        peak = float(speed.max())
+        scale = peak / v_max if peak > v_max else 1.0  # slow down in time, same path
+        duration = float(t[-1]) * scale
+        if not (d_lo / f <= duration <= d_hi * f):
+            raise GenerationError(
+                f"the {prim!r} motion would last {duration:.2f} s; its demonstrations last "
+                f"{d_lo:.2f} to {d_hi:.2f} s (allowed within a factor {f:g})")
+        if scale > 1.0:
+            if strict:
+                raise GenerationError(f"strict: peak speed {peak:.3f} m/s exceeds "
+                                      f"{v_max:.3f} m/s")
+            warnings.append(f"peak speed {peak:.3f} m/s limited to {v_max:.3f} m/s "
+                            f"({pol.peak_speed_factor:g} x the fastest demonstration); "
+                            f"duration {t[-1]:.2f} -> {duration:.2f} s")
+            dt = float(t[1] - t[0])
+            t_new = np.linspace(0.0, duration, max(int(round(duration / dt)) + 1, 2))
+            ts = t * scale
+            pos = np.column_stack([np.interp(t_new, ts, c) for c in pos.T])
+            speed = np.interp(t_new, ts, speed) / scale
+            curv = None if curv is None else np.interp(t_new, ts, curv)
+            t = t_new
+        return t, pos, speed, curv
+
+    def scene_obstacles(self, env: Mapping[str, float]) -> list:
+        """Obstacles of the scene ``env`` (:attr:`obstacles`, else the scenario the model
+        was trained on, from its config); empty when neither knows any."""
+        if self.obstacles is not None:
+            return list(self.obstacles(env))
+        scenario = self._scenario()
+        fn = getattr(scenario, "obstacles", None)
+        return list(fn(env)) if fn is not None else []
+
+    def _scenario(self):
+        if "_scenario" not in self.__dict__:
+            from .scenarios import scenario_from_config  # the layer above: imported late
+
+            self._scenario_obj = scenario_from_config(self.config)
+            self.__dict__["_scenario"] = True
+        return self._scenario_obj
 
     def nearest_demos(self, primitive: str, theta, k: int = 5) -> list[np.ndarray]:
         """Paths (thinned, (n, 2)) of the ``k`` demonstrations of ``primitive`` nearest to
@@ -695,7 +765,9 @@ class MotionLanguageSystem:
             clear = bool(self.demos.get(primitive))
             for env_values, xy in self.demos.get(primitive, []):
                 env = dict(zip(self.env_names, map(float, env_values), strict=True))
-                for x0, y0, x1, y1 in self.obstacles(env):
+                obstacles = self.scene_obstacles(env)
+                clear = clear and bool(obstacles)
+                for x0, y0, x1, y1 in obstacles:
                     if ((xy[:, 0] > x0) & (xy[:, 0] < x1) & (xy[:, 1] > y0)
                             & (xy[:, 1] < y1)).any():
                         clear = False
@@ -748,16 +820,18 @@ class MotionLanguageSystem:
                  unknown: Mapping[str, Sequence[float]] | None = None) -> Description:
         """Primitive, estimated theta and a sentence for an observed trajectory.
 
-        ``trajectory``: a DataFrame with columns t, x, y, or a tuple ``(t, xy)``.
+        ``trajectory``: a DataFrame with columns t, x, y (and z for a 3-D model), or a tuple
+        ``(t, positions)``.
         Environment features not in ``env`` are estimated by maximum likelihood over
         ``unknown[name]`` (default: 25 values over the training range widened by 25 %).
         """
         if isinstance(trajectory, pd.DataFrame):
-            missing = [c for c in ("t", "x", "y") if c not in trajectory.columns]
+            pos_cols = ["x", "y", "z"][: self.library.dim]
+            missing = [c for c in ("t", *pos_cols) if c not in trajectory.columns]
             if missing:
                 raise ValueError(f"trajectory is missing column(s) {missing}")
             t = trajectory["t"].to_numpy(np.float64)
-            xy = trajectory[["x", "y"]].to_numpy(np.float64)
+            xy = trajectory[pos_cols].to_numpy(np.float64)
         else:
             t, xy = trajectory
         env = dict(env or {})
@@ -811,6 +885,7 @@ class MotionLanguageSystem:
                          "python": platform.python_version()},
             "vocabulary": list(self.library.vocabulary.words),
             "env_names": list(self.env_names),
+            "dim": self.library.dim,
             "env_ranges": {k: list(v) for k, v in self.env_ranges.items()},
             "encoder": encoder_state(self.library.encoder),
             "dependency_kind": self.library.dependency_kind,
@@ -898,14 +973,16 @@ class MotionLanguageSystem:
                                      f"{dep.n_theta_}")
             phmms[pm["name"]] = p
             start = np.asarray(arrays.get(f"primitive/{i}/start"), dtype=np.float64)
-            if start.shape != (3,):
+            dim = int(meta.get("dim", 2))
+            expected = (dim,) if meta["encoder"].get("features") == "position" else (dim + 1,)
+            if start.shape != expected:
                 raise ModelFileError(f"primitive {pm['name']!r}: start pose has shape "
-                                     f"{start.shape}, expected (3,)")
+                                     f"{start.shape}, expected {expected}")
             starts[pm["name"]] = start
         vocab = Vocabulary(meta["vocabulary"])
         lib = PrimitiveLibrary(phmms, encoder_from_state(meta["encoder"]), vocab,
                                meta["env_names"], starts, meta["dependency_kind"],
-                               meta["sharing"], meta["holdout"])
+                               meta["sharing"], meta["holdout"], dim=int(meta.get("dim", 2)))
         if len(lib.theta_names) != next(iter(deps)).n_theta_:
             raise ModelFileError("vocabulary and environment do not match theta's size")
         lm = language_from_state(arrays, meta["language"], "language")
@@ -922,7 +999,8 @@ class MotionLanguageSystem:
             lengths = np.asarray(arrays[f"demos/{i}/lengths"], dtype=np.int64)
             xy = np.asarray(arrays[f"demos/{i}/xy"], dtype=np.float64)
             if (env_arr.ndim != 2 or env_arr.shape != (len(lengths), len(meta["env_names"]))
-                    or (lengths < 1).any() or xy.shape != (int(lengths.sum()), 2)):
+                    or (lengths < 1).any() or xy.ndim != 2 or xy.shape[0] != int(lengths.sum())
+                    or xy.shape[1] != lib.dim):
                 raise ModelFileError(f"demos of {name!r}: inconsistent shapes")
             cuts = np.cumsum(lengths)[:-1]
             demos[name] = list(zip(env_arr, np.split(xy, cuts), strict=True))

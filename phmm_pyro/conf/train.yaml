@@ -1,0 +1,40 @@
+# phmm-train model=generalized [dependency=linear] [sharing=per_primitive]
+#   [language=naive] [data=lasa | data=file data.path=demos.csv | data=reach3d]
+#   [features=curvature | features=position] [time_axis=absolute] [n_states=12]
+#   [holdout='[go behind the box left]'] [seed=1] [evaluate=cv cv_folds=5] [verbose=true]
+#   [experiment=paper] [hydra.run.dir=DIR]
+defaults:
+  - data: navigation
+  - features: heading
+  - time_axis: phase
+  - dependency: gmm
+  - sharing: shared
+  - language: latent
+  - model: generalized
+  - _self_
+  - experiment: null      # last: an experiment preset overrides this file's values
+  - override hydra/job_logging: run_file
+
+seed: 0
+n_states: 8
+# primitives left out of the shared dependency fit (their own tHMMs are still trained)
+holdout: []
+thmm:
+  n_components: 1
+  transition_prior: 1.01
+  covariance_prior: 0.001
+  max_iter: 100
+phmm:
+  relevance: 2.0
+  duration_bound: 1.5
+  eig_floor: 0.1
+# auto: held-out-demonstration cross-validation where the scenario has no generator behind
+# it (data=file, lasa), ground truth where it has one (navigation); cv: cross-validation
+# (plus ground truth where there is one); ground_truth: only that; false: no metrics.
+evaluate: auto
+cv_folds: 5             # stratified k-fold by demonstration within each primitive
+verbose: false          # true: EM progress bars
+paper_figures: false    # experiment=paper turns it on
+hydra:
+  job:
+    name: train
