@@ -439,6 +439,30 @@ def check_semantics(system) -> None:
         raise ModelFileError("bigram: negative counts")
 
 
+def check_fit_inputs(dataset, holdout: Sequence[str] = (), sharing: str = "shared") -> None:
+    """What :meth:`MotionLanguageSystem.fit` checks before any fitting: a dataset with at
+    least one primitive, and held-out names that are its primitives (with the nearest
+    name suggested for a misspelt one)."""
+    import difflib
+
+    if not isinstance(dataset, DemonstrationSet):
+        raise TypeError(f"expected a DemonstrationSet, got {type(dataset).__name__}")
+    prims = list(dataset.primitives)
+    if not prims:
+        raise ValueError("the dataset has no primitive (no demonstrations to learn from)")
+    if isinstance(holdout, str) or not all(isinstance(h, str) for h in holdout):
+        raise TypeError(f"holdout must be a list of primitive names, got {holdout!r}")
+    for h in holdout:
+        if h not in prims:
+            near = difflib.get_close_matches(h, prims, n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else f"; have {prims}"
+            raise ValueError(f"holdout names an unknown primitive {h!r}{hint}")
+    if sharing not in ("shared", "per_primitive"):
+        raise ValueError(f"sharing must be 'shared' or 'per_primitive', got {sharing!r}")
+    if sharing == "shared" and set(prims) <= set(holdout):
+        raise ValueError("every primitive is held out; nothing to fit the shared model on")
+
+
 class MotionLanguageSystem:
     """The whole trained pipeline (usable without Hydra)."""
 
@@ -477,8 +501,7 @@ class MotionLanguageSystem:
         ``features``: a feature name or an :class:`~phmm_pyro.invariants.InvariantEncoder`;
         ``dependency`` and ``language``: a name or a factory of a new unfitted model.
         """
-        if not isinstance(dataset, DemonstrationSet):
-            raise TypeError(f"expected a DemonstrationSet, got {type(dataset).__name__}")
+        check_fit_inputs(dataset, holdout, sharing)
         lib = fit_library(dataset, features=features, n_states=n_states, time_axis=time_axis,
                           dependency=dependency, sharing=sharing, holdout=holdout,
                           thmm_kwargs=thmm_kwargs, phmm_kwargs=phmm_kwargs,
@@ -960,6 +983,8 @@ class MotionLanguageSystem:
     def _from_state(cls, arrays, meta):
         from .language import Vocabulary
 
+        if not meta.get("primitives") or not meta.get("dependencies"):
+            raise ModelFileError("the file holds no primitive")
         deps = [dependency_from_state(arrays, dm, f"dependency/{j}")
                 for j, dm in enumerate(meta["dependencies"])]
         phmms, starts = {}, {}

@@ -9,8 +9,8 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-__all__ = ["CONFIG_DIR", "UserError", "compose_config", "env_from", "normalise_overrides",
-           "one_line_errors", "run_command"]
+__all__ = ["CONFIG_DIR", "UserError", "check_output_path", "compose_config", "env_from",
+           "normalise_overrides", "one_line_errors", "required", "run_command"]
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 """The Hydra config directory shipped inside the package (``phmm_pyro/conf``)."""
@@ -78,6 +78,29 @@ def env_from(cfg) -> dict:
             raise UserError(f"environment feature {k!r} must be a number, got {v!r}")
         out[k] = float(v)
     return out
+
+
+def required(cfg, key: str, example: str) -> str:
+    """``cfg[key]`` as text, or one clear error naming it (instead of Hydra's traceback)."""
+    value = cfg.get(key)
+    if value is None or str(value).strip() == "":
+        raise UserError(f"missing {key}=: give {key}={example}")
+    return str(value)
+
+
+def check_output_path(path, what: str, suffixes: Sequence[str]):
+    """An output path, checked before any work: not a directory, a known extension.
+    ``None``/empty -> ``None``."""
+    if path is None or str(path) == "":
+        return None
+    p = Path(str(path))
+    if p.is_dir() or str(path).endswith(("/", "\\")):
+        raise UserError(f"{what}={path} is a directory; give a file name, e.g. "
+                        f"{what}={p / ('out' + suffixes[0])}")
+    if p.suffix.lower() not in suffixes:
+        raise UserError(f"{what}={path}: unsupported file type {p.suffix or '(none)'!r}; "
+                        f"use {' or '.join(suffixes)}")
+    return p
 
 
 def run_command(config_name: str, command: Callable, errors: bool = True) -> None:

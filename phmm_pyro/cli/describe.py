@@ -10,11 +10,31 @@ from __future__ import annotations
 
 import logging
 
-from .common import UserError, env_from, run_command
+from .common import UserError, env_from, required, run_command
 
-__all__ = ["describe", "main"]
+__all__ = ["describe", "main", "one_trajectory"]
 
 log = logging.getLogger(__name__)
+
+
+def one_trajectory(table, path, demo_id=None):
+    """The one trajectory of a file: all its rows, or those of ``demo_id`` when it holds
+    several demonstrations (a dataset file); one clear error otherwise."""
+    if "demo_id" not in table.columns:
+        if demo_id is not None:
+            raise UserError(f"demo_id={demo_id} given, but {path} has no demo_id column")
+        return table
+    ids = list(dict.fromkeys(table["demo_id"].astype(str)))
+    if demo_id is None:
+        if len(ids) > 1:
+            raise UserError(f"trajectory={path} holds {len(ids)} demonstrations; describe "
+                            f"takes one: add demo_id=ID (e.g. demo_id={ids[0]})")
+        return table
+    rows = table[table["demo_id"].astype(str) == str(demo_id)]
+    if rows.empty:
+        raise UserError(f"trajectory={path} has no demonstration demo_id={demo_id} "
+                        f"(have e.g. {ids[:3]})")
+    return rows
 
 
 def describe(cfg):
@@ -25,11 +45,13 @@ def describe(cfg):
 
     from phmm_pyro import MotionLanguageSystem
 
-    system = MotionLanguageSystem.load(cfg.model_path)
-    path = Path(cfg.trajectory)
+    model_path = required(cfg, "model_path", "PATH/model.safetensors")
+    path = Path(required(cfg, "trajectory", "FILE.csv (columns t, x, y)"))
     if not path.is_file():
         raise UserError(f"no trajectory file at {path}")
     traj = pd.read_csv(path)
+    traj = one_trajectory(traj, path, cfg.get("demo_id"))
+    system = MotionLanguageSystem.load(model_path)
     res = system.describe(traj, env=env_from(cfg))
     log.info(f"primitive:   {res.primitive} (p = {res.probabilities[res.primitive]:.3f})")
     log.info(f"environment: {res.env}")

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 
-from .common import UserError, run_command
+from .common import UserError, check_output_path, required, run_command
 
 __all__ = ["evaluate", "main"]
 
@@ -25,7 +25,8 @@ def evaluate(cfg):
     from phmm_pyro.evaluation import markdown_table
     from phmm_pyro.scenarios import scenario_from_config
 
-    system = MotionLanguageSystem.load(cfg.model_path)
+    out = check_output_path(cfg.get("out"), "out", (".csv",))
+    system = MotionLanguageSystem.load(required(cfg, "model_path", "PATH/model.safetensors"))
     scenario = scenario_from_config(system.config)
     truth = None if scenario is None else scenario.ground_truth(system, system.library.holdout)
     if truth is None:
@@ -40,10 +41,10 @@ def evaluate(cfg):
     import pandas as pd
 
     log.info(markdown_table(pd.DataFrame(summary)))
-    if cfg.out:
-        with atomic_write(cfg.out, "w") as fh:
+    if out:
+        with atomic_write(out, "w") as fh:
             table.to_csv(fh, index=False)
-        log.info(f"\nwrote {cfg.out}")
+        log.info(f"\nwrote {out}")
     return table
 
 

@@ -8,22 +8,38 @@ Every environment feature the model was trained with is given as ``env.NAME=VALU
 from __future__ import annotations
 
 import logging
+import sys
 
-from .common import env_from, run_command
+from .common import check_output_path, env_from, required, run_command
 
-__all__ = ["generate", "main"]
+__all__ = ["POLICY_KEYS", "generate", "main"]
+
+POLICY_KEYS = ("extrapolation_limit", "min_probability", "duration_factor",
+               "peak_speed_factor", "obstacle_margin", "strict")
 
 log = logging.getLogger(__name__)
 
 
 def generate(cfg):
-    """Generate the trajectory of ``cfg.query`` in ``cfg.env``; write ``cfg.out``/``cfg.plot``."""
+    """Generate the trajectory of ``cfg.query`` in ``cfg.env``; write ``cfg.out``/``cfg.plot``.
+
+    Everything is checked before anything is written: the paths, the query, the policy.
+    A query the policy refuses exits 2 with one ``error:`` line; one it bounds or flags
+    writes its outputs and prints one ``warning:`` line per flag (``strict=true``: exit 2).
+    """
     from phmm_pyro import MotionLanguageSystem
     from phmm_pyro._io import atomic_write
+    from phmm_pyro.system import GenerationPolicy
 
-    system = MotionLanguageSystem.load(cfg.model_path)
+    model_path = required(cfg, "model_path", "PATH/model.safetensors")
+    query = required(cfg, "query", '"SENTENCE" (e.g. query="turn left")')
+    out = check_output_path(cfg.get("out"), "out", (".csv",))
+    plot = check_output_path(cfg.get("plot"), "plot", (".png", ".pdf", ".svg"))
+    policy = GenerationPolicy(**{k: cfg[k] for k in POLICY_KEYS if cfg.get(k) is not None})
+    system = MotionLanguageSystem.load(model_path)
+    system.policy = policy
     env = env_from(cfg)
-    res = system.generate(cfg.query, env)
+    res = system.generate(query, env)
     theta = dict(zip(system.library.theta_names, res.theta.tolist(), strict=True))
     active = {k: v for k, v in theta.items() if not k.startswith("word:") or v}
     log.info(f"primitive:   {res.primitive} (p = {res.probability:.3f})")
@@ -31,18 +47,19 @@ def generate(cfg):
     log.info(f"duration:    {res.duration:.2f} s")
     if res.unknown_words:
         log.info(f"unknown words (ignored): {list(res.unknown_words)}")
-    if res.extrapolated:
-        log.info(f"extrapolating in: {res.extrapolated}")
-    if cfg.out:
-        with atomic_write(cfg.out, "w") as fh:
+    for w in res.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    if out:
+        with atomic_write(out, "w") as fh:
             res.trajectory.to_csv(fh, index=False)
-        log.info(f"wrote {cfg.out}")
-    if cfg.plot:
+        log.info(f"wrote {out}")
+    if plot:
         from phmm_pyro.plotting import plot_generated
         from phmm_pyro.scenarios import scenario_from_config
 
-        plot_generated(res, cfg.plot, scenario_from_config(system.config), env)
-        log.info(f"wrote {cfg.plot}")
+        plot_generated(res, plot, scenario_from_config(system.config), env,
+                       demos=system.nearest_demos(res.primitive, res.theta))
+        log.info(f"wrote {plot}")
     return res
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import logging
 
-from .common import run_command
+from .common import check_output_path, required, run_command
 
 __all__ = ["make_dataset", "main"]
 
@@ -18,16 +18,18 @@ def make_dataset(cfg):
     """Write the navigation scenario's demonstrations to ``cfg.out`` (CSV or Parquet)."""
     from phmm_pyro.data import make_navigation_dataset, save_demonstrations
 
+    out = check_output_path(required(cfg, "out", "demos.csv"), "out", (".csv", ".parquet"))
+    plot = check_output_path(cfg.get("plot"), "plot", (".png", ".pdf", ".svg"))
     dataset = make_navigation_dataset(seed=int(cfg.seed), n_per_primitive=int(cfg.n_per_primitive))
-    path = save_demonstrations(dataset, cfg.out)
+    path = save_demonstrations(dataset, out)
     lengths = [len(d) for d in dataset]
     log.info(f"wrote {len(dataset)} demonstrations ({len(dataset.primitives)} primitives, "
              f"{sum(lengths)} samples, {min(lengths)}-{max(lengths)} per demo) to {path}")
-    if cfg.plot:
+    if plot:
         from phmm_pyro.scenarios.navigation_figures import plot_dataset_figure
 
-        plot_dataset_figure(dataset, cfg.plot)
-        log.info(f"wrote figure to {cfg.plot}")
+        plot_dataset_figure(dataset, plot)
+        log.info(f"wrote figure to {plot}")
     return dataset
 
 

@@ -58,14 +58,20 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
     from phmm_pyro._io import atomic_write
     from phmm_pyro.evaluation import cross_validate
     from phmm_pyro.models import ConvergenceWarning
+    from phmm_pyro.system import check_fit_inputs
 
-    scenario = instantiate(cfg.data)
-    data = scenario.load()
+    from .common import one_line_errors
+
+    with one_line_errors():  # configuration and data checked before any fitting
+        scenario = instantiate(cfg.data)
+        data = scenario.load()
+        check_fit_inputs(data, list(cfg.holdout), cfg.sharing.mode)
+        features = instantiate(cfg.features)
     log.info(f"      {len(data)} demonstrations, {len(data.primitives)} primitives, "
              f"{data.dim}-D, environment {list(data.env_names)}")
     with_truth, with_cv = _evaluation_plan(cfg.get("evaluate", "auto"), scenario)
     thmm_kwargs = {**OmegaConf.to_container(cfg.thmm), "verbose": bool(cfg.get("verbose"))}
-    settings = dict(features=instantiate(cfg.features), n_states=int(cfg.n_states),
+    settings = dict(features=features, n_states=int(cfg.n_states),
                     time_axis=cfg.time_axis.name, dependency=instantiate(cfg.dependency),
                     sharing=cfg.sharing.mode, holdout=list(cfg.holdout),
                     language=instantiate(cfg.language), thmm_kwargs=thmm_kwargs,

@@ -4,8 +4,9 @@ defaults:
   - override hydra/job_logging: console
   - _self_
 
-model_path: ???
-trajectory: ???
+model_path: null        # required
+trajectory: null        # required: a CSV of one trajectory (t, x, y)
+demo_id: null           # which demonstration, when the file holds several
 env: {}                 # env.NAME=VALUE for each known feature (names from the model)
 hydra:
   job:

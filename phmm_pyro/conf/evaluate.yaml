@@ -3,7 +3,7 @@ defaults:
   - override hydra/job_logging: console
   - _self_
 
-model_path: ???
+model_path: null        # required
 out: metrics.csv
 hydra:
   job:
