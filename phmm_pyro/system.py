@@ -753,11 +753,10 @@ class MotionLanguageSystem:
         return list(fn(env)) if fn is not None else []
 
     def _scenario(self):
-        if "_scenario" not in self.__dict__:
+        if "_scenario_obj" not in self.__dict__:
             from .scenarios import scenario_from_config  # the layer above: imported late
 
             self._scenario_obj = scenario_from_config(self.config)
-            self.__dict__["_scenario"] = True
         return self._scenario_obj
 
     def nearest_demos(self, primitive: str, theta, k: int = 5) -> list[np.ndarray]:
@@ -796,47 +795,6 @@ class MotionLanguageSystem:
                         clear = False
             cache[key] = clear
         return cache[key]
-
-    def _bound(self, prim, stats, t, xy, speed, curv, warnings, strict):
-        """Hold duration, peak speed and path length to the primitive's demonstrations."""
-        pol = self.policy
-        f = pol.duration_factor
-        d_lo, d_hi = (float(v) for v in stats["duration"])
-        l_lo, l_hi = (float(v) for v in stats["path_length"])
-        length = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
-        if not (l_lo / f <= length <= l_hi * f):
-            raise GenerationError(
-                f"the {prim!r} motion would be {length:.2f} m long; its demonstrations are "
-                f"{l_lo:.2f} to {l_hi:.2f} m (allowed within a factor {f:g})")
-        v_max = pol.peak_speed_factor * float(stats["peak_speed"])
-        peak = float(speed.max())
-        scale = 1.0
-        if peak > v_max:
-            scale = peak / v_max  # slow down in time, same path
-        duration = float(t[-1]) * scale
-        if duration > d_hi * f:
-            raise GenerationError(
-                f"the {prim!r} motion would last {duration:.2f} s; its demonstrations last "
-                f"{d_lo:.2f} to {d_hi:.2f} s (allowed within a factor {f:g})")
-        if duration < d_lo / f:
-            raise GenerationError(
-                f"the {prim!r} motion would last only {duration:.2f} s; its demonstrations "
-                f"last {d_lo:.2f} to {d_hi:.2f} s (allowed within a factor {f:g})")
-        if scale > 1.0:
-            if strict:
-                raise GenerationError(f"strict: peak speed {peak:.3f} m/s exceeds "
-                                      f"{v_max:.3f} m/s")
-            warnings.append(f"peak speed {peak:.3f} m/s limited to {v_max:.3f} m/s "
-                            f"({pol.peak_speed_factor:g} x the fastest demonstration); "
-                            f"duration {t[-1]:.2f} -> {duration:.2f} s")
-            dt = float(t[1] - t[0])
-            t_new = np.linspace(0.0, duration, max(int(round(duration / dt)) + 1, 2))
-            ts = t * scale
-            xy = np.column_stack([np.interp(t_new, ts, xy[:, 0]), np.interp(t_new, ts, xy[:, 1])])
-            speed = np.interp(t_new, ts, speed) / scale
-            curv = np.interp(t_new, ts, curv)
-            t = t_new
-        return t, xy, speed, curv
 
     # Motion -> sentence -----------------------------------------------------------------------
     def describe(self, trajectory, env: Mapping[str, float] | None = None,

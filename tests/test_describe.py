@@ -69,6 +69,7 @@ def test_describe_known_environment_and_errors(system, navigation):
                         training_sentences=sentences)
 
 
+@pytest.mark.slow
 def test_every_description_of_the_training_demos_is_licensed(system, navigation):
     """Over all training demos, describe says only sentences the training sentences
     license, and each one names the recognised primitive with its estimated adverb."""
