@@ -26,7 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from .ops import gaussian_condition, gmr
+from .ops import GMRConditioner, gaussian_condition, gmr
 
 __all__ = ["DEPENDENCY_MODELS", "GMMDependency", "LinearDependency", "NoDependency",
            "make_dependency"]
@@ -198,21 +198,33 @@ class GMMDependency(_Base):
         self.groups_ = None if groups is None else np.asarray(groups)
         return self
 
-    def _gmr(self, theta, given):
+    def _gmr(self, theta, given, with_cov=False):
         M = self.n_f_
         zin = (theta[:, given] - self.mean_[M + np.array(given, dtype=int)]) / \
             self.std_[M + np.array(given, dtype=int)]
         return gmr(torch.as_tensor(self.weights_), torch.as_tensor(self.means_),
                    torch.as_tensor(self.covs_), [M + i for i in given], list(range(M)),
-                   torch.as_tensor(zin))
+                   torch.as_tensor(zin), with_cov=with_cov)
 
     def predict(self, theta, given=None):
         theta, given = self._check_query(theta, given)
         if not given:
             return np.tile(self.mean_[: self.n_f_] + self.std_[: self.n_f_] * (
                 self.weights_ @ self.means_[:, : self.n_f_]), (theta.shape[0], 1))
-        res = self._gmr(theta, given)
-        return self.mean_[: self.n_f_] + self.std_[: self.n_f_] * res.mean.numpy()
+        M = self.n_f_
+        cols = M + np.array(given, dtype=int)
+        zin = (theta[:, given] - self.mean_[cols]) / self.std_[cols]
+        return self.mean_[:M] + self.std_[:M] * self._conditioner(given).mean(zin)
+
+    def _conditioner(self, given):
+        """The GMR on ``given`` with its input-independent parts precomputed (cached)."""
+        key = (tuple(given), id(self.means_), id(self.covs_), id(self.weights_))
+        cache = self.__dict__.setdefault("_conditioners", {})
+        if key not in cache:
+            M = self.n_f_
+            cache[key] = GMRConditioner(self.weights_, self.means_, self.covs_,
+                                        [M + i for i in given], list(range(M)))
+        return cache[key]
 
     def responsibilities(self, theta, given=None):
         """GMR responsibilities h_k(theta), shape (Q, K)."""

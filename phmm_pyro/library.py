@@ -124,7 +124,7 @@ class PrimitiveLibrary:
                 cols["speed"] = np.append(step, 0.0)
             for j, name in enumerate(names):
                 cols.setdefault(name, mean[:, j])
-            traj = pd.DataFrame(cols)
+            traj = pd.DataFrame(np.column_stack(list(cols.values())), columns=list(cols))
             out.append(GeneratedMotion(primitive, traj, float(t[-1]), par, q))
         return out
 

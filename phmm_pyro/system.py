@@ -670,18 +670,19 @@ class MotionLanguageSystem:
         tr = motion.trajectory
         enc = self.library.encoder
         moving_fraction = float(getattr(enc, "moving_fraction", 0.2))
-        t = tr["t"].to_numpy()
-        cols = ["x", "y", "z"] if "z" in tr.columns else ["x", "y"]
-        pos = tr[cols].to_numpy()
+        values = tr.to_numpy(dtype=np.float64)  # one conversion: column lookups cost more
+        col = {c: values[:, j] for j, c in enumerate(tr.columns)}
+        t = col["t"]
+        cols = ["x", "y", "z"] if "z" in col else ["x", "y"]
+        pos = values[:, [list(tr.columns).index(c) for c in cols]]
         planar = len(cols) == 2
         if planar and enc.features in ("heading", "curvature", "angular_rate"):
-            speed, curv = invariant_columns(t, tr["speed"].to_numpy(),
-                                            tr[enc.features].to_numpy(), enc.features,
+            speed, curv = invariant_columns(t, col["speed"], col[enc.features], enc.features,
                                             moving_fraction)
         elif planar:
             speed, curv = path_invariants(t, pos, moving_fraction)
         else:
-            speed, curv = np.clip(tr["speed"].to_numpy(), 0.0, None), None
+            speed, curv = np.clip(col["speed"], 0.0, None), None
         warnings, strict, prim = list(q["warnings"]), q["strict"], motion.primitive
         stats = self.demo_stats.get(prim)
         if stats is not None:
@@ -701,7 +702,7 @@ class MotionLanguageSystem:
         data = {"t": t, **dict(zip(cols, pos.T, strict=True)), "speed": speed}
         if curv is not None:
             data["curvature"] = curv
-        traj = pd.DataFrame(data)
+        traj = pd.DataFrame(np.column_stack(list(data.values())), columns=list(data))
         recog = q["recognition"]
         prob = float(recog.probabilities[recog.symbols.index(prim)])
         return GenerationResult(prim, prob, float(t[-1]), q["unknown"], traj, q["theta"],

@@ -270,3 +270,28 @@ def test_underflowing_steps_stay_exact(backend):
                                posteriors=False)
     torch.testing.assert_close(only_ll.log_likelihood, post.log_likelihood)
     assert only_ll.gamma is None
+
+
+def test_gmr_conditioner_equals_gmr():
+    from phmm_pyro.ops import GMRConditioner, gmr
+
+    rng = np.random.default_rng(3)
+    K, D = 4, 7
+    A = rng.normal(size=(K, D, D))
+    covs = A @ A.transpose(0, 2, 1) + 0.5 * np.eye(D)
+    means = rng.normal(size=(K, D))
+    w = rng.dirichlet(np.ones(K))
+    x = rng.normal(size=(9, 3))
+    ref = gmr(torch.as_tensor(w), torch.as_tensor(means), torch.as_tensor(covs), [4, 5, 6],
+              [0, 1, 2, 3], torch.as_tensor(x))
+    fast = GMRConditioner(w, means, covs, [4, 5, 6], [0, 1, 2, 3])
+    np.testing.assert_allclose(fast.mean(x), ref.mean.numpy(), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(fast.responsibilities(x), ref.responsibilities.numpy(),
+                               rtol=1e-10, atol=1e-12)
+    m, c = GMRConditioner(w, means, covs, [4, 5, 6], [0, 1, 2, 3], with_cov=True).mean_cov(x)
+    np.testing.assert_allclose(m, ref.mean.numpy(), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(c, ref.cov.numpy(), rtol=1e-9, atol=1e-11)
+    mean_only = gmr(torch.as_tensor(w), torch.as_tensor(means), torch.as_tensor(covs),
+                    [4, 5, 6], [0, 1, 2, 3], torch.as_tensor(x), with_cov=False)
+    assert mean_only.cov is None
+    torch.testing.assert_close(mean_only.mean, ref.mean)

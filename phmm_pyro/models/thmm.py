@@ -31,7 +31,13 @@ import numpy as np
 import torch
 from pyro.distributions import TorchDistribution, constraints
 
-from ..ops import forward_backward, gmr, posteriors_discrete_hmm, safe_cholesky, viterbi
+from ..ops import (
+    GMRConditioner,
+    forward_backward,
+    posteriors_discrete_hmm,
+    safe_cholesky,
+    viterbi,
+)
 
 __all__ = [
     "ConvergenceWarning",
@@ -789,9 +795,11 @@ class TimeBasedHMM:
         covs = p.covs.reshape(N * K, D, D)
         x_in = torch.as_tensor(tau, dtype=DTYPE, device=means.device)[:, None]
         out = list(range(1, D))
-        if weighting == "gmr":
-            res = gmr(w, means, covs, [0], out, x_in)
-            return t, res.mean.cpu().numpy(), res.cov.cpu().numpy()
+        if weighting == "gmr":  # NumPy: a few small arrays, where torch's per-op cost dominates
+            gm = GMRConditioner(w.cpu().numpy(), means.cpu().numpy(), covs.cpu().numpy(), [0],
+                                out, with_cov=True)
+            mean, cov = gm.mean_cov(tau[:, None])
+            return t, mean, cov
         if weighting != "forward":
             raise ValueError(f"weighting must be 'gmr' or 'forward', got {weighting!r}")
         from ..ops import gaussian_condition
