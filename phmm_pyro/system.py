@@ -248,9 +248,7 @@ def clear_obstacles(xy, obstacles, margin: float = 0.1, max_rounds: int = 6):
     """
     xy = np.array(xy, dtype=np.float64, copy=True)
     moved = 0.0
-    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    length = max(s[-1], 1e-12)
+    s = None
     for rect in obstacles:
         x0, y0, x1, y1 = (float(v) for v in rect)
         if not (x1 > x0 and y1 > y0):
@@ -262,6 +260,10 @@ def clear_obstacles(xy, obstacles, margin: float = 0.1, max_rounds: int = 6):
             inside[0] = False
             if not inside.any():
                 break
+            if s is None:  # arc length of the path as given (only when it intrudes)
+                s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0),
+                                                                    axis=1))])
+                length = max(s[-1], 1e-12)
             p = xy[inside]
             exits = np.stack([p[:, 0] - x0, x1 - p[:, 0], p[:, 1] - y0, y1 - p[:, 1]], 1)
             normals = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
@@ -671,10 +673,11 @@ class MotionLanguageSystem:
         enc = self.library.encoder
         moving_fraction = float(getattr(enc, "moving_fraction", 0.2))
         values = tr.to_numpy(dtype=np.float64)  # one conversion: column lookups cost more
-        col = {c: values[:, j] for j, c in enumerate(tr.columns)}
+        names = tr.columns.tolist()
+        col = {c: values[:, j] for j, c in enumerate(names)}
         t = col["t"]
         cols = ["x", "y", "z"] if "z" in col else ["x", "y"]
-        pos = values[:, [list(tr.columns).index(c) for c in cols]]
+        pos = values[:, [names.index(c) for c in cols]]
         planar = len(cols) == 2
         if planar and enc.features in ("heading", "curvature", "angular_rate"):
             speed, curv = invariant_columns(t, col["speed"], col[enc.features], enc.features,
