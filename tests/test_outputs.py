@@ -427,3 +427,37 @@ def test_cli_reports_a_corrupted_file_in_one_line(model_file, tmp_path, capsys):
                                     "env.box_size=2", f"out={tmp_path}/t.csv"], capsys)
     assert code == 2 and len(err) == 1 and "fails its sha256 check" in err[0]
     assert not (tmp_path / "t.csv").exists()
+
+
+@pytest.mark.slow
+def test_default_model_must_show():
+    """The issue's checks on the default model (seed 0, 25 demos per primitive)."""
+    from phmm_pyro.data.navigation import DETOUR_PRIMITIVES, box_rectangle
+    from phmm_pyro.models import ConvergenceWarning
+
+    data = make_navigation_dataset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        system = MotionLanguageSystem.fit(data, config={"data": {**NAV,
+                                                                 "n_per_primitive": 25}})
+    for box in (1e9, 1000.0, 0.0, -5.0):
+        for prim in system.primitives:
+            try:
+                r = system.generate(prim, {"box_size": box})
+            except GenerationError:
+                assert box <= 0
+                continue
+            assert r.warnings and (r.trajectory["speed"] >= 0).all()
+            assert r.trajectory["speed"].max() <= 2 * system.demo_stats[prim]["peak_speed"]
+    for p in DETOUR_PRIMITIVES:
+        for adverb in ("", " fast", " slow"):
+            for box in (0.8, 1.0, 2.0, 3.0, 4.0, 5.0):
+                r = system.generate(p + adverb, {"box_size": box})
+                xy = r.trajectory[["x", "y"]].to_numpy()
+                cx, cy, side = box_rectangle(box)
+                assert not ((np.abs(xy[:, 0] - cx) < side / 2)
+                            & (np.abs(xy[:, 1] - cy) < side / 2)).any(), (p + adverb, box)
+                assert (r.trajectory["speed"] >= 0).all()
+    assert system.generate("turn left and go straight", {"box_size": 2.0}).ambiguous
+    with pytest.raises(AmbiguousQueryError):
+        system.generate("the", {"box_size": 2.0})
