@@ -207,13 +207,20 @@ def test_truncated_and_corrupted_files_refused(trained, tmp_path):
 
 
 def _rewrite_meta(src, dst, edit):
+    """Edit a file and store consistent checksums, so the checks behind them are tested."""
+    import hashlib
+
     from safetensors import safe_open
     from safetensors.numpy import save_file
+
+    from phmm_pyro.system import tensor_digests
 
     with safe_open(str(src), framework="numpy") as fh:
         header = dict(fh.metadata())
         arrays = {k: fh.get_tensor(k) for k in fh.keys()}
     header = edit(header, arrays)
+    header["sha256"] = json.dumps(tensor_digests(arrays))
+    header["meta_sha256"] = hashlib.sha256(header["meta"].encode()).hexdigest()
     save_file(arrays, str(dst), metadata=header)
 
 

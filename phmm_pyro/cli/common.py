@@ -83,9 +83,9 @@ def env_from(cfg) -> dict:
 def required(cfg, key: str, example: str) -> str:
     """``cfg[key]`` as text, or one clear error naming it (instead of Hydra's traceback)."""
     value = cfg.get(key)
-    if value is None or str(value).strip() == "":
+    if value is None:
         raise UserError(f"missing {key}=: give {key}={example}")
-    return str(value)
+    return str(value)  # an empty value is the library's to refuse, in its own words
 
 
 def check_output_path(path, what: str, suffixes: Sequence[str]):
