@@ -173,9 +173,10 @@ class GenerationResult:
     warnings: list = field(default_factory=list)
 
 
-def check_env_values(env, env_names) -> dict:
+def check_env_values(env, env_names, require_all: bool = True) -> dict:
     """Environment features as floats; refuses booleans, text, None and non-finite values,
-    naming the feature (``env`` must be a mapping of feature name -> number)."""
+    naming the feature (``env`` must be a mapping of feature name -> number), names outside
+    ``env_names`` and, with ``require_all``, missing ones."""
     if env is None:
         env = {}
     if not isinstance(env, Mapping):
@@ -188,7 +189,7 @@ def check_env_values(env, env_names) -> dict:
                             f"{type(v).__name__} {v!r}")
         out[k] = float(v)
     missing = [e for e in env_names if e not in out]
-    if missing:
+    if missing and require_all:
         raise ValueError(f"missing environment feature(s) {missing}; expected "
                          f"{list(env_names)}")
     extra = [e for e in out if e not in env_names]
@@ -819,7 +820,7 @@ class MotionLanguageSystem:
             xy = trajectory[pos_cols].to_numpy(np.float64)
         else:
             t, xy = trajectory
-        env = dict(env or {})
+        env = check_env_values(env, self.env_names, require_all=False)
         grids = dict(unknown or {})
         for name in self.env_names:
             if name not in env and name not in grids:
