@@ -20,8 +20,8 @@ from .format import (
 )
 from .lasa import LASA_SHAPES, load_lasa
 
-_NAVIGATION = ("ADVERBS", "BOX_SIZES", "PRIMITIVES", "ScenarioConfig", "box_rectangle",
-               "ground_truth", "ground_truth_path", "make_navigation_dataset",
+_NAVIGATION = ("ADVERBS", "BOX_SIZES", "PRIMITIVES", "ScenarioConfig", "box_obstacles",
+               "box_rectangle", "ground_truth", "ground_truth_path", "make_navigation_dataset",
                "nominal_duration", "sentence_for")
 
 __all__ = [

@@ -41,6 +41,12 @@ class Scenario:
     def draw_environment(self, ax, env: Mapping[str, float]) -> None:
         """Draw the scene of ``env`` on a matplotlib axis (nothing by default)."""
 
+    def obstacles(self, env: Mapping[str, float]) -> list:
+        """Obstacles of the scene ``env`` as rectangles ``(x_min, y_min, x_max, y_max)``:
+        generated motions of the primitives whose demonstrations kept clear of them are
+        pushed clear too (none by default)."""
+        return []
+
     def plot_dataset(self, dataset, path) -> None:
         """A figure of the dataset: every demo's path, coloured by primitive."""
         from ..plotting import plot_paths

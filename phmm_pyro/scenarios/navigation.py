@@ -10,7 +10,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-from ..data.navigation import ADVERBS, PRIMITIVES, ground_truth, make_navigation_dataset
+from ..data.navigation import (
+    ADVERBS,
+    PRIMITIVES,
+    box_obstacles,
+    ground_truth,
+    make_navigation_dataset,
+)
 from ..evaluation import summarise, trajectory_errors
 from .base import Scenario
 
@@ -65,6 +71,10 @@ class NavigationScenario(Scenario):
             from .navigation_figures import add_box
 
             add_box(ax, env["box_size"])
+
+    def obstacles(self, env: Mapping[str, float]) -> list:
+        """The box (what the four detours' demonstrations go around)."""
+        return box_obstacles(env) if "box_size" in env else []
 
     def plot_dataset(self, dataset, path) -> None:
         from .navigation_figures import plot_dataset_figure
