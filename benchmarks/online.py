@@ -1,0 +1,251 @@
+"""Online recognition on held-out demonstrations, against two baselines, in one run.
+
+    python benchmarks/online.py out=online.csv [model_path=MODEL] [test_seed=1]
+        [n_per_primitive=10] [scenario.rate=30 scenario.noise=0.001 ...] [data=lasa]
+
+Navigation (default): the system is trained on dataset seed 0 (or read from ``model_path``,
+which must have been trained on seed 0 of the same scenario) and tested on demos of
+``test_seed``, a seed it never saw. ``scenario.*`` overrides fields of
+:class:`phmm_pyro.data.navigation.ScenarioConfig` (rate, noise, box_y, ...) for both.
+Reported, one row per (method, metric, fraction):
+
+- accuracy at 10, 20, ..., 100 % of each motion observed, for the online recognizer
+  (``online``), prefix re-scoring with ``TimeBasedHMM.score`` on the whole prefix
+  (``rescore``: the same causal features, each prefix scored as a complete motion), and
+  nearest-demonstration prefix matching (``nearest``: the training demo whose positions at
+  the same times are closest, mean distance);
+- phase error (|estimated phase - t / T|) and the elapsed-fraction error;
+- remainder position error at 25 / 50 / 75 %: ``predict_remainder`` against the demo's
+  actual rest, both resampled to equal arc length, mean distance in % of the demo's path
+  length (and the end-point error in m);
+- disagreement: every held-out demo paired with the sentence of every other primitive
+  (mismatch) and with its own (match). For a mismatch the fraction of the motion at which
+  the flag first rises; pairs are split by where the two primitives' noise-free paths part
+  (the first time the performed path is farther than 5 % of its length from the other path):
+  ``early`` (first half) or ``late``. False alarms: matching pairs flagged at any time;
+- per-sample update latency (median, p95, mean over every sample of every demo) of the
+  online recognizer, and the latency of re-scoring all primitives on the prefix at 50 %.
+
+``data=lasa``: the 30 LASA shapes, trained on demos 0-4 of each, tested on demos 5 and 6;
+accuracy against fraction observed and latency (no remainder or disagreement figures).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+import pandas as pd
+from omegaconf import OmegaConf
+
+from phmm_pyro import MotionLanguageSystem
+from phmm_pyro.data import DemonstrationSet
+from phmm_pyro.evaluation import path_length, resample_by_arc_length
+from phmm_pyro.models import ConvergenceWarning
+from phmm_pyro.online import DisagreementRule, OnlineRecognizer
+
+DEFAULTS = {"out": "online.csv", "model_path": None, "data": "navigation", "train_seed": 0,
+            "test_seed": 1, "n_per_primitive": 10, "scenario": {}, "threads": 1,
+            "rule": {"threshold": 0.02, "hold": 0.2}, "durations": 32}
+FRACTIONS = np.round(np.arange(1, 11) / 10, 2)
+REMAINDER_AT = (0.25, 0.5, 0.75)
+
+
+def nearest_demo(train: DemonstrationSet, t, xy) -> str:
+    """Primitive of the training demo whose positions at the same times are closest."""
+    best, label = np.inf, None
+    for d in train:
+        px = np.interp(t, d.t, d.xy[:, 0])
+        py = np.interp(t, d.t, d.xy[:, 1])
+        dist = float(np.hypot(px - xy[:, 0], py - xy[:, 1]).mean())
+        if dist < best:
+            best, label = dist, d.primitive
+    return label
+
+
+def rescore(system, seq) -> str:
+    lib = system.library
+    scores = {p: lib.phmms[p].thmm.score(seq) for p in lib.primitives}
+    return max(scores, key=scores.get)
+
+
+def parting_fraction(a: str, b: str, env, cfg) -> float:
+    """Fraction of primitive a's noise-free motion before it leaves primitive b's path."""
+    from phmm_pyro.data.navigation import ground_truth, ground_truth_path
+
+    t, xy = ground_truth(a, None, env["box_size"], cfg)
+    other = ground_truth_path(b, env["box_size"], n=4001, cfg=cfg)
+    tol = 0.05 * path_length(xy)
+    dist = np.min(np.linalg.norm(xy[:, None, :] - other[None, ::4, :], axis=2), axis=1)
+    out = np.flatnonzero(dist > tol)
+    return float(t[out[0]] / t[-1]) if out.size else 1.0
+
+
+def run_demo(system, d, cfg_bench, rule):
+    """Stream one demo; returns the per-fraction records and the posterior series."""
+    env = dict(d.env)
+    rec = OnlineRecognizer(system, env=env, rule=rule, durations=int(cfg_bench.durations))
+    T = len(d.t)
+    marks = {max(int(round(f * T)) - 1, 0): f for f in FRACTIONS}
+    rmarks = {max(int(round(f * T)) - 1, 0): f for f in REMAINDER_AT}
+    lat = np.empty(T)
+    post = np.empty((T, len(rec.primitives)))
+    feats = np.empty((T, 2))
+    rows, rem = [], []
+    length = path_length(d.xy)
+    for k in range(T):
+        t0 = time.perf_counter()
+        e = rec.update(d.t[k], d.xy[k, 0], d.xy[k, 1])
+        lat[k] = time.perf_counter() - t0
+        post[k] = [e.probabilities[p] for p in rec.primitives]
+        feats[k] = rec.encoder.speed, rec.encoder.feature
+        if k in marks:
+            rows.append({"fraction": marks[k], "online": e.best, "phase_err":
+                         abs(e.phase - d.t[k] / d.t[-1]), "elapsed_err":
+                         abs(e.elapsed - d.t[k] / d.t[-1]), "k": k})
+        if k in rmarks:
+            r = rec.predict_remainder()
+            pred = r[["x", "y"]].to_numpy()
+            true = d.xy[k:]
+            if len(true) >= 2 and len(pred) >= 2:
+                err = np.linalg.norm(resample_by_arc_length(pred) - resample_by_arc_length(
+                    true), axis=1).mean()
+            else:
+                err = np.linalg.norm(pred[-1] - true[-1])
+            rem.append({"fraction": rmarks[k], "remainder_err_pct": 100 * err / length,
+                        "remainder_end_err_m": float(np.linalg.norm(pred[-1] - true[-1]))})
+    return rec, rows, rem, lat, post, feats
+
+
+def main():
+    cfg = OmegaConf.merge(OmegaConf.create(DEFAULTS), OmegaConf.from_cli())
+    warnings.simplefilter("ignore", ConvergenceWarning)
+    import torch
+
+    torch.set_num_threads(int(cfg.threads))
+    rule = DisagreementRule(**OmegaConf.to_container(cfg.rule))
+    if cfg.data == "lasa":
+        from phmm_pyro.data import load_lasa
+
+        data = load_lasa(rate=50.0)
+        idx = {d.demo_id: int(str(d.demo_id).rsplit("-", 1)[1]) for d in data}
+        train = DemonstrationSet([d for d in data if idx[d.demo_id] < 5])
+        test = DemonstrationSet([d for d in data if idx[d.demo_id] >= 5])
+        scen = None
+    else:
+        from phmm_pyro.data.navigation import ScenarioConfig, make_navigation_dataset
+
+        scen = ScenarioConfig(**OmegaConf.to_container(cfg.scenario))
+        train = make_navigation_dataset(seed=int(cfg.train_seed), cfg=scen)
+        test = make_navigation_dataset(seed=int(cfg.test_seed),
+                                       n_per_primitive=int(cfg.n_per_primitive), cfg=scen)
+    if cfg.model_path:
+        system = MotionLanguageSystem.load(cfg.model_path)
+    else:
+        t0 = time.time()
+        system = MotionLanguageSystem.fit(train)
+        print(f"trained in {time.time() - t0:.0f} s", flush=True)
+    prims = system.primitives
+    records, rems, lats, rescore_lat = [], [], [], []
+    pairs = []
+    for i, d in enumerate(test):
+        rec, rows, rem, lat, post, feats = run_demo(system, d, cfg, rule)
+        lats.append(lat)
+        seq_all = np.column_stack([d.t, feats])
+        for r in rows:
+            k = r["k"]
+            seq = seq_all[: k + 1]
+            r["rescore"] = rescore(system, seq) if k + 1 >= system.library.phmms[
+                prims[0]].thmm.n_states else prims[0]
+            r["nearest"] = nearest_demo(train, d.t[: k + 1], d.xy[: k + 1])
+            r["truth"] = d.primitive
+            if r["fraction"] == 0.5:
+                t0 = time.perf_counter()
+                rescore(system, seq)
+                rescore_lat.append(time.perf_counter() - t0)
+            records.append(r)
+        rems += rem
+        if scen is not None:
+            for j, named in enumerate(prims):
+                alarm = rule.first_alarm(d.t, post[:, j])
+                frac = None if alarm is None else alarm / d.t[-1]
+                part = 1.0 if named == d.primitive else parting_fraction(
+                    d.primitive, named, d.env, scen)
+                pairs.append({"performed": d.primitive, "named": named, "match":
+                              named == d.primitive, "parting": part, "detected_at": frac})
+        if (i + 1) % 10 == 0:
+            print(f"{i + 1}/{len(test)} demos", flush=True)
+    rec_df = pd.DataFrame(records)
+    out = []
+    for f, g in rec_df.groupby("fraction"):
+        for m in ("online", "rescore", "nearest"):
+            out.append({"method": m, "metric": "accuracy", "fraction": f,
+                        "value": float((g[m] == g["truth"]).mean())})
+        out.append({"method": "online", "metric": "phase_error", "fraction": f,
+                    "value": float(g["phase_err"].mean())})
+        out.append({"method": "online", "metric": "elapsed_error", "fraction": f,
+                    "value": float(g["elapsed_err"].mean())})
+    if rems:
+        rem_df = pd.DataFrame(rems)
+        for f, g in rem_df.groupby("fraction"):
+            for m in ("remainder_err_pct", "remainder_end_err_m"):
+                out.append({"method": "online", "metric": m, "fraction": f,
+                            "value": float(g[m].mean())})
+                out.append({"method": "online", "metric": m + "_p90", "fraction": f,
+                            "value": float(g[m].quantile(0.9))})
+    all_lat = np.concatenate(lats)
+    for name, v in (("latency_median_ms", np.median(all_lat)),
+                    ("latency_p95_ms", np.percentile(all_lat, 95)),
+                    ("latency_mean_ms", all_lat.mean())):
+        out.append({"method": "online", "metric": name, "fraction": np.nan, "value": 1e3 * v})
+    rl = np.asarray(rescore_lat)
+    for name, v in (("latency_median_ms", np.median(rl)), ("latency_p95_ms",
+                    np.percentile(rl, 95)), ("latency_mean_ms", rl.mean())):
+        out.append({"method": "rescore", "metric": name, "fraction": 0.5, "value": 1e3 * v})
+    out.append({"method": "online", "metric": "speedup_vs_rescore_at_50", "fraction": 0.5,
+                "value": float(rl.mean() / all_lat.mean())})
+    if pairs:
+        pr = pd.DataFrame(pairs)
+        mis = pr[~pr.match]
+        early = mis[mis.parting < 0.5]
+        late = mis[mis.parting >= 0.5]
+        det = early.detected_at.notna() & (early.detected_at < 0.6)
+        out += [
+            {"method": "online", "metric": "disagree_early_before_60pct", "fraction": 0.6,
+             "value": float(det.mean())},
+            {"method": "online", "metric": "disagree_early_median_at", "fraction": np.nan,
+             "value": float(early.detected_at.median())},
+            {"method": "online", "metric": "disagree_late_before_end", "fraction": 1.0,
+             "value": float(late.detected_at.notna().mean())},
+            {"method": "online", "metric": "disagree_late_median_at", "fraction": np.nan,
+             "value": float(late.detected_at.median())},
+            {"method": "online", "metric": "false_alarm_rate", "fraction": np.nan,
+             "value": float(pr[pr.match].detected_at.notna().mean())},
+            {"method": "online", "metric": "n_early_pairs", "fraction": np.nan,
+             "value": float(len(early))},
+            {"method": "online", "metric": "n_late_pairs", "fraction": np.nan,
+             "value": float(len(late))},
+        ]
+        missed = early[~det].groupby(["performed", "named"]).size()
+        if len(missed):
+            print("early pairs detected late or never:\n" + missed.to_string())
+    table = pd.DataFrame(out)
+    table.insert(0, "data", cfg.data if scen is None else
+                 f"navigation rate={scen.rate:g} noise={scen.noise:g} box_y={scen.box_y:g}")
+    tmp = f"{cfg.out}.tmp"
+    table.to_csv(tmp, index=False)
+    import os
+
+    os.replace(tmp, cfg.out)
+    acc = table[table.metric == "accuracy"].pivot(index="fraction", columns="method",
+                                                   values="value")
+    print(acc.round(3).to_string())
+    print(table[table.metric != "accuracy"].to_string(index=False))
+    miss = rec_df[(rec_df.fraction == 1.0) & (rec_df.online != rec_df.truth)]
+    if len(miss):
+        print("misses at 100 %:\n" + miss[["truth", "online"]].to_string(index=False))
+
+
+if __name__ == "__main__":
+    main()

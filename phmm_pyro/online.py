@@ -1,0 +1,677 @@
+"""Online recognition for physical interaction: one sample in, an estimate out.
+
+A robot coupled to a person needs, at every control step, which primitive the partner is
+performing, how far along it is, the predicted rest of the path, and whether the felt motion
+contradicts the spoken command. :class:`OnlineRecognizer` gives all four from a trained
+:class:`~phmm_pyro.system.MotionLanguageSystem`, in constant time and memory per sample.
+
+Pipeline per sample ``(t, x, y)``:
+
+1. **Causal invariants** (:class:`OnlineInvariantEncoder`). Positions are smoothed by a
+   one-sided local polynomial fit (a causal Savitzky-Golay filter: the fit over the last
+   ``window`` seconds, evaluated at the newest sample), whose derivative gives the speed and
+   the tangent. No look-ahead and no whole-sequence smoothing. As offline, the tangent is
+   defined only while moving (speed above ``moving_speed``) and held elsewhere, and the
+   relative heading is measured from a reference direction: the displacement over the first
+   ``ref_distance`` of travel (before that, the relative heading is 0).
+2. **The unknown phase.** A phase time axis divides by the motion's duration T, unknown
+   until the motion ends. We marginalise over it: a grid of J duration hypotheses
+   ``T_j`` (log-spaced over the training durations of all primitives, widened by
+   ``duration_margin``), each filtered with ``tau = t / T_j``, with a prior per primitive
+   from a kernel density of its training durations. Each hypothesis's likelihood includes
+   the Jacobian ``1 / T_j`` of every sample's time coordinate, so that the hypotheses are
+   densities of the same observation. The posterior over hypotheses also estimates the
+   duration, hence the phase. A model with the absolute time axis needs one hypothesis.
+   (Measured in ``benchmarks/online.py``; see the README's "Online recognition".)
+3. **Forward filtering** over every primitive's tHMM (lambda_bar, f = 0, as the offline
+   recognition of :mod:`phmm_pyro.describe`) and every duration hypothesis at once: one
+   left-to-right log-space recursion over an array (P, J, N). The prefix likelihood is
+   ``log p(o_1..t | primitive) = log sum_j p(T_j) sum_i alpha_t(j, i)``; the likelihood of
+   the motion having ended at the current sample adds the last state's exit and requires
+   it, exactly as :meth:`~phmm_pyro.models.TimeBasedHMM.score`.
+4. **Estimate**: the posterior over primitives (uniform prior), the best, its phase
+   (posterior mean of ``min(t / T, 1)``; with the absolute axis ``t / (t + E[remaining])``
+   from the filtered state), the elapsed fraction of its expected duration, and the
+   disagreement flag of a :class:`DisagreementRule` when a sentence was given.
+5. On request, :meth:`OnlineRecognizer.predict_remainder`: GMR over the future time axis
+   weighted by the filtered state propagated through the transitions, with the PHMM
+   parameterised for the sentence (or, without one, the primitive's training sentence whose
+   expected duration is closest to the estimated one) and the environment, decoded from the
+   current pose.
+
+Sample rates: when the stream's sample period dt differs from the training one dt_0, the
+per-sample transitions are taken to the power ``r = dt / dt_0`` (stay probabilities of a
+continuous-time chain) and each sample's emission log-likelihood is weighted by ``r``
+(evidence per second, not per sample), when ``rate_adapt`` is on. At the training rate
+``r = 1`` and the recursion is the offline model's exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from .data import DemonstrationFormatError
+from .invariants import decode
+
+__all__ = ["DisagreementRule", "OnlineEstimate", "OnlineInvariantEncoder", "OnlineRecognizer",
+           "STREAM", "recognize_trajectory"]
+
+STREAM = "online stream"  # the ``source`` named in errors about streamed samples
+
+
+def _logsumexp(a, axis):
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):  # all -inf (a state not reachable yet): -inf
+        return np.squeeze(m, axis) + np.log(np.sum(np.exp(a - m), axis=axis))
+
+
+# Causal invariants ---------------------------------------------------------------------------
+
+
+class OnlineInvariantEncoder:
+    """Causal invariant encoding of a position stream, one sample at a time.
+
+    Parameters
+    ----------
+    features : {"heading", "curvature", "angular_rate"}
+    window : float
+        Seconds of past samples in the one-sided polynomial fit.
+    polyorder : int
+        Degree of the fit (2: position, velocity, acceleration).
+    moving_speed : float
+        m/s above which the tangent is defined (below it the previous one is held).
+    ref_distance : float
+        Travel (m) over which the reference heading is measured.
+    max_samples : int
+        At most this many past samples in the fit (bounds the work at high rates).
+
+    ``update(t, x, y)`` returns ``(speed, feature)``; ``position`` is the smoothed current
+    position, ``heading`` the current absolute heading, ``reference`` the reference heading
+    (``None`` until established).
+    """
+
+    def __init__(self, features: str = "heading", window: float = 0.25, polyorder: int = 2,
+                 moving_speed: float = 0.02, ref_distance: float = 0.03,
+                 max_samples: int = 64):
+        if features not in ("heading", "curvature", "angular_rate"):
+            raise ValueError(f"unknown invariant feature {features!r}")
+        if not window > 0 or polyorder < 1 or max_samples < 2:
+            raise ValueError("window must be > 0, polyorder >= 1, max_samples >= 2")
+        self.features = features
+        self.window = float(window)
+        self.polyorder = int(polyorder)
+        self.moving_speed = float(moving_speed)
+        self.ref_distance = float(ref_distance)
+        self.max_samples = int(max_samples)
+        self.reset()
+
+    def reset(self):
+        self._buf = deque(maxlen=self.max_samples)
+        self.position = None
+        self.start = None
+        self.reference = None
+        self.heading = None  # absolute heading of the held tangent
+        self._psi = 0.0
+        self._prev_pos = None
+        self.speed = 0.0
+        self.feature = 0.0
+
+    def update(self, t: float, x: float, y: float):
+        buf = self._buf
+        buf.append((t, x, y))
+        while len(buf) > 2 and buf[0][0] < t - self.window:
+            buf.popleft()
+        a = np.asarray(buf)
+        n = a.shape[0]
+        if n == 1:
+            pos, vel = a[0, 1:], np.zeros(2)
+        else:
+            deg = min(self.polyorder, n - 1)
+            u = (a[:, 0] - t) / self.window
+            V = u[:, None] ** np.arange(deg + 1)
+            coef = np.linalg.lstsq(V, a[:, 1:], rcond=None)[0]
+            pos, vel = coef[0], coef[1] / self.window
+        if self.start is None:
+            self.start = pos.copy()
+        speed = float(np.hypot(vel[0], vel[1]))
+        dphi = 0.0
+        if speed > self.moving_speed:
+            ang = math.atan2(vel[1], vel[0])
+            if self.heading is None:
+                self.heading = ang
+            else:
+                dphi = math.remainder(ang - self.heading, 2 * math.pi)
+                self.heading = self.heading + dphi
+        if self.reference is None:
+            disp = pos - self.start
+            if math.hypot(disp[0], disp[1]) >= self.ref_distance:
+                self.reference = math.atan2(disp[1], disp[0])
+                if self.heading is None:
+                    self.heading = self.reference
+                self._psi = math.remainder(self.heading - self.reference, 2 * math.pi)
+                dphi = 0.0
+        elif dphi:
+            self._psi += dphi
+        if self.features == "heading":
+            feat = self._psi if self.reference is not None else 0.0
+        elif self.features == "curvature":
+            step = 0.0 if self._prev_pos is None else float(np.hypot(*(pos - self._prev_pos)))
+            feat = dphi / step if step > 0 else 0.0
+        else:
+            dt = t - buf[-2][0] if n > 1 else 0.0
+            feat = dphi / dt if dt > 0 else 0.0
+        self._prev_pos = pos
+        self.position = pos
+        self.speed, self.feature = speed, float(feat)
+        return self.speed, self.feature
+
+
+# Disagreement --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DisagreementRule:
+    """When the motion's evidence has turned against the named primitive.
+
+    The flag is raised once the posterior of the primitive the sentence names has stayed
+    below ``threshold`` for at least ``hold`` seconds without interruption; with ``latch``
+    it then stays raised until :meth:`OnlineRecognizer.reset`.
+    """
+
+    threshold: float = 0.02
+    hold: float = 0.2
+    latch: bool = True
+
+    def __post_init__(self):
+        if not 0 < self.threshold < 1:
+            raise ValueError(f"threshold must be in (0, 1), got {self.threshold}")
+        if self.hold < 0:
+            raise ValueError(f"hold must be >= 0 seconds, got {self.hold}")
+
+    def first_alarm(self, t, probability) -> float | None:
+        """Time at which the rule first fires over a recorded series of the named
+        primitive's posterior (``t`` and ``probability`` of shape (T,)), or ``None``.
+        The same rule as the streaming flag, for evaluating many sentences on one run."""
+        t = np.asarray(t, dtype=np.float64)
+        below = np.asarray(probability, dtype=np.float64) < self.threshold
+        since = None
+        for tk, b in zip(t, below, strict=True):
+            if b:
+                since = tk if since is None else since
+                if tk - since >= self.hold:
+                    return float(tk)
+            else:
+                since = None
+        return None
+
+
+# The recognizer ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class OnlineEstimate:
+    """What :meth:`OnlineRecognizer.update` returns after each sample.
+
+    Attributes
+    ----------
+    t : float
+        Time of the sample.
+    probabilities : dict primitive -> posterior probability given the motion so far
+    best : str
+        The most probable primitive.
+    phase : float
+        Its phase in [0, 1] (the filter's estimate).
+    elapsed : float
+        Time since the start over the best primitive's expected duration (may exceed 1).
+    duration : float
+        The best primitive's estimated total duration (s) given the motion so far.
+    disagreement : bool
+        The :class:`DisagreementRule` fired (always ``False`` without a sentence).
+    named : str or None
+        The primitive the sentence names.
+    log_likelihood : dict primitive -> log p(samples so far | primitive) (prefix)
+    log_likelihood_ended : dict primitive -> log-likelihood if the motion ended here
+    """
+
+    t: float
+    probabilities: dict
+    best: str
+    phase: float
+    elapsed: float
+    duration: float
+    disagreement: bool
+    named: str | None
+    log_likelihood: dict
+    log_likelihood_ended: dict
+
+
+class OnlineRecognizer:
+    """Sample-by-sample recognition over all primitives of a trained system.
+
+    Parameters
+    ----------
+    system : MotionLanguageSystem
+    env : mapping, optional
+        The current environment features (as for ``generate``); used for the remainder.
+    sentence : str, optional
+        The spoken command; enables the disagreement flag against the primitive it names.
+    rule : DisagreementRule, optional
+    durations : int or sequence of float
+        Number of log-spaced duration hypotheses (phase time axis), or the hypotheses
+        themselves in seconds (one value: the duration is known).
+    duration_margin : float
+        The grid spans the training durations divided / multiplied by this.
+    duration_bandwidth : float
+        Kernel width (in log duration) of each primitive's duration prior.
+    encoder : OnlineInvariantEncoder, optional
+        Default: the system's features with its reference distance.
+    rate_adapt : bool
+        Adapt transitions and evidence to a stream period that differs from the training one.
+
+    Notes
+    -----
+    Work per sample is O(P J N K D^2) array arithmetic plus the encoder's fit over at most
+    ``max_samples`` past samples; memory is constant. Nothing is skipped on any sample.
+    """
+
+    def __init__(self, system, env: Mapping[str, float] | None = None,
+                 sentence: str | None = None, rule: DisagreementRule | None = None,
+                 durations=32, duration_margin: float = 1.5,
+                 duration_bandwidth: float = 0.1, encoder: OnlineInvariantEncoder | None = None,
+                 rate_adapt: bool = True, reference: str = "measured"):
+        lib = system.library
+        self.system = system
+        self.library = lib
+        self.env = dict(env or {})
+        self.sentence = sentence
+        self.rule = rule or DisagreementRule()
+        self.rate_adapt = bool(rate_adapt)
+        self.primitives = tuple(lib.primitives)
+        # Validates env (missing / unknown / non-finite) the way generate does.
+        lib.theta(self.primitives[0] if sentence is None else sentence, self.env)
+        self.named = None
+        if sentence is not None:
+            self.named = system.language_model.recognize(sentence).best
+            if self.named not in self.primitives:
+                raise ValueError(f"the sentence names {self.named!r}, which has no model")
+        thmms = [lib.phmms[p].thmm for p in self.primitives]
+        self.time_axis = thmms[0].time_axis
+        if any(m.time_axis != self.time_axis for m in thmms):
+            raise ValueError("all primitives must share one time axis")
+        self.end_state = thmms[0].end_state
+        shapes = {tuple(m.params_.means.shape) for m in thmms}
+        if len(shapes) != 1:
+            raise ValueError(f"all primitives' tHMMs must have one shape, got {shapes}")
+        self._set_model(thmms)
+        self._set_durations(thmms, durations, duration_margin, duration_bandwidth)
+        base = lib.encoder
+        self.encoder = encoder or OnlineInvariantEncoder(
+            features=base.features, ref_distance=self._ref_distance(base),
+            moving_speed=self._moving_speed(thmms))
+        if self.encoder.features != base.features:
+            raise ValueError(f"the encoder gives {self.encoder.features!r}, the models were "
+                             f"trained on {base.features!r}")
+        if reference not in ("measured", "start"):
+            raise ValueError(f"reference must be 'measured' or 'start', got {reference!r}")
+        self.reference = reference
+        self._phi0 = None
+        if reference == "start" and base.features == "heading":
+            self._phi0 = np.array([lib.starts[p][2] for p in self.primitives])
+        self._remainder_models = {}
+        self.reset()
+
+    # Set-up -------------------------------------------------------------------------------
+    def _set_model(self, thmms):
+        mu = np.stack([m.params_.means.detach().cpu().numpy() for m in thmms])  # P,N,K,D
+        cov = np.stack([m.params_.covs.detach().cpu().numpy() for m in thmms])
+        w = np.stack([m.params_.weights.detach().cpu().numpy() for m in thmms])
+        trans = np.stack([m.params_.trans.detach().cpu().numpy() for m in thmms])
+        P, N, K, D = mu.shape
+        prec = np.linalg.inv(cov)
+        _, logdet = np.linalg.slogdet(cov)
+        self._mu_t, self._mu_f = mu[..., 0], mu[..., 1:]
+        self._p_tt = prec[..., 0, 0]
+        self._p_tf = prec[..., 0, 1:]
+        self._p_ff = prec[..., 1:, 1:]
+        self._const = np.log(w) - 0.5 * (logdet + D * math.log(2 * math.pi))
+        stay = np.diagonal(trans, axis1=-2, axis2=-1).copy()  # (P, N)
+        self._log_stay0 = np.log(stay)
+        self._dt0 = np.array([m.dt_ for m in thmms])
+        self._stay = stay
+        self._N, self._K = N, K
+        self._expected = np.array([m.expected_duration() for m in thmms])
+        self._r = None
+        self._set_rate(1.0, force=True)
+
+    def _set_rate(self, r, force=False):
+        """Per-sample log stay / advance for the period ratio ``r`` (P,) or scalar."""
+        r = np.broadcast_to(np.asarray(r, dtype=np.float64), (len(self.primitives),))
+        if not force and self._r is not None and np.array_equal(r, self._r):
+            return
+        self._r = r.copy()
+        log_stay = self._log_stay0 * r[:, None]
+        log_move = np.log(-np.expm1(log_stay))
+        self._log_stay = log_stay.copy()
+        if not self.end_state:
+            self._log_stay[:, -1] = 0.0
+        # The last state's exit is not an advance: it only enters the "ended" likelihood.
+        self._log_exit = log_move[:, -1].copy()
+        self._log_move = log_move[:, :-1][:, None, :]  # (P, 1, N-1)
+        self._log_stay_b = self._log_stay[:, None, :]
+
+    def _set_durations(self, thmms, durations, margin, bandwidth):
+        if self.time_axis == "absolute":
+            self.durations_ = np.array([np.nan])
+            self._log_dprior = np.zeros((len(thmms), 1))
+            self._inv_d = np.array([1.0])
+            self._jac = np.zeros(1)
+            return
+        train = [np.asarray(m.durations_, dtype=np.float64) for m in thmms]
+        if np.ndim(durations) == 0:
+            J = int(durations)
+            if J < 1:
+                raise ValueError(f"durations must be >= 1 hypotheses, got {J}")
+            lo = min(d.min() for d in train) / margin
+            hi = max(d.max() for d in train) * margin
+            grid = np.exp(np.linspace(np.log(lo), np.log(hi), J)) if J > 1 else \
+                np.array([np.exp(np.mean(np.log(np.concatenate(train))))])
+        else:
+            grid = np.asarray(durations, dtype=np.float64).ravel()
+            if grid.size == 0 or not (np.isfinite(grid).all() and (grid > 0).all()):
+                raise ValueError(f"duration hypotheses must be positive and finite, got {grid}")
+        lg = np.log(grid)
+        prior = []
+        for d in train:
+            k = np.exp(-0.5 * ((lg[:, None] - np.log(d)[None, :]) / bandwidth) ** 2).sum(1)
+            k = k / k.sum() if k.sum() > 0 else np.full(len(grid), 1.0 / len(grid))
+            # A floor keeps durations never seen in training possible.
+            k = 0.99 * k + 0.01 / len(grid)
+            prior.append(np.log(k))
+        self.durations_ = grid
+        self._log_dprior = np.array(prior)  # (P, J)
+        self._inv_d = 1.0 / grid
+        self._jac = -lg
+
+    def _ref_distance(self, base):
+        # Offline: min(ref_distance, 10 % of the path length); online the length is not
+        # known yet, so 10 % of the shortest primitive's mean path length stands in for it.
+        lengths = []
+        for p in self.primitives:
+            thmm = self.library.phmms[p].thmm
+            t, mean, _ = thmm.generate()
+            xy = decode(t, mean[:, 0], mean[:, 1], base.features, self.library.starts[p])
+            lengths.append(float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()))
+        return float(min(base.ref_distance, 0.1 * min(lengths)))
+
+    def _moving_speed(self, thmms):
+        # 20 % (the offline moving fraction) of the slowest primitive's peak state speed.
+        peaks = [float(m.params_.means[..., 1].max()) for m in thmms]
+        return max(self.library.encoder.moving_fraction * min(peaks), 1e-6)
+
+    # Streaming ----------------------------------------------------------------------------
+    def reset(self):
+        """Forget the motion: the next sample starts a new one."""
+        self.encoder.reset()
+        self._alpha = None
+        self._t0 = self._t_prev = None
+        self._n = 0
+        self._below_since = None
+        self._flag = False
+        self._last = None
+        self._set_rate(1.0, force=True)
+
+    def _check_sample(self, t, x, y, z):
+        vals = {"t": t, "x": x, "y": y} if z is None else {"t": t, "x": x, "y": y, "z": z}
+        for k, v in vals.items():
+            try:
+                f = float(v)
+            except (TypeError, ValueError):
+                raise DemonstrationFormatError(
+                    "bad_value", f"sample {self._n}: {k} is not a number ({v!r})",
+                    source=STREAM) from None
+            if not math.isfinite(f):
+                raise DemonstrationFormatError(
+                    "bad_value", f"sample {self._n}: {k} is {f!r}, expected a finite number",
+                    source=STREAM)
+        t = float(t)
+        if self._t_prev is not None and not t > self._t_prev:
+            raise DemonstrationFormatError(
+                "time_not_increasing", f"sample {self._n}: t={t!r} does not increase "
+                f"(previous t={self._t_prev!r})", source=STREAM)
+        return t, float(x), float(y)
+
+    def update(self, t, x, y, z=None) -> OnlineEstimate:
+        """Take one sample (seconds, metres) and return the current estimate.
+
+        ``z`` is validated and otherwise unused: the invariants are planar.
+        Raises :class:`~phmm_pyro.data.DemonstrationFormatError` (``bad_value``,
+        ``time_not_increasing``) for a bad sample, which is then not taken.
+        """
+        t, x, y = self._check_sample(t, x, y, z)
+        speed, feat = self.encoder.update(t, x, y)
+        if self._phi0 is not None:
+            # Relative heading from each primitive's known start heading (reference="start").
+            h = self.encoder.heading
+            feat = (np.zeros(len(self.primitives)) if h is None else h - self._phi0)[
+                :, None, None]
+        if self._t0 is None:
+            self._t0 = t
+            weight = 1.0
+        elif self.rate_adapt:
+            r = (t - self._t_prev) / self._dt0
+            self._set_rate(r)
+            weight = self._r[:, None, None]
+        else:
+            weight = 1.0
+        trel = t - self._t0
+        tau = trel * self._inv_d  # (J,)
+        # Emission log-densities for every primitive, hypothesis and state: (P, J, N).
+        df0 = speed - self._mu_f[..., 0]
+        df1 = feat - self._mu_f[..., 1] if self._mu_f.shape[-1] > 1 else None
+        if df1 is None:
+            s1 = self._p_tf[..., 0] * df0
+            s2 = self._p_ff[..., 0, 0] * df0 * df0
+        else:
+            s1 = self._p_tf[..., 0] * df0 + self._p_tf[..., 1] * df1
+            s2 = (self._p_ff[..., 0, 0] * df0 * df0 + 2 * self._p_ff[..., 0, 1] * df0 * df1
+                  + self._p_ff[..., 1, 1] * df1 * df1)
+        dt_ = tau[None, :, None, None] - self._mu_t[:, None]
+        q = self._p_tt[:, None] * dt_ * dt_ + 2 * dt_ * s1[:, None] + s2[:, None]
+        lb = self._const[:, None] - 0.5 * q
+        lb = lb[..., 0] if self._K == 1 else _logsumexp(lb, -1)
+        lb = (lb + self._jac[None, :, None]) * weight
+        if self._alpha is None:
+            alpha = np.full_like(lb, -np.inf)
+            alpha[..., 0] = lb[..., 0]
+        else:
+            a = self._alpha
+            alpha = a + self._log_stay_b
+            alpha[..., 1:] = np.logaddexp(alpha[..., 1:], a[..., :-1] + self._log_move)
+            alpha += lb
+        self._alpha = alpha
+        self._t_prev = t
+        self._n += 1
+        self._last = self._estimate(t, trel)
+        return self._last
+
+    def _estimate(self, t, trel):
+        alpha = self._alpha
+        L = _logsumexp(alpha, -1)  # (P, J)
+        ended = alpha[..., -1] + (self._log_exit[:, None] if self.end_state else 0.0)
+        joint = self._log_dprior + L
+        M = _logsumexp(joint, -1)  # (P,)
+        Me = _logsumexp(self._log_dprior + ended, -1)
+        post = np.exp(M - M.max())
+        post /= post.sum()
+        b = int(np.argmax(post))
+        wj = np.exp(joint[b] - M[b])  # posterior over duration hypotheses
+        if self.time_axis == "phase":
+            duration = float(wj @ self.durations_)
+            phase = float(wj @ np.minimum(trel * self._inv_d, 1.0))
+        else:
+            g = np.exp(alpha[b, 0] - L[b, 0])
+            duration = trel + float(g @ self._remaining_samples(b)) * self._dt0[b]
+            phase = trel / duration if duration > 0 else 0.0
+        probs = dict(zip(self.primitives, post.tolist(), strict=True))
+        flag = self._disagreement(t, probs)
+        return OnlineEstimate(
+            t=t, probabilities=probs, best=self.primitives[b], phase=phase,
+            elapsed=trel / self._expected[b], duration=duration, disagreement=flag,
+            named=self.named, log_likelihood=dict(zip(self.primitives, M.tolist(), strict=True)),
+            log_likelihood_ended=dict(zip(self.primitives, Me.tolist(), strict=True)))
+
+    def _remaining_samples(self, p):
+        """Expected samples left after the current one, from each state (N,)."""
+        stay = self._stay[p]
+        d = 1.0 / (1.0 - np.minimum(stay, 1 - 1e-12))
+        after = np.concatenate([np.cumsum(d[::-1])[::-1][1:], [0.0]])
+        return (d - 1.0) + after
+
+    def _disagreement(self, t, probs):
+        if self.named is None:
+            return False
+        if self._flag and self.rule.latch:
+            return True
+        if probs[self.named] < self.rule.threshold:
+            if self._below_since is None:
+                self._below_since = t
+            if t - self._below_since >= self.rule.hold:
+                self._flag = True
+        else:
+            self._below_since = None
+            if not self.rule.latch:
+                self._flag = False
+        return self._flag
+
+    @property
+    def estimate(self) -> OnlineEstimate | None:
+        """The estimate after the latest sample (``None`` before the first)."""
+        return self._last
+
+    def state_posterior(self, primitive: str | None = None) -> np.ndarray:
+        """Filtered posterior over (duration hypothesis, state) of a primitive, (J, N)."""
+        if self._alpha is None:
+            raise RuntimeError("no sample yet; call update first")
+        p = self.primitives.index(primitive or self._last.best)
+        joint = self._log_dprior[p][:, None] + self._alpha[p]
+        return np.exp(joint - _logsumexp(joint.ravel(), 0))
+
+    # The rest of the motion ---------------------------------------------------------------
+    def _remainder_params(self, prim, duration):
+        phmm = self.library.phmms[prim]
+        if not self.library.env_names and not len(self.library.vocabulary):
+            return phmm.thmm.params_
+        if self.sentence is not None and self.named == prim:
+            sentences = [self.sentence]
+        else:
+            sentences = sorted(set(self.system.training_sentences.get(prim, [prim])))
+        best = None
+        for s in sentences:
+            key = (prim, s)
+            if key not in self._remainder_models:
+                theta, _ = self.library.theta(s, self.env)
+                par = phmm.parameters(theta).params.index(0)
+                self._remainder_models[key] = (par, phmm.thmm.expected_duration(par))
+            par, dur = self._remainder_models[key]
+            gap = abs(math.log(dur / duration)) if duration > 0 else 0.0
+            if best is None or gap < best[0]:
+                best = (gap, par)
+        return best[1]
+
+    def predict_remainder(self, primitive: str | None = None) -> pd.DataFrame:
+        """The predicted rest of the motion from the current sample to its end.
+
+        GMR over the future time axis, each step's state weights the filtered state
+        distribution propagated through the transitions times the state's time density,
+        with the PHMM parameterised for the sentence and environment; decoded from the
+        current smoothed pose. Returns a DataFrame with columns t (absolute, starting at
+        the current sample), x, y, speed and the invariant feature, like ``generate``'s.
+        """
+        est = self._last
+        if est is None:
+            raise RuntimeError("no sample yet; call update first")
+        prim = primitive or est.best
+        p = self.primitives.index(prim)
+        trel = est.t - self._t0
+        post = self.state_posterior(prim)  # (J, N)
+        if self.time_axis == "phase":
+            wj = post.sum(1)
+            duration = float(wj @ self.durations_)
+        else:
+            duration = est.duration if prim == est.best else trel + float(
+                post[0] @ self._remaining_samples(p)) * self._dt0[p]
+        par = self._remainder_params(prim, duration)
+        dt0 = float(self._dt0[p])
+        n_future = max(int(round((duration - trel) / dt0)), 0)
+        tk = trel + dt0 * np.arange(n_future + 1)
+        tau = tk / duration if self.time_axis == "phase" else tk
+        mu = par.means.detach().cpu().numpy()
+        cov = par.covs.detach().cpu().numpy()
+        w = par.weights.detach().cpu().numpy()
+        stay = np.diagonal(par.trans.detach().cpu().numpy()).copy()
+        N, K, D = mu.shape
+        g = post.sum(0)
+        preds = np.empty((n_future + 1, N))
+        preds[0] = g
+        for k in range(1, n_future + 1):
+            prev = preds[k - 1]
+            nxt = prev * stay
+            nxt[1:] += prev[:-1] * (1.0 - stay[:-1])
+            nxt[-1] += prev[-1] * (1.0 - stay[-1])  # the motion's end: rest in the last state
+            preds[k] = nxt
+        s_tt = cov[..., 0, 0]
+        log_time = (np.log(w) - 0.5 * np.log(2 * math.pi * s_tt))[None] - 0.5 * (
+            (tau[:, None, None] - mu[None, ..., 0]) ** 2 / s_tt[None])  # (M, N, K)
+        logh = np.log(np.maximum(preds, 1e-300))[..., None] + log_time
+        logh = logh.reshape(len(tk), -1)
+        h = np.exp(logh - logh.max(1, keepdims=True))
+        h /= h.sum(1, keepdims=True)
+        gain = cov[..., 1:, 0] / s_tt[..., None]  # (N, K, F)
+        cm = mu[None, ..., 1:] + gain[None] * (tau[:, None, None, None] - mu[None, ..., 0:1])
+        mean = np.einsum("mc,mcf->mf", h, cm.reshape(len(tk), N * K, D - 1))
+        mean[0] = (self.encoder.speed, self.encoder.feature)
+        speed, feature = mean[:, 0], mean[:, 1]
+        kind = self.library.encoder.features
+        pos = self.encoder.position
+        if kind == "heading":
+            phi0 = self.encoder.reference
+            if phi0 is None:
+                phi0 = float(self.library.starts[prim][2])
+        else:
+            phi0 = self.encoder.heading if self.encoder.heading is not None else float(
+                self.library.starts[prim][2])
+            feature = feature.copy()
+        t_abs = self._t0 + tk
+        if len(t_abs) == 1:
+            xy = pos[None]
+        else:
+            xy = decode(t_abs, speed, feature, kind, (pos[0], pos[1], phi0))
+        return pd.DataFrame({"t": t_abs, "x": xy[:, 0], "y": xy[:, 1], "speed": speed,
+                             kind: feature})
+
+
+def recognize_trajectory(recognizer: OnlineRecognizer, t, xy) -> pd.DataFrame:
+    """Stream a whole recorded trajectory through ``recognizer`` (after ``reset``).
+
+    Returns one row per sample: t, the posterior of each primitive (``p[NAME]`` columns),
+    best, phase, elapsed, duration and disagreement.
+    """
+    recognizer.reset()
+    rows = []
+    for tk, (xk, yk) in zip(np.asarray(t, dtype=np.float64), np.asarray(xy, dtype=np.float64),
+                            strict=True):
+        e = recognizer.update(tk, xk, yk)
+        row = {"t": e.t}
+        row.update({f"p[{k}]": v for k, v in e.probabilities.items()})
+        row.update(best=e.best, phase=e.phase, elapsed=e.elapsed, duration=e.duration,
+                   disagreement=e.disagreement)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
