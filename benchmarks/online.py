@@ -47,7 +47,7 @@ from phmm_pyro.online import DisagreementRule, OnlineRecognizer
 
 DEFAULTS = {"out": "online.csv", "model_path": None, "data": "navigation", "train_seed": 0,
             "test_seed": 1, "n_per_primitive": 10, "scenario": {}, "threads": 1,
-            "rule": {"threshold": 0.02, "hold": 0.2}, "durations": 32}
+            "rule": {"threshold": 0.005, "hold": 0.1, "correlation_time": 0.4}, "durations": 32}
 FRACTIONS = np.round(np.arange(1, 11) / 10, 2)
 REMAINDER_AT = (0.25, 0.5, 0.75)
 
@@ -90,15 +90,17 @@ def run_demo(system, d, cfg_bench, rule):
     marks = {max(int(round(f * T)) - 1, 0): f for f in FRACTIONS}
     rmarks = {max(int(round(f * T)) - 1, 0): f for f in REMAINDER_AT}
     lat = np.empty(T)
-    post = np.empty((T, len(rec.primitives)))
+    cpu = np.empty(T)
+    loglik = np.empty((T, len(rec.primitives)))
     feats = np.empty((T, 2))
     rows, rem = [], []
     length = path_length(d.xy)
     for k in range(T):
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         e = rec.update(d.t[k], d.xy[k, 0], d.xy[k, 1])
         lat[k] = time.perf_counter() - t0
-        post[k] = [e.probabilities[p] for p in rec.primitives]
+        cpu[k] = time.thread_time() - c0
+        loglik[k] = [e.log_likelihood[p] for p in rec.primitives]
         feats[k] = rec.encoder.speed, rec.encoder.feature
         if k in marks:
             rows.append({"fraction": marks[k], "online": e.best, "phase_err":
@@ -115,7 +117,7 @@ def run_demo(system, d, cfg_bench, rule):
                 err = np.linalg.norm(pred[-1] - true[-1])
             rem.append({"fraction": rmarks[k], "remainder_err_pct": 100 * err / length,
                         "remainder_end_err_m": float(np.linalg.norm(pred[-1] - true[-1]))})
-    return rec, rows, rem, lat, post, feats
+    return rec, rows, rem, (lat, cpu), loglik, feats
 
 
 def main():
@@ -147,11 +149,12 @@ def main():
         system = MotionLanguageSystem.fit(train)
         print(f"trained in {time.time() - t0:.0f} s", flush=True)
     prims = system.primitives
-    records, rems, lats, rescore_lat = [], [], [], []
+    records, rems, lats, cpus, rescore_lat, rescore_cpu = [], [], [], [], [], []
     pairs = []
     for i, d in enumerate(test):
-        rec, rows, rem, lat, post, feats = run_demo(system, d, cfg, rule)
-        lats.append(lat)
+        rec, rows, rem, lat, loglik, feats = run_demo(system, d, cfg, rule)
+        lats.append(lat[0])
+        cpus.append(lat[1])
         seq_all = np.column_stack([d.t, feats])
         for r in rows:
             k = r["k"]
@@ -161,14 +164,16 @@ def main():
             r["nearest"] = nearest_demo(train, d.t[: k + 1], d.xy[: k + 1])
             r["truth"] = d.primitive
             if r["fraction"] == 0.5:
-                t0 = time.perf_counter()
+                c0, t0 = time.thread_time(), time.perf_counter()
                 rescore(system, seq)
                 rescore_lat.append(time.perf_counter() - t0)
+                rescore_cpu.append(time.thread_time() - c0)
             records.append(r)
         rems += rem
         if scen is not None:
+            tempered = rule.tempered(loglik, system.library.phmms[prims[0]].thmm.dt_)
             for j, named in enumerate(prims):
-                alarm = rule.first_alarm(d.t, post[:, j])
+                alarm = rule.first_alarm(d.t, tempered[:, j])
                 frac = None if alarm is None else alarm / d.t[-1]
                 part = 1.0 if named == d.primitive else parting_fraction(
                     d.primitive, named, d.env, scen)
@@ -194,17 +199,21 @@ def main():
                             "value": float(g[m].mean())})
                 out.append({"method": "online", "metric": m + "_p90", "fraction": f,
                             "value": float(g[m].quantile(0.9))})
-    all_lat = np.concatenate(lats)
-    for name, v in (("latency_median_ms", np.median(all_lat)),
-                    ("latency_p95_ms", np.percentile(all_lat, 95)),
-                    ("latency_mean_ms", all_lat.mean())):
-        out.append({"method": "online", "metric": name, "fraction": np.nan, "value": 1e3 * v})
-    rl = np.asarray(rescore_lat)
-    for name, v in (("latency_median_ms", np.median(rl)), ("latency_p95_ms",
-                    np.percentile(rl, 95)), ("latency_mean_ms", rl.mean())):
-        out.append({"method": "rescore", "metric": name, "fraction": 0.5, "value": 1e3 * v})
+    # Wall-clock latency, and CPU time of the thread (the same work without the time the
+    # process waits for a core: the machine may be shared).
+    all_lat, all_cpu = np.concatenate(lats), np.concatenate(cpus)
+    rl, rc = np.asarray(rescore_lat), np.asarray(rescore_cpu)
+    for method, frac, series in (("online", np.nan, (all_lat, all_cpu)),
+                                 ("rescore", 0.5, (rl, rc))):
+        for clock, v in zip(("", "cpu_"), series, strict=True):
+            for name, x in (("median", np.median(v)), ("p95", np.percentile(v, 95)),
+                            ("mean", v.mean())):
+                out.append({"method": method, "metric": f"{clock}latency_{name}_ms",
+                            "fraction": frac, "value": 1e3 * x})
     out.append({"method": "online", "metric": "speedup_vs_rescore_at_50", "fraction": 0.5,
                 "value": float(rl.mean() / all_lat.mean())})
+    out.append({"method": "online", "metric": "cpu_speedup_vs_rescore_at_50", "fraction": 0.5,
+                "value": float(rc.mean() / all_cpu.mean())})
     if pairs:
         pr = pd.DataFrame(pairs)
         mis = pr[~pr.match]

@@ -60,7 +60,7 @@ from .data import DemonstrationFormatError
 from .invariants import decode
 
 __all__ = ["DisagreementRule", "OnlineEstimate", "OnlineInvariantEncoder", "OnlineRecognizer",
-           "STREAM", "recognize_trajectory"]
+           "STREAM", "plot_recognition", "recognize_trajectory"]
 
 STREAM = "online stream"  # the ``source`` named in errors about streamed samples
 
@@ -180,13 +180,22 @@ class OnlineInvariantEncoder:
 class DisagreementRule:
     """When the motion's evidence has turned against the named primitive.
 
-    The flag is raised once the posterior of the primitive the sentence names has stayed
-    below ``threshold`` for at least ``hold`` seconds without interruption; with ``latch``
-    it then stays raised until :meth:`OnlineRecognizer.reset`.
+    The flag is raised once the *tempered* posterior of the primitive the sentence names
+    has stayed below ``threshold`` for at least ``hold`` seconds without interruption;
+    with ``latch`` it then stays raised until :meth:`OnlineRecognizer.reset`.
+
+    Tempered: the HMM treats successive samples as independent given the state, but
+    smoothed features are correlated over a fraction of a second, so its posterior is
+    overconfident (on the navigation data the true primitive's posterior fell below 1e-20
+    on most demos before their paths parted from the others). The rule uses
+    ``softmax(beta * log p(samples so far | primitive))`` with ``beta = dt_0 /
+    correlation_time`` (dt_0 the training sample period): roughly one independent
+    observation per ``correlation_time`` seconds, whatever the sample rate.
     """
 
-    threshold: float = 0.02
-    hold: float = 0.2
+    threshold: float = 0.005
+    hold: float = 0.1
+    correlation_time: float = 0.4
     latch: bool = True
 
     def __post_init__(self):
@@ -194,11 +203,20 @@ class DisagreementRule:
             raise ValueError(f"threshold must be in (0, 1), got {self.threshold}")
         if self.hold < 0:
             raise ValueError(f"hold must be >= 0 seconds, got {self.hold}")
+        if not self.correlation_time > 0:
+            raise ValueError(f"correlation_time must be > 0 s, got {self.correlation_time}")
+
+    def tempered(self, log_likelihood, dt0: float) -> np.ndarray:
+        """Tempered posteriors (..., P) from log-likelihoods (..., P) of the primitives."""
+        z = np.asarray(log_likelihood, dtype=np.float64) * (dt0 / self.correlation_time)
+        z = np.exp(z - z.max(-1, keepdims=True))
+        return z / z.sum(-1, keepdims=True)
 
     def first_alarm(self, t, probability) -> float | None:
         """Time at which the rule first fires over a recorded series of the named
-        primitive's posterior (``t`` and ``probability`` of shape (T,)), or ``None``.
-        The same rule as the streaming flag, for evaluating many sentences on one run."""
+        primitive's tempered posterior (``t`` and ``probability`` of shape (T,); see
+        :meth:`tempered`), or ``None``. The same rule as the streaming flag, for
+        evaluating many sentences on one run."""
         t = np.asarray(t, dtype=np.float64)
         below = np.asarray(probability, dtype=np.float64) < self.threshold
         since = None
@@ -238,6 +256,8 @@ class OnlineEstimate:
         The primitive the sentence names.
     log_likelihood : dict primitive -> log p(samples so far | primitive) (prefix)
     log_likelihood_ended : dict primitive -> log-likelihood if the motion ended here
+    named_probability : float or None
+        The named primitive's tempered posterior, what the rule thresholds.
     """
 
     t: float
@@ -250,6 +270,7 @@ class OnlineEstimate:
     named: str | None
     log_likelihood: dict
     log_likelihood_ended: dict
+    named_probability: float | None = None
 
 
 class OnlineRecognizer:
@@ -285,7 +306,8 @@ class OnlineRecognizer:
                  sentence: str | None = None, rule: DisagreementRule | None = None,
                  durations=32, duration_margin: float = 1.5,
                  duration_bandwidth: float = 0.1, encoder: OnlineInvariantEncoder | None = None,
-                 rate_adapt: bool = True, reference: str = "measured"):
+                 rate_adapt: bool = True, reference: str = "measured",
+                 feature_noise=0.25):
         lib = system.library
         self.system = system
         self.library = lib
@@ -296,11 +318,12 @@ class OnlineRecognizer:
         self.primitives = tuple(lib.primitives)
         # Validates env (missing / unknown / non-finite) the way generate does.
         lib.theta(self.primitives[0] if sentence is None else sentence, self.env)
-        self.named = None
+        self.named = self._named_index = None
         if sentence is not None:
             self.named = system.language_model.recognize(sentence).best
             if self.named not in self.primitives:
                 raise ValueError(f"the sentence names {self.named!r}, which has no model")
+            self._named_index = self.primitives.index(self.named)
         thmms = [lib.phmms[p].thmm for p in self.primitives]
         self.time_axis = thmms[0].time_axis
         if any(m.time_axis != self.time_axis for m in thmms):
@@ -309,7 +332,7 @@ class OnlineRecognizer:
         shapes = {tuple(m.params_.means.shape) for m in thmms}
         if len(shapes) != 1:
             raise ValueError(f"all primitives' tHMMs must have one shape, got {shapes}")
-        self._set_model(thmms)
+        self._set_model(thmms, feature_noise)
         self._set_durations(thmms, durations, duration_margin, duration_bandwidth)
         base = lib.encoder
         self.encoder = encoder or OnlineInvariantEncoder(
@@ -328,9 +351,27 @@ class OnlineRecognizer:
         self.reset()
 
     # Set-up -------------------------------------------------------------------------------
-    def _set_model(self, thmms):
+    def _set_model(self, thmms, feature_noise):
         mu = np.stack([m.params_.means.detach().cpu().numpy() for m in thmms])  # P,N,K,D
         cov = np.stack([m.params_.covs.detach().cpu().numpy() for m in thmms])
+        # The causal features are the offline ones plus estimation error: marginalising it
+        # adds its variance to every state's feature covariance (a state whose offline
+        # feature is exactly constant, e.g. the heading before moving, otherwise makes
+        # single samples swing the posterior by hundreds of nats).
+        F = cov.shape[-1] - 1
+        if np.ndim(feature_noise) == 0:
+            typical = np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1)[..., 1:].reshape(-1, F)
+                              .mean(0))
+            noise = float(feature_noise) * typical
+        else:
+            noise = np.asarray(feature_noise, dtype=np.float64).ravel()
+            if noise.shape != (F,):
+                raise ValueError(f"feature_noise: expected {F} values, got {noise.shape}")
+        if not (np.isfinite(noise).all() and (noise >= 0).all()):
+            raise ValueError(f"feature_noise must be finite and >= 0, got {feature_noise}")
+        self.feature_noise_ = noise
+        cov = cov.copy()
+        cov[..., range(1, F + 1), range(1, F + 1)] += noise**2
         w = np.stack([m.params_.weights.detach().cpu().numpy() for m in thmms])
         trans = np.stack([m.params_.trans.detach().cpu().numpy() for m in thmms])
         P, N, K, D = mu.shape
@@ -520,12 +561,13 @@ class OnlineRecognizer:
             duration = trel + float(g @ self._remaining_samples(b)) * self._dt0[b]
             phase = trel / duration if duration > 0 else 0.0
         probs = dict(zip(self.primitives, post.tolist(), strict=True))
-        flag = self._disagreement(t, probs)
+        flag, named_p = self._disagreement(t, M)
         return OnlineEstimate(
             t=t, probabilities=probs, best=self.primitives[b], phase=phase,
             elapsed=trel / self._expected[b], duration=duration, disagreement=flag,
             named=self.named, log_likelihood=dict(zip(self.primitives, M.tolist(), strict=True)),
-            log_likelihood_ended=dict(zip(self.primitives, Me.tolist(), strict=True)))
+            log_likelihood_ended=dict(zip(self.primitives, Me.tolist(), strict=True)),
+            named_probability=named_p)
 
     def _remaining_samples(self, p):
         """Expected samples left after the current one, from each state (N,)."""
@@ -534,12 +576,14 @@ class OnlineRecognizer:
         after = np.concatenate([np.cumsum(d[::-1])[::-1][1:], [0.0]])
         return (d - 1.0) + after
 
-    def _disagreement(self, t, probs):
+    def _disagreement(self, t, log_lik):
         if self.named is None:
-            return False
+            return False, None
+        named_p = float(self.rule.tempered(log_lik, self._dt0[self._named_index])[
+            self._named_index])
         if self._flag and self.rule.latch:
-            return True
-        if probs[self.named] < self.rule.threshold:
+            return True, named_p
+        if named_p < self.rule.threshold:
             if self._below_since is None:
                 self._below_since = t
             if t - self._below_since >= self.rule.hold:
@@ -548,7 +592,7 @@ class OnlineRecognizer:
             self._below_since = None
             if not self.rule.latch:
                 self._flag = False
-        return self._flag
+        return self._flag, named_p
 
     @property
     def estimate(self) -> OnlineEstimate | None:
@@ -588,6 +632,9 @@ class OnlineRecognizer:
     def predict_remainder(self, primitive: str | None = None) -> pd.DataFrame:
         """The predicted rest of the motion from the current sample to its end.
 
+        ``primitive`` defaults to the one the sentence names while the motion agrees with
+        it (no disagreement flag), otherwise the most probable one.
+
         GMR over the future time axis, each step's state weights the filtered state
         distribution propagated through the transitions times the state's time density,
         with the PHMM parameterised for the sentence and environment; decoded from the
@@ -597,7 +644,11 @@ class OnlineRecognizer:
         est = self._last
         if est is None:
             raise RuntimeError("no sample yet; call update first")
-        prim = primitive or est.best
+        if primitive is None:
+            # The spoken command decides while the motion agrees with it; else the motion.
+            agree = self.named is not None and not est.disagreement
+            primitive = self.named if agree else est.best
+        prim = primitive
         p = self.primitives.index(prim)
         trel = est.t - self._t0
         post = self.state_posterior(prim)  # (J, N)
@@ -661,7 +712,8 @@ def recognize_trajectory(recognizer: OnlineRecognizer, t, xy) -> pd.DataFrame:
     """Stream a whole recorded trajectory through ``recognizer`` (after ``reset``).
 
     Returns one row per sample: t, the posterior of each primitive (``p[NAME]`` columns),
-    best, phase, elapsed, duration and disagreement.
+    best, phase, elapsed, duration and disagreement (and, with a sentence,
+    ``named_tempered``: the tempered posterior of the named primitive that the rule uses).
     """
     recognizer.reset()
     rows = []
@@ -672,6 +724,49 @@ def recognize_trajectory(recognizer: OnlineRecognizer, t, xy) -> pd.DataFrame:
         row.update({f"p[{k}]": v for k, v in e.probabilities.items()})
         row.update(best=e.best, phase=e.phase, elapsed=e.elapsed, duration=e.duration,
                    disagreement=e.disagreement)
+        if e.named is not None:
+            row["named_tempered"] = e.named_probability
         rows.append(row)
     return pd.DataFrame(rows)
 
+
+
+def plot_recognition(table: pd.DataFrame, xy, path, named: str | None = None,
+                     remainder: pd.DataFrame | None = None):
+    """Posteriors over time (top) above the path coloured by the best primitive (bottom).
+
+    ``table`` is :func:`recognize_trajectory`'s output, ``xy`` the (T, 2) positions; the
+    first time the disagreement flag is raised is marked on both panels. Written as PNG.
+    """
+    from .plotting import label_axes, plt, save_figure
+
+    xy = np.asarray(xy, dtype=np.float64)
+    names = [c[2:-1] for c in table.columns if c.startswith("p[")]
+    colours = {n: plt.cm.tab10(i % 10) for i, n in enumerate(names)}
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8, 9), height_ratios=(1, 1.4))
+    for n in names:
+        ax.plot(table.t, table[f"p[{n}]"], color=colours[n], lw=2.5 if n == named else 1.2,
+                label=n + (" (named)" if n == named else ""))
+    if named is not None and "named_tempered" in table.columns:
+        ax.plot(table.t, table.named_tempered, color=colours.get(named, "k"), ls=":", lw=1.5,
+                label="named, tempered (rule)")
+    flagged = table.t[table.disagreement]
+    if len(flagged):
+        ax.axvline(flagged.iloc[0], color="k", ls="--", lw=1, label="disagreement")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("posterior")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    for n in names:
+        sel = (table.best == n).to_numpy()
+        if sel.any():
+            ax2.scatter(xy[sel, 0], xy[sel, 1], s=4, color=colours[n])
+    if remainder is not None:
+        ax2.plot(remainder.x, remainder.y, "k--", lw=1, label="predicted remainder")
+        ax2.legend(fontsize=7)
+    if len(flagged):
+        k = int(np.flatnonzero(table.disagreement.to_numpy())[0])
+        ax2.plot(*xy[k], "kx", ms=10, mew=2)
+    label_axes(ax2, path_title="path, coloured by the best primitive at each sample")
+    fig.tight_layout()
+    save_figure(fig, path)

@@ -1,0 +1,255 @@
+"""Online recognition: exactness against the offline score, causality, errors, the rule."""
+
+from __future__ import annotations
+
+import math
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from phmm_pyro import MotionLanguageSystem
+from phmm_pyro.data import DemonstrationFormatError, make_navigation_dataset
+from phmm_pyro.online import (
+    DisagreementRule,
+    OnlineInvariantEncoder,
+    OnlineRecognizer,
+    recognize_trajectory,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+PRIMS = ("go straight", "turn left", "turn right")
+
+
+def _fit(time_axis):
+    ds = make_navigation_dataset(seed=0, n_per_primitive=6, primitives=PRIMS)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return MotionLanguageSystem.fit(ds, n_states=5, time_axis=time_axis,
+                                        thmm_kwargs={"max_iter": 15})
+
+
+@pytest.fixture(scope="module")
+def phase_system():
+    return _fit("phase")
+
+
+@pytest.fixture(scope="module")
+def absolute_system():
+    return _fit("absolute")
+
+
+@pytest.fixture(scope="module")
+def held_out():
+    return make_navigation_dataset(seed=7, n_per_primitive=3, primitives=PRIMS)
+
+
+def _stream(rec, d):
+    rec.reset()
+    feats = []
+    for k in range(len(d.t)):
+        e = rec.update(d.t[k], d.xy[k, 0], d.xy[k, 1])
+        feats.append((rec.encoder.speed, rec.encoder.feature))
+    return e, np.column_stack([d.t, np.array(feats)])
+
+
+def test_last_sample_equals_offline_score_absolute(absolute_system, held_out):
+    rec = OnlineRecognizer(absolute_system, env={"box_size": 2.0})
+    for d in held_out[::3]:
+        e, seq = _stream(rec, d)
+        for p in rec.primitives:
+            offline = absolute_system.library.phmms[p].thmm.score(seq)
+            assert math.isclose(e.log_likelihood_ended[p], offline, rel_tol=1e-8), p
+
+
+def test_last_sample_equals_offline_score_phase_known_duration(phase_system, held_out):
+    # With the duration known (one hypothesis), tau = t / T is the offline phase axis; the
+    # online likelihood is a density of t, the offline one of tau: they differ by the
+    # Jacobian n log T, exactly.
+    for d in held_out[::3]:
+        T = d.t[-1] - d.t[0]
+        rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=[T])
+        e, seq = _stream(rec, d)
+        for p in rec.primitives:
+            offline = phase_system.library.phmms[p].thmm.score(seq) - len(d.t) * math.log(T)
+            assert math.isclose(e.log_likelihood_ended[p], offline, rel_tol=1e-8), p
+
+
+def test_prefix_likelihood_marginalises_duration(phase_system, held_out):
+    """The prefix log-likelihood is log sum_j p(T_j) p(prefix | T_j): check it against one
+    single-hypothesis recognizer per T_j (independent runs)."""
+    d = held_out[1]
+    k = len(d.t) // 2
+    rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=5)
+    for i in range(k):
+        e = rec.update(d.t[i], *d.xy[i])
+    grid = rec.durations_
+    singles = []
+    for T in grid:
+        r1 = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=[T])
+        for i in range(k):
+            e1 = r1.update(d.t[i], *d.xy[i])
+        singles.append([e1.log_likelihood[p] for p in rec.primitives])
+    singles = np.array(singles)  # (J, P)
+    for j, p in enumerate(rec.primitives):
+        want = np.logaddexp.reduce(rec._log_dprior[j] + singles[:, j])
+        assert math.isclose(e.log_likelihood[p], want, rel_tol=1e-10)
+
+
+def test_recognizes_held_out_and_phase_grows(phase_system, held_out):
+    rec = OnlineRecognizer(phase_system, env={"box_size": 2.0})
+    for d in held_out:
+        rec.reset()
+        phases = []
+        for k in range(len(d.t)):
+            e = rec.update(d.t[k], *d.xy[k])
+            assert math.isclose(sum(e.probabilities.values()), 1.0, rel_tol=1e-12)
+            assert 0.0 <= e.phase <= 1.0
+            phases.append(e.phase)
+        assert e.best == d.primitive, d.demo_id
+        assert phases[-1] > 0.85
+        assert abs(e.duration - d.t[-1]) < 0.25 * d.t[-1]
+        assert abs(phases[len(phases) // 2] - 0.5) < 0.2
+
+
+def test_encoder_is_causal_and_exact_on_a_line():
+    # Constant speed along a 30 degree line: speed and zero relative heading, and the
+    # features at sample k do not depend on what comes after it.
+    t = np.arange(200) / 50.0
+    v, ang = 0.4, math.radians(30)
+    xy = np.column_stack([v * t * math.cos(ang), v * t * math.sin(ang)])
+    enc = OnlineInvariantEncoder(window=0.2)
+    out = np.array([enc.update(tk, *p) for tk, p in zip(t, xy, strict=True)])
+    assert np.allclose(out[5:, 0], v, rtol=1e-9)
+    assert np.allclose(out[:, 1], 0.0, atol=1e-9)
+    assert math.isclose(enc.reference, ang, rel_tol=1e-9)
+    bent = xy.copy()
+    bent[120:, 0] += 0.5 * (t[120:] - t[120]) ** 2
+    enc2 = OnlineInvariantEncoder(window=0.2)
+    out2 = np.array([enc2.update(tk, *p) for tk, p in zip(t, bent, strict=True)])
+    assert np.array_equal(out2[:120], out[:120])
+    assert not np.allclose(out2[125:, 1], 0.0)
+
+
+def test_encoder_memory_is_bounded():
+    enc = OnlineInvariantEncoder(window=10.0, max_samples=16)
+    for k in range(500):
+        enc.update(k * 0.001, 0.001 * k, 0.0)
+    assert len(enc._buf) == 16
+
+
+@pytest.mark.parametrize("sample, problem", [
+    ((0.1, float("nan"), 0.0), "bad_value"),
+    ((0.1, 0.0, float("inf")), "bad_value"),
+    ((float("nan"), 0.0, 0.0), "bad_value"),
+    ((0.1, "a", 0.0), "bad_value"),
+    ((0.02, 0.0, 0.0), "time_not_increasing"),
+    ((0.04, 0.0, 0.0), "time_not_increasing"),
+])
+def test_bad_samples_raise_one_clear_error(absolute_system, sample, problem):
+    rec = OnlineRecognizer(absolute_system, env={"box_size": 1.0})
+    rec.update(0.0, 0.0, 0.0)
+    before = rec.update(0.04, 0.0, 0.01)
+    with pytest.raises(DemonstrationFormatError) as err:
+        rec.update(*sample)
+    assert err.value.problem == problem
+    assert "online stream" in str(err.value) and "sample 2" in str(err.value)
+    # The bad sample was not taken: the next good one continues the motion.
+    after = rec.update(0.06, 0.0, 0.015)
+    assert after.t > before.t
+
+
+def test_z_is_validated(absolute_system):
+    rec = OnlineRecognizer(absolute_system, env={"box_size": 1.0})
+    with pytest.raises(DemonstrationFormatError, match="z is nan"):
+        rec.update(0.0, 0.0, 0.0, float("nan"))
+    rec.update(0.0, 0.0, 0.0, 1.0)
+
+
+def test_env_is_validated_like_generate(absolute_system):
+    with pytest.raises(ValueError, match="missing environment"):
+        OnlineRecognizer(absolute_system, env={})
+    with pytest.raises(ValueError, match="unknown environment"):
+        OnlineRecognizer(absolute_system, env={"box_size": 1.0, "colour": 2.0})
+
+
+def test_rule_series_matches_streaming_flag():
+    rule = DisagreementRule(threshold=0.1, hold=0.14)
+    t = np.arange(20) * 0.05
+    p = np.array([0.5] * 4 + [0.05] * 2 + [0.5] + [0.05] * 5 + [0.5] * 8)
+    # Below from t=0.35 (index 7) on: fires at index 10 (0.15 s later, >= hold).
+    assert rule.first_alarm(t, p) == pytest.approx(t[10])
+    assert DisagreementRule(threshold=0.1, hold=1.0).first_alarm(t, p) is None
+    with pytest.raises(ValueError):
+        DisagreementRule(threshold=1.5)
+
+
+def test_disagreement_flags_the_wrong_sentence_only(phase_system, held_out):
+    d = next(x for x in held_out if x.primitive == "turn left")
+    rule = DisagreementRule()
+    wrong = OnlineRecognizer(phase_system, env={"box_size": 2.0}, sentence="turn right",
+                             rule=rule)
+    right = OnlineRecognizer(phase_system, env={"box_size": 2.0}, sentence="turn left",
+                             rule=rule)
+    assert wrong.named == "turn right"
+    flags_w = recognize_trajectory(wrong, d.t, d.xy)
+    flags_r = recognize_trajectory(right, d.t, d.xy)
+    assert flags_w.disagreement.iloc[-1] and not flags_r.disagreement.any()
+    first = flags_w.t[flags_w.disagreement].iloc[0]
+    series = flags_w["named_tempered"].to_numpy()
+    assert first == pytest.approx(rule.first_alarm(flags_w.t.to_numpy(), series))
+    # The tempered series is the rule's softmax of the streamed log-likelihoods.
+    wrong.reset()
+    for k in range(len(d.t)):
+        e = wrong.update(d.t[k], *d.xy[k])
+    ll = np.array([e.log_likelihood[p] for p in wrong.primitives])
+    assert e.named_probability == pytest.approx(
+        rule.tempered(ll, phase_system.library.phmms["turn right"].thmm.dt_)[
+            wrong.primitives.index("turn right")], rel=1e-12)
+    assert first < d.t[-1]
+
+
+def test_predict_remainder_continues_from_the_current_pose(phase_system, held_out):
+    d = next(x for x in held_out if x.primitive == "turn right")
+    rec = OnlineRecognizer(phase_system, env={"box_size": 2.0})
+    k = len(d.t) // 2
+    for i in range(k + 1):
+        rec.update(d.t[i], *d.xy[i])
+    rest = rec.predict_remainder()
+    assert list(rest.columns) == ["t", "x", "y", "speed", "heading"]
+    assert rest.t.iloc[0] == d.t[k]
+    assert np.allclose(rest[["x", "y"]].iloc[0], rec.encoder.position)
+    assert np.all(np.diff(rest.t) > 0)
+    length = np.linalg.norm(np.diff(d.xy, axis=0), axis=1).sum()
+    end_err = np.linalg.norm(rest[["x", "y"]].to_numpy()[-1] - d.xy[-1])
+    assert end_err < 0.15 * length
+    # Before any sample there is nothing to continue.
+    rec.reset()
+    with pytest.raises(RuntimeError):
+        rec.predict_remainder()
+
+
+def test_recognize_script(tmp_path, phase_system, held_out):
+    model = tmp_path / "model.safetensors"
+    phase_system.save(model)
+    d = held_out[0]
+    traj = tmp_path / "traj.csv"
+    pd.DataFrame({"t": d.t, "x": d.xy[:, 0], "y": d.xy[:, 1]}).to_csv(traj, index=False)
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from omegaconf import OmegaConf
+    from recognize import recognize
+
+    out = tmp_path / "rec.csv"
+    cfg = OmegaConf.create({"model_path": str(model), "trajectory": str(traj),
+                            "env": {"box_size": 2.0}, "sentence": "turn left",
+                            "out": str(out), "plot": str(tmp_path / "rec.png"),
+                            "rule": {"threshold": 0.005, "hold": 0.1, "correlation_time": 0.4}})
+    table = recognize(cfg)
+    back = pd.read_csv(out)
+    assert len(back) == len(d.t)
+    assert {"t", "best", "phase", "disagreement", "p[go straight]"} <= set(back.columns)
+    assert back.best.iloc[-1] == d.primitive == table.best.iloc[-1]
+    assert (tmp_path / "rec.png").stat().st_size > 0
