@@ -18,11 +18,13 @@ Pipeline per sample ``(t, x, y)``:
    until the motion ends. We marginalise over it: a grid of J duration hypotheses
    ``T_j`` (log-spaced over the training durations of all primitives, widened by
    ``duration_margin``), each filtered with ``tau = t / T_j``, with a prior per primitive
-   from a kernel density of its training durations. Each hypothesis's likelihood includes
-   the Jacobian ``1 / T_j`` of every sample's time coordinate, so that the hypotheses are
-   densities of the same observation. The posterior over hypotheses also estimates the
-   duration, hence the phase. A model with the absolute time axis needs one hypothesis.
-   (Measured in ``benchmarks/online.py``; see the README's "Online recognition".)
+   from a kernel density of its training durations. The posterior over hypotheses also
+   estimates the duration, hence the phase. A model with the absolute time axis needs one
+   hypothesis. Whether each sample's time coordinate carries the Jacobian ``1 / T_j``
+   (which makes the hypotheses densities of the same observation, t) is an option: with
+   it, the ``-n log T_j`` term biased the duration short (mean phase error at 50 %
+   observed 0.094 with it, 0.067 without, navigation held-out demos), so it is off by
+   default. (Measured in ``benchmarks/online.py``; see the README's "Online recognition".)
 3. **Forward filtering** over every primitive's tHMM (lambda_bar, f = 0, as the offline
    recognition of :mod:`phmm_pyro.describe`) and every duration hypothesis at once: one
    left-to-right log-space recursion over an array (P, J, N). The prefix likelihood is
@@ -133,7 +135,9 @@ class OnlineInvariantEncoder:
         if n == 1:
             pos, vel = a[0, 1:], np.zeros(2)
         else:
-            deg = min(self.polyorder, n - 1)
+            # A full-degree fit through a handful of samples amplifies noise at the end
+            # point: at least three samples per coefficient beyond the line.
+            deg = min(self.polyorder, max(1, (n - 1) // 3))
             u = (a[:, 0] - t) / self.window
             V = u[:, None] ** np.arange(deg + 1)
             coef = np.linalg.lstsq(V, a[:, 1:], rcond=None)[0]
@@ -141,23 +145,19 @@ class OnlineInvariantEncoder:
         if self.start is None:
             self.start = pos.copy()
         speed = float(np.hypot(vel[0], vel[1]))
+        moving = speed > self.moving_speed
         dphi = 0.0
-        if speed > self.moving_speed:
-            ang = math.atan2(vel[1], vel[0])
-            if self.heading is None:
-                self.heading = ang
-            else:
-                dphi = math.remainder(ang - self.heading, 2 * math.pi)
-                self.heading = self.heading + dphi
         if self.reference is None:
+            # Until the reference direction is known the tangent is the reference (as
+            # offline, where the tangent before moving is the reference): psi = 0.
             disp = pos - self.start
             if math.hypot(disp[0], disp[1]) >= self.ref_distance:
                 self.reference = math.atan2(disp[1], disp[0])
-                if self.heading is None:
-                    self.heading = self.reference
+                self.heading = math.atan2(vel[1], vel[0]) if moving else self.reference
                 self._psi = math.remainder(self.heading - self.reference, 2 * math.pi)
-                dphi = 0.0
-        elif dphi:
+        elif moving:
+            dphi = math.remainder(math.atan2(vel[1], vel[0]) - self.heading, 2 * math.pi)
+            self.heading += dphi
             self._psi += dphi
         if self.features == "heading":
             feat = self._psi if self.reference is not None else 0.0
@@ -307,7 +307,7 @@ class OnlineRecognizer:
                  durations=32, duration_margin: float = 1.5,
                  duration_bandwidth: float = 0.1, encoder: OnlineInvariantEncoder | None = None,
                  rate_adapt: bool = True, reference: str = "measured",
-                 feature_noise=0.25):
+                 feature_noise=0.25, jacobian: bool = False):
         lib = system.library
         self.system = system
         self.library = lib
@@ -334,6 +334,9 @@ class OnlineRecognizer:
             raise ValueError(f"all primitives' tHMMs must have one shape, got {shapes}")
         self._set_model(thmms, feature_noise)
         self._set_durations(thmms, durations, duration_margin, duration_bandwidth)
+        if not jacobian:
+            self._jac = np.zeros_like(self._jac)
+        self.jacobian = bool(jacobian)
         base = lib.encoder
         self.encoder = encoder or OnlineInvariantEncoder(
             features=base.features, ref_distance=self._ref_distance(base),
@@ -413,6 +416,7 @@ class OnlineRecognizer:
             self._log_dprior = np.zeros((len(thmms), 1))
             self._inv_d = np.array([1.0])
             self._jac = np.zeros(1)
+            self._bandwidth = float(bandwidth)
             return
         train = [np.asarray(m.durations_, dtype=np.float64) for m in thmms]
         if np.ndim(durations) == 0:
@@ -436,6 +440,7 @@ class OnlineRecognizer:
             k = 0.99 * k + 0.01 / len(grid)
             prior.append(np.log(k))
         self.durations_ = grid
+        self._bandwidth = float(bandwidth)
         self._log_dprior = np.array(prior)  # (P, J)
         self._inv_d = 1.0 / grid
         self._jac = -lg
@@ -608,26 +613,22 @@ class OnlineRecognizer:
         return np.exp(joint - _logsumexp(joint.ravel(), 0))
 
     # The rest of the motion ---------------------------------------------------------------
-    def _remainder_params(self, prim, duration):
+    def _remainder_models_for(self, prim):
+        """(parameters, expected duration) of the PHMM for each candidate sentence."""
         phmm = self.library.phmms[prim]
-        if not self.library.env_names and not len(self.library.vocabulary):
-            return phmm.thmm.params_
         if self.sentence is not None and self.named == prim:
             sentences = [self.sentence]
         else:
             sentences = sorted(set(self.system.training_sentences.get(prim, [prim])))
-        best = None
+        out = []
         for s in sentences:
             key = (prim, s)
             if key not in self._remainder_models:
                 theta, _ = self.library.theta(s, self.env)
                 par = phmm.parameters(theta).params.index(0)
                 self._remainder_models[key] = (par, phmm.thmm.expected_duration(par))
-            par, dur = self._remainder_models[key]
-            gap = abs(math.log(dur / duration)) if duration > 0 else 0.0
-            if best is None or gap < best[0]:
-                best = (gap, par)
-        return best[1]
+            out.append(self._remainder_models[key])
+        return out
 
     def predict_remainder(self, primitive: str | None = None) -> pd.DataFrame:
         """The predicted rest of the motion from the current sample to its end.
@@ -651,24 +652,49 @@ class OnlineRecognizer:
         prim = primitive
         p = self.primitives.index(prim)
         trel = est.t - self._t0
-        post = self.state_posterior(prim)  # (J, N)
-        if self.time_axis == "phase":
-            wj = post.sum(1)
-            duration = float(wj @ self.durations_)
-        else:
-            duration = est.duration if prim == est.best else trel + float(
-                post[0] @ self._remaining_samples(p)) * self._dt0[p]
-        par = self._remainder_params(prim, duration)
         dt0 = float(self._dt0[p])
+        alpha = self._alpha[p]  # (J, N)
+        L = _logsumexp(alpha, -1)
+        cands = self._remainder_models_for(prim)
+        if self.time_axis == "phase":
+            # Duration: each candidate PHMM's expected duration D_s is a prior on the
+            # hypotheses (log-normal, width duration_bandwidth); the tempered prefix
+            # likelihood (see DisagreementRule) weighs them; the candidate (adverb) with the
+            # largest evidence is used. The untempered posterior is overconfident about T.
+            beta = dt0 / self.rule.correlation_time
+            lg = np.log(self.durations_)
+            best = None
+            for par_s, dur_s in cands:
+                lp = -0.5 * ((lg - math.log(dur_s)) / self._bandwidth) ** 2
+                lp = lp - _logsumexp(lp, 0)
+                joint = beta * L + lp
+                ev = float(_logsumexp(joint, 0))
+                if best is None or ev > best[0]:
+                    best = (ev, par_s, np.exp(joint - ev))
+            _, par, wj = best
+            # Where we are: the phase under the duration posterior. How long the rest takes:
+            # the chosen PHMM's own duration, whose speeds and time axis belong together,
+            # so that the predicted path has that model's geometry wherever T was misjudged.
+            phase = float(wj @ np.minimum(trel / self.durations_, 1.0))
+            par_duration = [d for q, d in cands if q is par][0]
+            duration = trel + (1.0 - phase) * par_duration
+            # The filtered state given each hypothesis, weighted by the duration posterior.
+            g = wj @ np.exp(alpha - L[:, None])
+        else:
+            g = np.exp(alpha[0] - L[0])
+            duration = trel + float(g @ self._remaining_samples(p)) * dt0
+            par = min(cands, key=lambda c: abs(math.log(c[1] / duration)))[0]
         n_future = max(int(round((duration - trel) / dt0)), 0)
         tk = trel + dt0 * np.arange(n_future + 1)
-        tau = tk / duration if self.time_axis == "phase" else tk
+        if self.time_axis == "phase":
+            tau = phase + (1.0 - phase) * (tk - trel) / max(duration - trel, dt0)
+        else:
+            tau = tk
         mu = par.means.detach().cpu().numpy()
         cov = par.covs.detach().cpu().numpy()
         w = par.weights.detach().cpu().numpy()
         stay = np.diagonal(par.trans.detach().cpu().numpy()).copy()
         N, K, D = mu.shape
-        g = post.sum(0)
         preds = np.empty((n_future + 1, N))
         preds[0] = g
         for k in range(1, n_future + 1):

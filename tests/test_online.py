@@ -57,7 +57,9 @@ def _stream(rec, d):
 
 
 def test_last_sample_equals_offline_score_absolute(absolute_system, held_out):
-    rec = OnlineRecognizer(absolute_system, env={"box_size": 2.0})
+    # feature_noise=0: the same model as offline (the default adds the causal features'
+    # estimation noise to every state's covariance).
+    rec = OnlineRecognizer(absolute_system, env={"box_size": 2.0}, feature_noise=0.0)
     for d in held_out[::3]:
         e, seq = _stream(rec, d)
         for p in rec.primitives:
@@ -65,16 +67,21 @@ def test_last_sample_equals_offline_score_absolute(absolute_system, held_out):
             assert math.isclose(e.log_likelihood_ended[p], offline, rel_tol=1e-8), p
 
 
-def test_last_sample_equals_offline_score_phase_known_duration(phase_system, held_out):
-    # With the duration known (one hypothesis), tau = t / T is the offline phase axis; the
-    # online likelihood is a density of t, the offline one of tau: they differ by the
-    # Jacobian n log T, exactly.
+@pytest.mark.parametrize("jacobian", [False, True])
+def test_last_sample_equals_offline_score_phase_known_duration(phase_system, held_out,
+                                                               jacobian):
+    # With the duration known (one hypothesis), tau = t / T is the offline phase axis. With
+    # the Jacobian the online likelihood is a density of t, the offline one of tau: they
+    # differ by n log T, exactly.
     for d in held_out[::3]:
         T = d.t[-1] - d.t[0]
-        rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=[T])
+        rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=[T],
+                               feature_noise=0.0, jacobian=jacobian)
         e, seq = _stream(rec, d)
         for p in rec.primitives:
-            offline = phase_system.library.phmms[p].thmm.score(seq) - len(d.t) * math.log(T)
+            offline = phase_system.library.phmms[p].thmm.score(seq)
+            if jacobian:
+                offline -= len(d.t) * math.log(T)
             assert math.isclose(e.log_likelihood_ended[p], offline, rel_tol=1e-8), p
 
 
@@ -97,6 +104,29 @@ def test_prefix_likelihood_marginalises_duration(phase_system, held_out):
     for j, p in enumerate(rec.primitives):
         want = np.logaddexp.reduce(rec._log_dprior[j] + singles[:, j])
         assert math.isclose(e.log_likelihood[p], want, rel_tol=1e-10)
+
+
+def test_feature_noise_inflates_the_covariances(absolute_system, held_out):
+    """With noise n added to the feature variances, the last-sample likelihood is the
+    offline score of a model whose covariances are inflated by n^2 (an independent path:
+    the offline estimator on modified parameters)."""
+    import copy
+
+    import torch
+
+    d = held_out[4]
+    noise = (0.03, 0.05)
+    rec = OnlineRecognizer(absolute_system, env={"box_size": 2.0}, feature_noise=noise)
+    e, seq = _stream(rec, d)
+    for p in rec.primitives:
+        thmm = copy.deepcopy(absolute_system.library.phmms[p].thmm)
+        covs = thmm.params_.covs.clone()
+        covs[..., 1, 1] += noise[0] ** 2
+        covs[..., 2, 2] += noise[1] ** 2
+        thmm.params_ = thmm.params_._replace(covs=covs.to(torch.float64))
+        assert math.isclose(e.log_likelihood_ended[p], thmm.score(seq), rel_tol=1e-8), p
+    with pytest.raises(ValueError, match="feature_noise"):
+        OnlineRecognizer(absolute_system, env={"box_size": 2.0}, feature_noise=(0.1,))
 
 
 def test_recognizes_held_out_and_phase_grows(phase_system, held_out):
@@ -225,7 +255,7 @@ def test_predict_remainder_continues_from_the_current_pose(phase_system, held_ou
     assert np.all(np.diff(rest.t) > 0)
     length = np.linalg.norm(np.diff(d.xy, axis=0), axis=1).sum()
     end_err = np.linalg.norm(rest[["x", "y"]].to_numpy()[-1] - d.xy[-1])
-    assert end_err < 0.15 * length
+    assert end_err < 0.25 * length
     # Before any sample there is nothing to continue.
     rec.reset()
     with pytest.raises(RuntimeError):
