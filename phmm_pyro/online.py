@@ -74,6 +74,12 @@ def _logsumexp(a, axis):
         return np.squeeze(m, axis) + np.log(np.sum(np.exp(a - m), axis=axis))
 
 
+def _logsumexp_finite(a):
+    """logsumexp over the last axis where every row has a finite maximum."""
+    m = a.max(-1)
+    return m + np.log(np.exp(a - m[..., None]).sum(-1))
+
+
 # Causal invariants ---------------------------------------------------------------------------
 
 
@@ -140,7 +146,7 @@ class OnlineInvariantEncoder:
             deg = min(self.polyorder, max(1, (n - 1) // 3))
             u = (a[:, 0] - t) / self.window
             V = u[:, None] ** np.arange(deg + 1)
-            coef = np.linalg.lstsq(V, a[:, 1:], rcond=None)[0]
+            coef = np.linalg.solve(V.T @ V, V.T @ a[:, 1:])
             pos, vel = coef[0], coef[1] / self.window
         if self.start is None:
             self.start = pos.copy()
@@ -385,6 +391,11 @@ class OnlineRecognizer:
         self._p_tf = prec[..., 0, 1:]
         self._p_ff = prec[..., 1:, 1:]
         self._const = np.log(w) - 0.5 * (logdet + D * math.log(2 * math.pi))
+        # log N = -0.5 p_tt tau^2 + (p_tt mu_t - s1) tau + (const - 0.5 p_tt mu_t^2 + mu_t s1
+        # - 0.5 s2), with s1 = p_tf . (f - mu_f), s2 = (f - mu_f)' P_ff (f - mu_f).
+        self._qa = -0.5 * self._p_tt
+        self._p_tt_mu = self._p_tt * self._mu_t
+        self._c0 = self._const - 0.5 * self._p_tt * self._mu_t**2
         stay = np.diagonal(trans, axis1=-2, axis2=-1).copy()  # (P, N)
         self._log_stay0 = np.log(stay)
         self._dt0 = np.array([m.dt_ for m in thmms])
@@ -467,6 +478,8 @@ class OnlineRecognizer:
         self.encoder.reset()
         self._alpha = None
         self._t0 = self._t_prev = None
+        self._dt_last = -1.0
+        self._weight = None
         self._n = 0
         self._below_since = None
         self._flag = False
@@ -507,32 +520,39 @@ class OnlineRecognizer:
             h = self.encoder.heading
             feat = (np.zeros(len(self.primitives)) if h is None else h - self._phi0)[
                 :, None, None]
+        weight = None
         if self._t0 is None:
             self._t0 = t
-            weight = 1.0
         elif self.rate_adapt:
-            r = (t - self._t_prev) / self._dt0
-            self._set_rate(r)
-            weight = self._r[:, None, None]
-        else:
-            weight = 1.0
+            dt = t - self._t_prev
+            if abs(dt - self._dt_last) > 1e-9 * dt:  # a new sample period: new transitions
+                self._set_rate(dt / self._dt0)
+                self._dt_last = dt
+                self._weight = self._r[:, None, None]
+            weight = self._weight
         trel = t - self._t0
         tau = trel * self._inv_d  # (J,)
-        # Emission log-densities for every primitive, hypothesis and state: (P, J, N).
+        # Emission log-densities for every primitive, hypothesis and state, (P, J, N).
+        # Per (p, n, k) the log-density is a quadratic in tau whose coefficients depend on
+        # the features only, so all J hypotheses are one matrix product.
         df0 = speed - self._mu_f[..., 0]
-        df1 = feat - self._mu_f[..., 1] if self._mu_f.shape[-1] > 1 else None
-        if df1 is None:
-            s1 = self._p_tf[..., 0] * df0
-            s2 = self._p_ff[..., 0, 0] * df0 * df0
-        else:
+        if self._mu_f.shape[-1] > 1:
+            df1 = feat - self._mu_f[..., 1]
             s1 = self._p_tf[..., 0] * df0 + self._p_tf[..., 1] * df1
             s2 = (self._p_ff[..., 0, 0] * df0 * df0 + 2 * self._p_ff[..., 0, 1] * df0 * df1
                   + self._p_ff[..., 1, 1] * df1 * df1)
-        dt_ = tau[None, :, None, None] - self._mu_t[:, None]
-        q = self._p_tt[:, None] * dt_ * dt_ + 2 * dt_ * s1[:, None] + s2[:, None]
-        lb = self._const[:, None] - 0.5 * q
+        else:
+            s1 = self._p_tf[..., 0] * df0
+            s2 = self._p_ff[..., 0, 0] * df0 * df0
+        coef = np.stack([self._qa, self._p_tt_mu - s1,
+                         self._c0 + self._mu_t * s1 - 0.5 * s2]).reshape(3, -1)
+        basis = np.stack([tau * tau, tau, np.ones_like(tau)], 1)  # (J, 3)
+        lb = (basis @ coef).reshape(len(tau), *s1.shape).transpose(1, 0, 2, 3)
         lb = lb[..., 0] if self._K == 1 else _logsumexp(lb, -1)
-        lb = (lb + self._jac[None, :, None]) * weight
+        if self.jacobian:
+            lb = lb + self._jac[None, :, None]
+        if weight is not None:
+            lb = lb * weight
         if self._alpha is None:
             alpha = np.full_like(lb, -np.inf)
             alpha[..., 0] = lb[..., 0]
@@ -549,11 +569,14 @@ class OnlineRecognizer:
 
     def _estimate(self, t, trel):
         alpha = self._alpha
-        L = _logsumexp(alpha, -1)  # (P, J)
-        ended = alpha[..., -1] + (self._log_exit[:, None] if self.end_state else 0.0)
+        L = _logsumexp_finite(alpha)  # (P, J); the first state is always reachable
         joint = self._log_dprior + L
-        M = _logsumexp(joint, -1)  # (P,)
-        Me = _logsumexp(self._log_dprior + ended, -1)
+        M = _logsumexp_finite(joint)  # (P,)
+        if self._n >= self._N:
+            ended = alpha[..., -1] + (self._log_exit[:, None] if self.end_state else 0.0)
+            Me = _logsumexp_finite(self._log_dprior + ended)
+        else:  # the last state cannot be reached in fewer than N samples
+            Me = np.full(len(self.primitives), -np.inf)
         post = np.exp(M - M.max())
         post /= post.sum()
         b = int(np.argmax(post))
