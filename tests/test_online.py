@@ -85,6 +85,33 @@ def test_last_sample_equals_offline_score_phase_known_duration(phase_system, hel
             assert math.isclose(e.log_likelihood_ended[p], offline, rel_tol=1e-8), p
 
 
+@pytest.mark.parametrize("time_axis", ["absolute", "phase"])
+def test_state_posterior_equals_distribution_filter(absolute_system, phase_system, held_out,
+                                                    time_axis):
+    """The online filtered state equals ``TimeBasedHMM.distribution().filter`` on the
+    prefix (Pyro's DiscreteHMM.filter), at several prefix lengths, for every primitive."""
+    import torch
+
+    system = absolute_system if time_axis == "absolute" else phase_system
+    d = held_out[2]
+    T = d.t[-1] - d.t[0]
+    rec = OnlineRecognizer(system, env={"box_size": 2.0}, feature_noise=0.0,
+                           durations=[T] if time_axis == "phase" else 32)
+    feats = []
+    for k in range(len(d.t)):
+        rec.update(d.t[k], *d.xy[k])
+        feats.append((rec.encoder.speed, rec.encoder.feature))
+        if k in (10, len(d.t) // 2, len(d.t) - 1):
+            tau = d.t[: k + 1] - d.t[0]
+            if time_axis == "phase":
+                tau = tau / T
+            value = torch.as_tensor(np.column_stack([tau, np.array(feats)]))
+            for p in rec.primitives:
+                want = system.library.phmms[p].thmm.distribution().filter(value).probs
+                got = rec.state_posterior(p)[0]
+                assert np.allclose(got, want.numpy(), rtol=1e-8, atol=1e-12), (p, k)
+
+
 def test_prefix_likelihood_marginalises_duration(phase_system, held_out):
     """The prefix log-likelihood is log sum_j p(T_j) p(prefix | T_j): check it against one
     single-hypothesis recognizer per T_j (independent runs)."""
