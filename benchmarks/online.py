@@ -17,7 +17,9 @@ Reported, one row per (method, metric, fraction):
 - phase error (|estimated phase - t / T|) and the elapsed-fraction error;
 - remainder position error at 25 / 50 / 75 %: ``predict_remainder`` against the demo's
   actual rest, both resampled to equal arc length, mean distance in % of the demo's path
-  length (and the end-point error in m);
+  length (and the end-point error in m): for the most probable primitive without the
+  sentence (``remainder_*``) and for the primitive the demo's sentence names, with its
+  words (``said_remainder_*``: the spoken command agrees with the motion);
 - disagreement: every held-out demo paired with the sentence of every other primitive
   (mismatch) and with its own (match). For a mismatch the fraction of the motion at which
   the flag first rises; pairs are split by where the two primitives' noise-free paths part
@@ -82,10 +84,21 @@ def parting_fraction(a: str, b: str, env, cfg) -> float:
     return float(t[out[0]] / t[-1]) if out.size else 1.0
 
 
+def scen_has_sentences(system, d) -> bool:
+    """Whether the demo's sentence has a known word (LASA's shape names do too)."""
+    words, _ = system.library.vocabulary.encode(d.sentence)
+    return bool(np.asarray(words).any())
+
+
 def run_demo(system, d, cfg_bench, rule):
     """Stream one demo; returns the per-fraction records and the posterior series."""
     env = dict(d.env)
-    rec = OnlineRecognizer(system, env=env, rule=rule, durations=int(cfg_bench.durations))
+    # The demo's own sentence: the remainder is predicted with and without its words (the
+    # posteriors and likelihoods do not depend on it; disagreement is evaluated for every
+    # sentence from the recorded likelihoods).
+    sentence = d.sentence if scen_has_sentences(system, d) else None
+    rec = OnlineRecognizer(system, env=env, rule=rule, durations=int(cfg_bench.durations),
+                           sentence=sentence)
     T = len(d.t)
     marks = {max(int(round(f * T)) - 1, 0): f for f in FRACTIONS}
     rmarks = {max(int(round(f * T)) - 1, 0): f for f in REMAINDER_AT}
@@ -107,16 +120,19 @@ def run_demo(system, d, cfg_bench, rule):
                          abs(e.phase - d.t[k] / d.t[-1]), "elapsed_err":
                          abs(e.elapsed - d.t[k] / d.t[-1]), "k": k})
         if k in rmarks:
-            r = rec.predict_remainder()
-            pred = r[["x", "y"]].to_numpy()
             true = d.xy[k:]
-            if len(true) >= 2 and len(pred) >= 2:
-                err = np.linalg.norm(resample_by_arc_length(pred) - resample_by_arc_length(
-                    true), axis=1).mean()
-            else:
-                err = np.linalg.norm(pred[-1] - true[-1])
-            rem.append({"fraction": rmarks[k], "remainder_err_pct": 100 * err / length,
-                        "remainder_end_err_m": float(np.linalg.norm(pred[-1] - true[-1]))})
+            row = {"fraction": rmarks[k]}
+            for tag, r in (("", rec.predict_remainder(e.best, use_sentence=False)),
+                           ("said_", rec.predict_remainder(d.primitive))):
+                pred = r[["x", "y"]].to_numpy()
+                if len(true) >= 2 and len(pred) >= 2:
+                    err = np.linalg.norm(resample_by_arc_length(pred) - resample_by_arc_length(
+                        true), axis=1).mean()
+                else:
+                    err = np.linalg.norm(pred[-1] - true[-1])
+                row[f"{tag}remainder_err_pct"] = 100 * err / length
+                row[f"{tag}remainder_end_err_m"] = float(np.linalg.norm(pred[-1] - true[-1]))
+            rem.append(row)
     return rec, rows, rem, (lat, cpu), loglik, feats
 
 
@@ -194,7 +210,8 @@ def main():
     if rems:
         rem_df = pd.DataFrame(rems)
         for f, g in rem_df.groupby("fraction"):
-            for m in ("remainder_err_pct", "remainder_end_err_m"):
+            for m in ("remainder_err_pct", "remainder_end_err_m", "said_remainder_err_pct",
+                      "said_remainder_end_err_m"):
                 out.append({"method": "online", "metric": m, "fraction": f,
                             "value": float(g[m].mean())})
                 out.append({"method": "online", "metric": m + "_p90", "fraction": f,

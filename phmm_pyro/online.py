@@ -313,7 +313,7 @@ class OnlineRecognizer:
                  durations=32, duration_margin: float = 1.5,
                  duration_bandwidth: float = 0.1, encoder: OnlineInvariantEncoder | None = None,
                  rate_adapt: bool = True, reference: str = "measured",
-                 feature_noise=0.25, jacobian: bool = False):
+                 feature_noise=0.25, jacobian: bool = False, duration_aware: bool = True):
         lib = system.library
         self.system = system
         self.library = lib
@@ -338,8 +338,9 @@ class OnlineRecognizer:
         shapes = {tuple(m.params_.means.shape) for m in thmms}
         if len(shapes) != 1:
             raise ValueError(f"all primitives' tHMMs must have one shape, got {shapes}")
-        self._set_model(thmms, feature_noise)
+        self.duration_aware = bool(duration_aware) and self.time_axis == "phase"
         self._set_durations(thmms, durations, duration_margin, duration_bandwidth)
+        self._set_model(thmms, feature_noise)
         if not jacobian:
             self._jac = np.zeros_like(self._jac)
         self.jacobian = bool(jacobian)
@@ -380,6 +381,8 @@ class OnlineRecognizer:
             raise ValueError(f"feature_noise must be finite and >= 0, got {feature_noise}")
         self.feature_noise_ = noise
         cov = cov.copy()
+        if self.duration_aware:
+            cov = self._duration_aware_speed(mu, cov)
         cov[..., range(1, F + 1), range(1, F + 1)] += noise**2
         w = np.stack([m.params_.weights.detach().cpu().numpy() for m in thmms])
         trans = np.stack([m.params_.trans.detach().cpu().numpy() for m in thmms])
@@ -404,6 +407,46 @@ class OnlineRecognizer:
         self._expected = np.array([m.expected_duration() for m in thmms])
         self._r = None
         self._set_rate(1.0, force=True)
+
+    def _duration_aware_speed(self, mu, cov):
+        """A duration-aware state: the speed mean of each state as a function of T.
+
+        With a phase axis a state's speed averages demos of every duration (fast and slow
+        adverbs), although within one motion the speed scales like 1 / T. The PHMM's
+        per-demo adaptations (its samples of f) give each training demo's state speed
+        means; a regression on 1 / T_d per state, ``mu_v(T) = mu_v + b (1 / T - mean)``,
+        moves the speed mean with each duration hypothesis, and the variance it explains,
+        ``b^2 Var[1 / T_d]``, leaves the state's speed variance (floored at 10 % of it).
+        Sets ``_vshift`` (P, J, N, K); returns the adjusted covariances.
+        """
+        P, N, K, D = mu.shape
+        self._vshift = np.zeros((P, len(self.durations_), N, K))
+        cov = cov.copy()
+        for i, prim in enumerate(self.primitives):
+            phmm = self.library.phmms[prim]
+            f = getattr(phmm, "f_", None)
+            if f is None or "means" not in phmm.layout.adapt:
+                continue
+            import torch
+
+            bar = phmm.thmm.params_
+            vec = phmm.layout.flatten(bar)[None] + phmm.f_offset_ + torch.as_tensor(f)
+            _, means, _ = phmm.layout.unflatten(vec, bar)
+            v = means[..., 1].detach().cpu().numpy()  # (n_demos, N, K)
+            x = 1.0 / np.asarray(phmm.thmm.durations_, dtype=np.float64)
+            if v.shape[0] != x.shape[0] or v.shape[0] < 3 or np.var(x) <= 0:
+                continue
+            xc = x - x.mean()
+            b = np.tensordot(xc, v - v.mean(0), axes=(0, 0)) / (xc @ xc)  # (N, K)
+            explained = b**2 * np.var(x)
+            cvv = cov[i, :, :, 1, 1]
+            new = np.maximum(cvv - explained, 0.1 * cvv)
+            trial = cov[i].copy()
+            trial[:, :, 1, 1] = new
+            if (np.linalg.eigvalsh(trial)[..., 0] > 0).all():
+                cov[i] = trial
+            self._vshift[i] = b[None] * (1.0 / self.durations_ - x.mean())[:, None, None]
+        return cov
 
     def _set_rate(self, r, force=False):
         """Per-sample log stay / advance for the period ratio ``r`` (P,) or scalar."""
@@ -544,10 +587,24 @@ class OnlineRecognizer:
         else:
             s1 = self._p_tf[..., 0] * df0
             s2 = self._p_ff[..., 0, 0] * df0 * df0
-        coef = np.stack([self._qa, self._p_tt_mu - s1,
-                         self._c0 + self._mu_t * s1 - 0.5 * s2]).reshape(3, -1)
-        basis = np.stack([tau * tau, tau, np.ones_like(tau)], 1)  # (J, 3)
-        lb = (basis @ coef).reshape(len(tau), *s1.shape).transpose(1, 0, 2, 3)
+        if self.duration_aware:
+            # The speed mean moves with each hypothesis: (P, J, N, K) differences.
+            dv = (speed - self._mu_f[:, None, ..., 0]) - self._vshift
+            dtau = tau[None, :, None, None] - self._mu_t[:, None]
+            pf = self._p_ff[:, None]
+            ptf = self._p_tf[:, None]
+            q = self._p_tt[:, None] * dtau * dtau + 2 * dtau * ptf[..., 0] * dv + \
+                pf[..., 0, 0] * dv * dv
+            if self._mu_f.shape[-1] > 1:
+                d1 = df1[:, None]
+                q = q + 2 * dtau * ptf[..., 1] * d1 + 2 * pf[..., 0, 1] * dv * d1 + \
+                    pf[..., 1, 1] * d1 * d1
+            lb = self._const[:, None] - 0.5 * q
+        else:
+            coef = np.stack([self._qa, self._p_tt_mu - s1,
+                             self._c0 + self._mu_t * s1 - 0.5 * s2]).reshape(3, -1)
+            basis = np.stack([tau * tau, tau, np.ones_like(tau)], 1)  # (J, 3)
+            lb = (basis @ coef).reshape(len(tau), *s1.shape).transpose(1, 0, 2, 3)
         lb = lb[..., 0] if self._K == 1 else _logsumexp(lb, -1)
         if self.jacobian:
             lb = lb + self._jac[None, :, None]
@@ -583,7 +640,7 @@ class OnlineRecognizer:
         wj = np.exp(joint[b] - M[b])  # posterior over duration hypotheses
         if self.time_axis == "phase":
             duration = float(wj @ self.durations_)
-            phase = float(wj @ np.minimum(trel * self._inv_d, 1.0))
+            phase = min(float(wj @ np.minimum(trel * self._inv_d, 1.0)), 1.0)
         else:
             g = np.exp(alpha[b, 0] - L[b, 0])
             duration = trel + float(g @ self._remaining_samples(b)) * self._dt0[b]
@@ -636,10 +693,10 @@ class OnlineRecognizer:
         return np.exp(joint - _logsumexp(joint.ravel(), 0))
 
     # The rest of the motion ---------------------------------------------------------------
-    def _remainder_models_for(self, prim):
+    def _remainder_models_for(self, prim, use_sentence=True):
         """(parameters, expected duration) of the PHMM for each candidate sentence."""
         phmm = self.library.phmms[prim]
-        if self.sentence is not None and self.named == prim:
+        if use_sentence and self.sentence is not None and self.named == prim:
             sentences = [self.sentence]
         else:
             sentences = sorted(set(self.system.training_sentences.get(prim, [prim])))
@@ -653,11 +710,18 @@ class OnlineRecognizer:
             out.append(self._remainder_models[key])
         return out
 
-    def predict_remainder(self, primitive: str | None = None) -> pd.DataFrame:
+    def predict_remainder(self, primitive: str | None = None,
+                          weighting: str = "propagate", model: str = "phmm",
+                          use_sentence: bool = True) -> pd.DataFrame:
         """The predicted rest of the motion from the current sample to its end.
 
         ``primitive`` defaults to the one the sentence names while the motion agrees with
-        it (no disagreement flag), otherwise the most probable one.
+        it (no disagreement flag), otherwise the most probable one. ``model="phmm"``: the
+        PHMM parameterised for the sentence's words (``use_sentence`` and the sentence names
+        this primitive) or else for the primitive's training sentence whose duration fits
+        the motion best, and the environment; ``"thmm"``: lambda_bar. ``weighting``:
+        ``"propagate"`` (the filtered state pushed through the transitions) or
+        ``"reachable"`` (states not yet left).
 
         GMR over the future time axis, each step's state weights the filtered state
         distribution propagated through the transitions times the state's time density,
@@ -678,7 +742,13 @@ class OnlineRecognizer:
         dt0 = float(self._dt0[p])
         alpha = self._alpha[p]  # (J, N)
         L = _logsumexp(alpha, -1)
-        cands = self._remainder_models_for(prim)
+        if model == "phmm":
+            cands = self._remainder_models_for(prim, use_sentence)
+        elif model == "thmm":
+            thmm = self.library.phmms[prim].thmm
+            cands = [(thmm.params_, thmm.expected_duration())]
+        else:
+            raise ValueError(f"model must be 'phmm' or 'thmm', got {model!r}")
         if self.time_axis == "phase":
             # Duration: each candidate PHMM's expected duration D_s is a prior on the
             # hypotheses (log-normal, width duration_bandwidth); the tempered prefix
@@ -718,14 +788,21 @@ class OnlineRecognizer:
         w = par.weights.detach().cpu().numpy()
         stay = np.diagonal(par.trans.detach().cpu().numpy()).copy()
         N, K, D = mu.shape
-        preds = np.empty((n_future + 1, N))
-        preds[0] = g
-        for k in range(1, n_future + 1):
-            prev = preds[k - 1]
-            nxt = prev * stay
-            nxt[1:] += prev[:-1] * (1.0 - stay[:-1])
-            nxt[-1] += prev[-1] * (1.0 - stay[-1])  # the motion's end: rest in the last state
-            preds[k] = nxt
+        if weighting == "propagate":
+            preds = np.empty((n_future + 1, N))
+            preds[0] = g
+            for k in range(1, n_future + 1):
+                prev = preds[k - 1]
+                nxt = prev * stay
+                nxt[1:] += prev[:-1] * (1.0 - stay[:-1])
+                nxt[-1] += prev[-1] * (1.0 - stay[-1])  # the end: rest in the last state
+                preds[k] = nxt
+        elif weighting == "reachable":
+            # A left-to-right chain never returns: state i can still be visited with the
+            # probability that the filtered state is i or before it.
+            preds = np.broadcast_to(np.cumsum(g), (n_future + 1, N))
+        else:
+            raise ValueError(f"weighting must be 'reachable' or 'propagate', got {weighting!r}")
         s_tt = cov[..., 0, 0]
         log_time = (np.log(w) - 0.5 * np.log(2 * math.pi * s_tt))[None] - 0.5 * (
             (tau[:, None, None] - mu[None, ..., 0]) ** 2 / s_tt[None])  # (M, N, K)

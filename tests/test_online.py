@@ -76,7 +76,7 @@ def test_last_sample_equals_offline_score_phase_known_duration(phase_system, hel
     for d in held_out[::3]:
         T = d.t[-1] - d.t[0]
         rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=[T],
-                               feature_noise=0.0, jacobian=jacobian)
+                               feature_noise=0.0, jacobian=jacobian, duration_aware=False)
         e, seq = _stream(rec, d)
         for p in rec.primitives:
             offline = phase_system.library.phmms[p].thmm.score(seq)
@@ -96,7 +96,8 @@ def test_state_posterior_equals_distribution_filter(absolute_system, phase_syste
     d = held_out[2]
     T = d.t[-1] - d.t[0]
     rec = OnlineRecognizer(system, env={"box_size": 2.0}, feature_noise=0.0,
-                           durations=[T] if time_axis == "phase" else 32)
+                           durations=[T] if time_axis == "phase" else 32,
+                           duration_aware=False)
     feats = []
     for k in range(len(d.t)):
         rec.update(d.t[k], *d.xy[k])
@@ -110,6 +111,16 @@ def test_state_posterior_equals_distribution_filter(absolute_system, phase_syste
                 want = system.library.phmms[p].thmm.distribution().filter(value).probs
                 got = rec.state_posterior(p)[0]
                 assert np.allclose(got, want.numpy(), rtol=1e-8, atol=1e-12), (p, k)
+
+
+def test_duration_aware_speed_scales_with_one_over_duration(phase_system):
+    """Shorter duration hypotheses expect faster motion: at each primitive's fastest state
+    the speed shift falls with T (the grid is increasing)."""
+    rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=12)
+    shift = rec._vshift[..., 0]  # (P, J, N)
+    for i, p in enumerate(rec.primitives):
+        peak = int(np.argmax(phase_system.library.phmms[p].thmm.params_.means[:, 0, 1].numpy()))
+        assert (np.diff(shift[i, :, peak]) < 0).all(), p
 
 
 def test_prefix_likelihood_marginalises_duration(phase_system, held_out):
