@@ -24,22 +24,31 @@ Pipeline per sample ``(t, x, y)``:
    (which makes the hypotheses densities of the same observation, t) is an option: with
    it, the ``-n log T_j`` term biased the duration short (mean phase error at 50 %
    observed 0.094 with it, 0.067 without, navigation held-out demos), so it is off by
-   default. (Measured in ``benchmarks/online.py``; see the README's "Online recognition".)
+   default. **Duration-aware states** (``duration_aware``): a state's speed averages fast
+   and slow demos, but within one motion the speed scales like 1 / T, so under hypothesis
+   T_j each state's speed mean is moved by a regression on 1 / T of the PHMM's per-demo
+   adaptations (phase error at 50 % 0.061 vs 0.067; recognition at 30-50 % observed
+   5-17 points higher). (Measured in ``benchmarks/online.py``; see the README's "Online
+   recognition".)
 3. **Forward filtering** over every primitive's tHMM (lambda_bar, f = 0, as the offline
-   recognition of :mod:`phmm_pyro.describe`) and every duration hypothesis at once: one
+   recognition of :mod:`phmm_pyro.describe`; each state's feature covariance widened by
+   the causal features' estimation noise, ``feature_noise``) and every duration
+   hypothesis at once: one
    left-to-right log-space recursion over an array (P, J, N). The prefix likelihood is
    ``log p(o_1..t | primitive) = log sum_j p(T_j) sum_i alpha_t(j, i)``; the likelihood of
    the motion having ended at the current sample adds the last state's exit and requires
-   it, exactly as :meth:`~phmm_pyro.models.TimeBasedHMM.score`.
+   it, exactly as :meth:`~phmm_pyro.models.TimeBasedHMM.score` (with ``feature_noise=0``
+   and ``duration_aware=False`` the model is the offline one: tested to 1e-8, and the
+   filtered state against ``TimeBasedHMM.distribution().filter``).
 4. **Estimate**: the posterior over primitives (uniform prior), the best, its phase
    (posterior mean of ``min(t / T, 1)``; with the absolute axis ``t / (t + E[remaining])``
    from the filtered state), the elapsed fraction of its expected duration, and the
    disagreement flag of a :class:`DisagreementRule` when a sentence was given.
-5. On request, :meth:`OnlineRecognizer.predict_remainder`: GMR over the future time axis
+5. On request, :meth:`OnlineRecognizer.predict_remainder`: GMR over the future phase
    weighted by the filtered state propagated through the transitions, with the PHMM
-   parameterised for the sentence (or, without one, the primitive's training sentence whose
-   expected duration is closest to the estimated one) and the environment, decoded from the
-   current pose.
+   parameterised for the sentence (or, without one, the primitive's training sentence with
+   the largest evidence) and the environment, over the rest of that PHMM's own duration;
+   decoded from the current smoothed pose.
 
 Sample rates: when the stream's sample period dt differs from the training one dt_0, the
 per-sample transitions are taken to the power ``r = dt / dt_0`` (stay probabilities of a
@@ -301,6 +310,17 @@ class OnlineRecognizer:
         Default: the system's features with its reference distance.
     rate_adapt : bool
         Adapt transitions and evidence to a stream period that differs from the training one.
+    reference : {"measured", "start"}
+        Relative heading from the measured reference direction (as offline) or from each
+        primitive's mean start heading (a known task frame; measured no better here).
+    feature_noise : float or sequence of F floats
+        Standard deviation of the causal features' estimation error added to every state's
+        feature variances: a fraction of the typical state spread (float) or absolute
+        values. 0 keeps the offline model exactly.
+    jacobian : bool
+        Include the per-sample 1 / T_j of the phase coordinate (off: measured better).
+    duration_aware : bool
+        Move each state's speed mean with the duration hypothesis (phase axis only).
 
     Notes
     -----
