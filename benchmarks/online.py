@@ -165,6 +165,8 @@ def main():
         system = MotionLanguageSystem.fit(train)
         print(f"trained in {time.time() - t0:.0f} s", flush=True)
     prims = system.primitives
+    # Only primitives the model knows can be recognised (a model may leave some out).
+    test = DemonstrationSet([d for d in test if d.primitive in prims])
     records, rems, lats, cpus, rescore_lat, rescore_cpu = [], [], [], [], [], []
     pairs = []
     for i, d in enumerate(test):

@@ -321,3 +321,22 @@ def test_recognize_script(tmp_path, phase_system, held_out):
     assert {"t", "best", "phase", "disagreement", "p[go straight]"} <= set(back.columns)
     assert back.best.iloc[-1] == d.primitive == table.best.iloc[-1]
     assert (tmp_path / "rec.png").stat().st_size > 0
+
+
+def test_benchmark_runs_with_tiny_settings(tmp_path, phase_system, monkeypatch):
+    model = tmp_path / "model.safetensors"
+    phase_system.save(model)
+    out = tmp_path / "online.csv"
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    monkeypatch.setattr(sys, "argv", ["online.py", f"out={out}", f"model_path={model}",
+                                      "n_per_primitive=1", "durations=8"])
+    import online as bench
+
+    bench.main()
+    table = pd.read_csv(out)
+    acc = table[table.metric == "accuracy"]
+    assert set(acc.method) == {"online", "rescore", "nearest"}
+    assert len(acc) == 30 and acc.value.between(0, 1).all()
+    for m in ("latency_median_ms", "cpu_latency_mean_ms", "false_alarm_rate",
+              "said_remainder_err_pct", "disagree_early_before_60pct"):
+        assert m in set(table.metric), m
