@@ -1,0 +1,26 @@
+# phmm-recognize model_path=PATH trajectory=FILE.csv env.NAME=VALUE ...
+#   [sentence="go behind the box left"] [out=recognized.csv] [plot=recognized.png]
+defaults:
+  - override hydra/job_logging: console
+  - _self_
+
+model_path: null        # required
+trajectory: null        # required: a CSV of one trajectory (t, x, y)
+demo_id: null           # which demonstration, when the file holds several
+sentence: null          # the spoken command, if any: enables the disagreement flag
+env: {}                 # env.NAME=VALUE for every feature the model was trained with
+out: recognized.csv
+plot: null              # .png, .pdf or .svg
+# disagreement: the named primitive's tempered posterior (one independent observation per
+# correlation_time seconds) below threshold for hold seconds
+rule:
+  threshold: 0.005
+  hold: 0.1
+  correlation_time: 0.4
+hydra:
+  job:
+    name: recognize
+    chdir: false
+  run:
+    dir: .
+  output_subdir: null
