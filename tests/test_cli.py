@@ -56,7 +56,7 @@ def test_console_scripts_declared():
 
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
     assert scripts == {f"phmm-{c.replace('_', '-')}": f"phmm_pyro.cli.{c}:main" for c in
-                       ("train", "generate", "describe", "evaluate", "make_dataset")}
+                       ("train", "generate", "describe", "evaluate", "make_dataset", "recognize")}
 
 
 def test_commands_import_without_torch():
