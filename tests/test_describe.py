@@ -95,6 +95,12 @@ def test_licensed_sentences_are_training_sentences_with_taught_adverbs():
              "stop": ["stop", "stop fast"]}
     assert licensed_sentences(sents, "go left")[:3] == ["go left", "go left fast",
                                                          "slow go left"]
-    lic = set(licensed_sentences(sents, "stop"))
-    assert lic == {"stop", "stop fast", "slow stop"}
+    # only the positions the primitive's own sentences taught: "slow" never went with "stop"
+    assert set(licensed_sentences(sents, "stop")) == {"stop", "stop fast"}
     assert "go fast left" not in set(licensed_sentences(sents, "go left"))
+    # a base with one variant word where this primitive was taught it, nothing else
+    sents = {"turn": ["turn fast", "slow turn", "please turn"]}
+    assert set(licensed_sentences(sents, "turn")) == {"turn fast", "slow turn", "please turn"}
+    sents = {"turn": ["turn", "turn fast", "slow turn now"]}
+    lic = set(licensed_sentences(sents, "turn"))
+    assert "slow turn" in lic and "turn now" in lic and "fast turn" not in lic
