@@ -50,6 +50,12 @@ def test_describe_held_out_demonstrations(system):
           f"{np.median(box_err):.2f}")
     assert right_p / n >= 0.95
     assert right_a / n >= 0.90
+    # the box size estimated from the motion alone beats the best constant guess (the middle
+    # training size, 2: mean error 0.67 here). Measured: 0.61 mean, 0.50 median; the estimate
+    # is weak because the box changes a detour's extent by centimetres.
+    true_sizes = np.array([d.env["box_size"] for d in test])
+    constant = np.mean(np.abs(true_sizes - 2.0))
+    assert np.mean(box_err) < constant, (np.mean(box_err), constant)
 
 
 def test_describe_known_environment_and_errors(system, navigation):
