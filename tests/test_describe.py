@@ -50,6 +50,12 @@ def test_describe_held_out_demonstrations(system):
           f"{np.median(box_err):.2f}")
     assert right_p / n >= 0.95
     assert right_a / n >= 0.90
+    # the box size estimated from the motion alone beats the best constant guess (the middle
+    # training size, 2: mean error 0.67 here). Measured: 0.61 mean, 0.50 median; the estimate
+    # is weak because the box changes a detour's extent by centimetres.
+    true_sizes = np.array([d.env["box_size"] for d in test])
+    constant = np.mean(np.abs(true_sizes - 2.0))
+    assert np.mean(box_err) < constant, (np.mean(box_err), constant)
 
 
 def test_describe_known_environment_and_errors(system, navigation):
@@ -95,6 +101,12 @@ def test_licensed_sentences_are_training_sentences_with_taught_adverbs():
              "stop": ["stop", "stop fast"]}
     assert licensed_sentences(sents, "go left")[:3] == ["go left", "go left fast",
                                                          "slow go left"]
-    lic = set(licensed_sentences(sents, "stop"))
-    assert lic == {"stop", "stop fast", "slow stop"}
+    # only the positions the primitive's own sentences taught: "slow" never went with "stop"
+    assert set(licensed_sentences(sents, "stop")) == {"stop", "stop fast"}
     assert "go fast left" not in set(licensed_sentences(sents, "go left"))
+    # a base with one variant word where this primitive was taught it, nothing else
+    sents = {"turn": ["turn fast", "slow turn", "please turn"]}
+    assert set(licensed_sentences(sents, "turn")) == {"turn fast", "slow turn", "please turn"}
+    sents = {"turn": ["turn", "turn fast", "slow turn now"]}
+    lic = set(licensed_sentences(sents, "turn"))
+    assert "slow turn" in lic and "turn now" in lic and "fast turn" not in lic
