@@ -12,7 +12,8 @@ from phmm_pyro.cli import compose_config
 PKG = Path(__file__).resolve().parents[1] / "phmm_pyro"
 NAVIGATION_OWN = {"data/navigation.py", "scenarios/navigation.py",
                   "scenarios/navigation_figures.py", "conf/data/navigation.yaml",
-                  "conf/experiment/paper.yaml", "conf/experiment/ablation.yaml"}
+                  "conf/experiment/paper.yaml", "conf/experiment/ablation.yaml",
+                  "conf/data/navigation_new_primitive.yaml"}
 
 
 def test_box_size_only_in_the_navigation_scenario():
