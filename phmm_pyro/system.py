@@ -803,13 +803,19 @@ class MotionLanguageSystem:
 
     # Motion -> sentence -----------------------------------------------------------------------
     def describe(self, trajectory, env: Mapping[str, float] | None = None,
-                 unknown: Mapping[str, Sequence[float]] | None = None) -> Description:
+                 unknown: Mapping[str, Sequence[float]] | None = None,
+                 uncertainty: bool = False, temperature: float = 1.0,
+                 num_samples: int = 100, seed: int = 0) -> Description:
         """Primitive, estimated theta and a sentence for an observed trajectory.
 
         ``trajectory``: a DataFrame with columns t, x, y (and z for a 3-D model), or a tuple
         ``(t, positions)``.
         Environment features not in ``env`` are estimated by maximum likelihood over
         ``unknown[name]`` (default: 25 values over the training range widened by 25 %).
+        ``uncertainty=True`` refines them by Pyro inference on the PHMM's ``pyro_model``
+        (SVI MAP, then NUTS: ``Description.env_interval`` holds the posterior mean and 90 %
+        interval per feature); ``temperature`` tempers the likelihood (see
+        :func:`phmm_pyro.describe.describe_motion`).
         """
         if isinstance(trajectory, pd.DataFrame):
             pos_cols = ["x", "y", "z"][: self.library.dim]
@@ -829,7 +835,9 @@ class MotionLanguageSystem:
                 grids[name] = np.linspace(lo - pad, hi + pad, 25)
         return describe_motion(self.library, self.language_model, self.bigram, t, xy,
                                env=env, unknown=grids,
-                               training_sentences=self.training_sentences)
+                               training_sentences=self.training_sentences,
+                               uncertainty=uncertainty, temperature=temperature,
+                               num_samples=num_samples, seed=seed)
 
     # Files ------------------------------------------------------------------------------------
     def _state(self):

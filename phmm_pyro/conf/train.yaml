@@ -17,6 +17,7 @@ defaults:
   - override hydra/job_logging: run_file
 
 seed: 0
+device: null            # cpu | cuda; null = CUDA when available (the tHMMs' tensors live there)
 n_states: 8
 # primitives left out of the shared dependency fit (their own tHMMs are still trained)
 holdout: []
@@ -27,7 +28,7 @@ thmm:
   covariance_prior: 0.001
   max_iter: 100
   backend: null         # E-step: numpy | pyro; null = the faster on the device
-  device: null          # cpu | cuda; null = CUDA when available
+  device: ${device}
 phmm:
   theta_words: all      # all | modifiers | interactions: what the dependency sees of theta
   anchor: false         # centre predictions on the primitive's own demos
