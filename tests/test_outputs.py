@@ -445,7 +445,10 @@ def test_default_model_must_show():
             try:
                 r = system.generate(prim, {"box_size": box})
             except GenerationError:
-                assert box <= 0
+                # Refused: a box of no size, or one so large that it covers the start, which
+                # no motion can clear.
+                _, cy, side = box_rectangle(box) if box > 0 else (0.0, 0.0, 0.0)
+                assert box <= 0 or abs(cy) < side / 2, (prim, box)
                 continue
             assert r.warnings and (r.trajectory["speed"] >= 0).all()
             assert r.trajectory["speed"].max() <= 2 * system.demo_stats[prim]["peak_speed"]

@@ -82,12 +82,12 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
     log.info(f"      {len(data)} demonstrations, {len(data.primitives)} primitives, "
              f"{data.dim}-D, environment {list(data.env_names)}")
     with_truth, with_cv = _evaluation_plan(cfg.get("evaluate", "auto"), scenario)
-    thmm_kwargs = {**OmegaConf.to_container(cfg.thmm), "verbose": bool(cfg.get("verbose"))}
+    thmm_kwargs = {**OmegaConf.to_container(cfg.thmm, resolve=True), "verbose": bool(cfg.get("verbose"))}
     settings = dict(features=features, n_states=int(cfg.n_states),
                     time_axis=cfg.time_axis.name, dependency=instantiate(cfg.dependency),
                     sharing=cfg.sharing.mode, holdout=list(cfg.holdout),
                     language=instantiate(cfg.language), thmm_kwargs=thmm_kwargs,
-                    phmm_kwargs=OmegaConf.to_container(cfg.phmm))
+                    phmm_kwargs=OmegaConf.to_container(cfg.phmm, resolve=True))
 
     def fit(dataset, config=None):
         with warnings.catch_warnings():
