@@ -70,6 +70,87 @@ class _Base:
         """Mixture responsibilities of a query (only the GMM has them)."""
         return None
 
+    # State ------------------------------------------------------------------------------
+    #: Fitted attributes :meth:`state_dict` stores (subclasses extend it).
+    FITTED = ("n_theta_", "n_f_", "theta_min_", "theta_max_")
+    #: ``(attribute, array key)`` of the fitted arrays, beyond ``theta_min``/``theta_max``.
+    ARRAYS = ()
+
+    def hyperparameters(self) -> dict:
+        """The ``__init__`` arguments, JSON-able."""
+        return {}
+
+    def state_dict(self) -> tuple[dict, dict]:
+        """``(arrays, meta)``: the fitted arrays as float64 NumPy arrays and JSON-able
+        metadata (``kind``, hyper-parameters, ``n_theta``, ``n_f``). Raises
+        ``RuntimeError`` if the model is not fitted, or has a fitted attribute (trailing
+        underscore) it does not know how to store, so that a new attribute cannot be lost
+        silently."""
+        if not hasattr(self, "n_theta_"):
+            raise RuntimeError(f"this {type(self).__name__} is not fitted yet; call fit first")
+        unknown = sorted(k for k in vars(self) if k.endswith("_") and not k.startswith("_")
+                         and k not in self.FITTED)
+        if unknown:
+            raise RuntimeError(f"{type(self).__name__}.state_dict does not store {unknown}; "
+                               "add them to FITTED and to state_dict / from_state")
+        arrays = {key: np.asarray(getattr(self, attr), dtype=np.float64)
+                  for attr, key in (("theta_min_", "theta_min"), ("theta_max_", "theta_max"),
+                                    *self.ARRAYS)}
+        meta = {"kind": self.kind, "hyper": self.hyperparameters(),
+                "n_theta": int(self.n_theta_), "n_f": int(self.n_f_)}
+        meta.update(self._extra_meta())
+        return arrays, meta
+
+    def _extra_meta(self) -> dict:
+        return {}
+
+    @classmethod
+    def from_state(cls, arrays, meta):
+        """Rebuild a fitted model from :meth:`state_dict`'s output, checking every shape
+        and that every value is finite (``ValueError`` naming the entry otherwise)."""
+        if meta.get("kind") != cls.kind:
+            raise ValueError(f"the state is of a {meta.get('kind')!r} dependency model, not "
+                             f"{cls.kind!r}")
+        try:
+            dep = cls(**dict(meta.get("hyper", {})))
+        except TypeError as e:
+            raise ValueError(f"{cls.kind} dependency model settings: {e}") from e
+        P, M = _count(meta, "n_theta"), _count(meta, "n_f")
+        dep.n_theta_, dep.n_f_ = P, M
+        dep.theta_min_ = _array(arrays, "theta_min", (P,))
+        dep.theta_max_ = _array(arrays, "theta_max", (P,))
+        dep._load_state(arrays, meta)
+        return dep
+
+    def _load_state(self, arrays, meta):
+        pass
+
+
+def _count(meta, key):
+    v = meta.get(key)
+    if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
+        raise ValueError(f"{key}: expected a count (int >= 0), got {v!r}")
+    return int(v)
+
+
+def _array(arrays, key, shape):
+    """``arrays[key]`` as float64, of exactly ``shape`` (``None``: any size on that axis)
+    and finite, or ``ValueError`` naming it."""
+    if key not in arrays:
+        raise ValueError(f"missing tensor {key!r}")
+    a = np.asarray(arrays[key], dtype=np.float64)
+    if a.ndim != len(shape) or any(s is not None and n != s
+                                   for n, s in zip(a.shape, shape, strict=True)):
+        want = tuple("n" if s is None else s for s in shape)
+        raise ValueError(f"{key}: expected shape {want}, got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{key}: contains NaN or inf")
+    return a
+
+
+def _json_labels(groups):
+    return [g if isinstance(g, str | int | float) else str(g) for g in groups.tolist()]
+
 
 class NoDependency(_Base):
     """``f(theta) = 0``: the parameterised model is the trained tHMM."""
@@ -114,6 +195,21 @@ class LinearDependency(_Base):
         self.theta_cov_ = np.cov(theta.T, bias=True).reshape(P, P) + 1e-6 * np.diag(
             self.std_ ** 2)
         return self
+
+    FITTED = _Base.FITTED + ("mean_", "std_", "f_mean_", "coef_", "theta_cov_")
+    ARRAYS = (("mean_", "mean"), ("std_", "std"), ("f_mean_", "f_mean"), ("coef_", "coef"),
+              ("theta_cov_", "theta_cov"))
+
+    def hyperparameters(self) -> dict:
+        return {"alpha": float(self.alpha)}
+
+    def _load_state(self, arrays, meta):
+        P, M = self.n_theta_, self.n_f_
+        self.mean_ = _array(arrays, "mean", (P,))
+        self.std_ = _array(arrays, "std", (P,))
+        self.f_mean_ = _array(arrays, "f_mean", (M,))
+        self.coef_ = _array(arrays, "coef", (P, M))
+        self.theta_cov_ = _array(arrays, "theta_cov", (P, P))
 
     def predict(self, theta, given=None):
         theta, given = self._check_query(theta, given)
@@ -220,6 +316,42 @@ class GMMDependency(_Base):
         self.train_resp_ = resp
         self.groups_ = None if groups is None else np.asarray(groups)
         return self
+
+    FITTED = _Base.FITTED + ("mean_", "std_", "weights_", "means_", "covs_", "history_",
+                             "train_resp_", "groups_")
+    ARRAYS = (("mean_", "mean"), ("std_", "std"), ("weights_", "weights"),
+              ("means_", "means"), ("covs_", "covs"), ("train_resp_", "train_resp"))
+
+    def hyperparameters(self) -> dict:
+        return {"n_components": int(self.n_components), "reg": float(self.reg),
+                "max_iter": int(self.max_iter), "tol": float(self.tol), "seed": int(self.seed),
+                "init": self.init}
+
+    def _extra_meta(self) -> dict:
+        return {"history": [float(h) for h in self.history_],
+                "groups": None if self.groups_ is None else _json_labels(self.groups_)}
+
+    def _load_state(self, arrays, meta):
+        P, M = self.n_theta_, self.n_f_
+        self.weights_ = _array(arrays, "weights", (None,))
+        K = self.weights_.shape[0]
+        if K < 1:
+            raise ValueError("weights: a mixture needs at least one component")
+        self.mean_ = _array(arrays, "mean", (M + P,))
+        self.std_ = _array(arrays, "std", (M + P,))
+        self.means_ = _array(arrays, "means", (K, M + P))
+        self.covs_ = _array(arrays, "covs", (K, M + P, M + P))
+        groups = meta.get("groups")
+        if groups is not None and not isinstance(groups, list):
+            raise ValueError(f"groups: expected a list of labels or null, got {groups!r}")
+        self.groups_ = None if groups is None else np.asarray(groups)
+        n = None if groups is None else len(groups)
+        self.train_resp_ = _array(arrays, "train_resp", (n, K))
+        history = meta.get("history")
+        if not isinstance(history, list) or not all(
+                isinstance(h, int | float) and np.isfinite(h) for h in history):
+            raise ValueError("history: expected a list of finite numbers")
+        self.history_ = [float(h) for h in history]
 
     def _gmr(self, theta, given, with_cov=False):
         M = self.n_f_

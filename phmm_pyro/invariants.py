@@ -40,7 +40,7 @@ task-space coordinates themselves, in any dimension, and decoding is the identit
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from scipy.signal import savgol_filter
@@ -207,6 +207,33 @@ def _curvature_turns(dphi, moving, step, t, smoothing, polyorder):
     return out
 
 
+def _settings_state(enc) -> tuple[dict, dict]:
+    """An encoder's state: no arrays, its settings (the dataclass fields) as metadata."""
+    names = {f.name for f in fields(enc)}
+    unknown = sorted(k for k in vars(enc) if k not in names and not k.startswith("_"))
+    if unknown:
+        raise RuntimeError(f"{type(enc).__name__}.state_dict does not store {unknown}; make "
+                           "them dataclass fields")
+    return {}, {f.name: getattr(enc, f.name) for f in fields(enc)}
+
+
+def _settings_from_state(cls, arrays, meta):
+    if arrays:
+        raise ValueError(f"{cls.__name__} has no tensors, got {sorted(arrays)}")
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(meta) - names)
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} settings {unknown}")
+    for k, v in meta.items():
+        if k == "features":
+            if not isinstance(v, str):
+                raise ValueError(f"features: expected a name, got {v!r}")
+        elif v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
+                                or not np.isfinite(v)):
+            raise ValueError(f"{k}: expected a finite number, got {v!r}")
+    return cls(**meta)
+
+
 @dataclass(frozen=True)
 class InvariantEncoder:
     """Encode/decode trajectories with fixed settings (what a config selects).
@@ -237,6 +264,18 @@ class InvariantEncoder:
         _check_kind(self.features)
         if not 0 <= self.moving_fraction < 1:
             raise ValueError(f"moving_fraction must be in [0, 1), got {self.moving_fraction}")
+
+    def state_dict(self) -> tuple[dict, dict]:
+        """``({}, settings)``: an encoder has no fitted arrays; its settings (every field)
+        are JSON-able metadata. Raises ``RuntimeError`` for an attribute that is not a
+        field, so that a new setting cannot be lost silently."""
+        return _settings_state(self)
+
+    @classmethod
+    def from_state(cls, arrays, meta) -> InvariantEncoder:
+        """The encoder of :meth:`state_dict`'s output (``ValueError`` for an unknown or
+        invalid setting, or for any tensor)."""
+        return _settings_from_state(cls, arrays, meta)
 
     @property
     def names(self) -> tuple:
@@ -349,6 +388,15 @@ class PositionEncoder:
     def __post_init__(self):
         if self.features != "position":
             raise ValueError(f"PositionEncoder has features='position', got {self.features!r}")
+
+    def state_dict(self) -> tuple[dict, dict]:
+        """``({}, settings)``, as :meth:`InvariantEncoder.state_dict`."""
+        return _settings_state(self)
+
+    @classmethod
+    def from_state(cls, arrays, meta) -> PositionEncoder:
+        """The encoder of :meth:`state_dict`'s output, as :meth:`InvariantEncoder.from_state`."""
+        return _settings_from_state(cls, arrays, meta)
 
     def value_names(self, dim: int = 2) -> tuple:
         return ("x", "y", "z")[:dim] if dim <= 3 else tuple(f"p{i}" for i in range(dim))

@@ -1,181 +1,104 @@
-"""State of every fitted component as (tensors, JSON metadata), and back.
+"""The model file's parts: each component's ``state_dict()`` under a key prefix, and back.
 
-The model file (:mod:`phmm_pyro.system`) stores the tensors with safetensors and the
-metadata as JSON strings: nothing in a file is ever executed or imported (no pickle, no
-``_target_`` instantiation). Each ``*_state`` function returns ``(arrays, meta)``; each
-``*_from_state`` rebuilds the object and checks every shape against the metadata.
+Every class owns its state (a ``state_dict()`` / ``from_state()`` pair, as torch and sklearn
+do): ``state_dict`` returns ``(arrays, meta)``, NumPy arrays and JSON-able metadata, and
+raises for a fitted attribute it does not know how to store, so that a new attribute cannot
+be lost silently; ``from_state`` checks every shape and value and raises ``ValueError``
+naming the entry. The functions here only put the arrays under a prefix (``primitive/0/``,
+``dependency/0/``, ...), pick the class from the metadata's ``kind``, and turn the
+classes' errors into :class:`ModelFileError`. The model file (:mod:`phmm_pyro.system`)
+stores the tensors with safetensors and the metadata as JSON strings: nothing in a file is
+ever executed or imported (no pickle, no ``_target_`` instantiation).
 """
 
 from __future__ import annotations
 
-import numpy as np
-
-from .dependency import DEPENDENCY_MODELS, GMMDependency, LinearDependency, NoDependency
-from .invariants import InvariantEncoder
-from .language import BigramModel, MotionLanguageModel, NaiveBayesLanguageModel, Vocabulary
+from .dependency import DEPENDENCY_MODELS
+from .invariants import InvariantEncoder, PositionEncoder
+from .language import LANGUAGE_MODELS, BigramModel
 from .models.thmm import TimeBasedHMM
 from .phmm import ParametricHMM
 
-__all__ = ["ModelFileError"]
+__all__ = ["ModelFileError", "bigram_from_state", "bigram_state", "dependency_from_state",
+           "dependency_state", "encoder_from_state", "encoder_state", "language_from_state",
+           "language_state", "phmm_from_state", "phmm_state", "thmm_from_state", "thmm_state"]
 
 
 class ModelFileError(ValueError):
     """A model file is truncated, corrupted, of another version, or inconsistent."""
 
 
-def _expect(arr, shape, what):
-    if tuple(arr.shape) != tuple(shape):
-        raise ModelFileError(f"{what}: expected shape {tuple(shape)}, got {tuple(arr.shape)}")
-    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
-        raise ModelFileError(f"{what}: contains NaN or inf")
-    return arr
+def _prefixed(state, prefix: str):
+    arrays, meta = state
+    return {f"{prefix}/{k}": v for k, v in arrays.items()}, meta
 
 
-def _get(arrays, key):
-    if key not in arrays:
-        raise ModelFileError(f"missing tensor {key!r}")
-    return arrays[key]
+def _load(from_state, arrays, meta, prefix: str):
+    """``from_state`` on the arrays under ``prefix/`` (the prefix stripped)."""
+    sub = {k[len(prefix) + 1:]: v for k, v in arrays.items() if k.startswith(prefix + "/")}
+    try:
+        return from_state(sub, meta)
+    except KeyError as e:
+        raise ModelFileError(f"{prefix}: missing {e}") from e
+    except (ValueError, TypeError) as e:
+        raise ModelFileError(f"{prefix}: {e}") from e
 
 
-# tHMM ------------------------------------------------------------------------------------
+def _kind(registry, meta, what: str, prefix: str):
+    kind = meta.get("kind") if isinstance(meta, dict) else None
+    if kind not in registry:
+        raise ModelFileError(f"{prefix}: unknown {what} {kind!r}; expected one of "
+                             f"{sorted(registry)}")
+    return registry[kind]
 
 
 def thmm_state(m: TimeBasedHMM, prefix: str):
-    arrays, meta = m.state_dict()
-    return {f"{prefix}/{k}": v for k, v in arrays.items()}, meta
+    return _prefixed(m.state_dict(), prefix)
 
 
 def thmm_from_state(arrays, meta, prefix: str) -> TimeBasedHMM:
-    sub = {k[len(prefix) + 1:]: v for k, v in arrays.items() if k.startswith(prefix + "/")}
-    try:
-        return TimeBasedHMM.from_state(sub, meta)
-    except ValueError as e:
-        raise ModelFileError(f"{prefix}: {e}") from e
-
-
-# Dependency models -----------------------------------------------------------------------------
-
-_DEP_ARRAYS = {
-    "gmm": ("weights_", "means_", "covs_", "mean_", "std_", "train_resp_", "theta_min_",
-            "theta_max_"),
-    "linear": ("coef_", "mean_", "std_", "f_mean_", "theta_cov_", "theta_min_", "theta_max_"),
-    "none": ("theta_min_", "theta_max_"),
-}
+    return _load(TimeBasedHMM.from_state, arrays, meta, prefix)
 
 
 def dependency_state(dep, prefix: str):
-    kind = {GMMDependency: "gmm", LinearDependency: "linear", NoDependency: "none"}[type(dep)]
-    hyper = {"gmm": lambda: {"n_components": dep.n_components, "reg": dep.reg,
-                             "max_iter": dep.max_iter, "tol": dep.tol, "seed": dep.seed,
-                             "init": getattr(dep, "init", "kmeans")},
-             "linear": lambda: {"alpha": dep.alpha}, "none": dict}[kind]()
-    meta = {"kind": kind, "hyper": hyper, "n_theta": dep.n_theta_, "n_f": dep.n_f_,
-            "groups": None if getattr(dep, "groups_", None) is None else
-            [str(g) for g in dep.groups_]}
-    arrays = {f"{prefix}/{a}": np.asarray(getattr(dep, a)) for a in _DEP_ARRAYS[kind]}
-    return arrays, meta
+    return _prefixed(dep.state_dict(), prefix)
 
 
 def dependency_from_state(arrays, meta, prefix: str):
-    kind = meta["kind"]
-    if kind not in DEPENDENCY_MODELS:
-        raise ModelFileError(f"unknown dependency model {kind!r}")
-    dep = DEPENDENCY_MODELS[kind](**meta["hyper"])
-    P, M = int(meta["n_theta"]), int(meta["n_f"])
-    dep.n_theta_, dep.n_f_ = P, M
-    for a in _DEP_ARRAYS[kind]:
-        setattr(dep, a, np.asarray(_get(arrays, f"{prefix}/{a}"), dtype=np.float64))
-    _expect(dep.theta_min_, (P,), "theta_min")
-    _expect(dep.theta_max_, (P,), "theta_max")
-    if kind == "gmm":
-        K = dep.weights_.shape[0]
-        _expect(dep.means_, (K, M + P), "gmm means")
-        _expect(dep.covs_, (K, M + P, M + P), "gmm covs")
-        _expect(dep.mean_, (M + P,), "gmm mean")
-        _expect(dep.std_, (M + P,), "gmm std")
-        dep.groups_ = None if meta["groups"] is None else np.asarray(meta["groups"])
-        n = 0 if dep.groups_ is None else len(dep.groups_)
-        if dep.groups_ is not None:
-            _expect(dep.train_resp_, (n, K), "gmm responsibilities")
-    elif kind == "linear":
-        _expect(dep.coef_, (P, M), "linear coefficients")
-        _expect(dep.f_mean_, (M,), "linear intercept")
-        _expect(dep.theta_cov_, (P, P), "theta covariance")
-    return dep
-
-
-# PHMM --------------------------------------------------------------------------------------
+    cls = _kind(DEPENDENCY_MODELS, meta, "dependency model", prefix)
+    return _load(cls.from_state, arrays, meta, prefix)
 
 
 def phmm_state(p: ParametricHMM, prefix: str):
-    arrays, meta = p.state_dict()
-    return {f"{prefix}/{k}": v for k, v in arrays.items()}, meta
+    return _prefixed(p.state_dict(), prefix)
 
 
 def phmm_from_state(arrays, meta, prefix: str) -> ParametricHMM:
-    sub = {k[len(prefix) + 1:]: v for k, v in arrays.items() if k.startswith(prefix + "/")}
-    try:
-        return ParametricHMM.from_state(sub, meta)
-    except ValueError as e:
-        raise ModelFileError(f"{prefix}: {e}") from e
-
-
-# Language ------------------------------------------------------------------------------------
+    return _load(ParametricHMM.from_state, arrays, meta, prefix)
 
 
 def language_state(lm, prefix: str):
-    kind = "latent" if isinstance(lm, MotionLanguageModel) else "naive"
-    hyper = ({"n_latent": lm.n_latent, "n_restarts": lm.n_restarts, "max_iter": lm.max_iter,
-              "tol": lm.tol, "smoothing": lm.smoothing, "seed": lm.seed} if kind == "latent"
-             else {"alpha": lm.alpha})
-    meta = {"kind": kind, "hyper": hyper, "symbols": list(lm.symbols_),
-            "vocabulary": list(lm.vocabulary_.words)}
-    return {f"{prefix}/log_prior": lm.log_prior_, f"{prefix}/log_pw": lm.log_pw_}, meta
+    return _prefixed(lm.state_dict(), prefix)
 
 
 def language_from_state(arrays, meta, prefix: str):
-    cls = {"latent": MotionLanguageModel, "naive": NaiveBayesLanguageModel}.get(meta["kind"])
-    if cls is None:
-        raise ModelFileError(f"unknown language model {meta['kind']!r}")
-    lm = cls(**meta["hyper"])
-    lm.symbols_ = tuple(meta["symbols"])
-    lm.vocabulary_ = Vocabulary(meta["vocabulary"])
-    S, V = len(lm.symbols_), len(lm.vocabulary_)
-    lm.log_prior_ = _expect(np.asarray(_get(arrays, f"{prefix}/log_prior")), (S,), "log_prior")
-    with np.errstate(invalid="ignore"):
-        lm.log_pw_ = np.asarray(_get(arrays, f"{prefix}/log_pw"))
-    _expect(lm.log_pw_, (S, V), "log P(w | symbol)")
-    return lm
+    cls = _kind(LANGUAGE_MODELS, meta, "language model", prefix)
+    return _load(cls.from_state, arrays, meta, prefix)
 
 
 def bigram_state(b: BigramModel, prefix: str):
-    return ({f"{prefix}/counts": b.counts_},
-            {"alpha": b.alpha, "vocabulary": list(b.vocabulary_.words)})
+    return _prefixed(b.state_dict(), prefix)
 
 
 def bigram_from_state(arrays, meta, prefix: str) -> BigramModel:
-    counts = np.asarray(_get(arrays, f"{prefix}/counts"), dtype=np.float64)
-    try:
-        return BigramModel.from_dict({"alpha": meta["alpha"], "vocabulary": {
-            "words": meta["vocabulary"]}, "counts": counts})
-    except ValueError as e:
-        raise ModelFileError(f"bigram: {e}") from e
+    return _load(BigramModel.from_state, arrays, meta, prefix)
 
 
-def encoder_state(enc: InvariantEncoder) -> dict:
-    if enc.features == "position":
-        return {"features": "position", "smoothing": enc.smoothing, "polyorder": enc.polyorder}
-    return {"features": enc.features, "smoothing": enc.smoothing, "polyorder": enc.polyorder,
-            "moving_fraction": enc.moving_fraction, "ref_distance": enc.ref_distance,
-            "min_speed": enc.min_speed}
+def encoder_state(enc, prefix: str):
+    return _prefixed(enc.state_dict(), prefix)
 
 
-def encoder_from_state(meta: dict) -> InvariantEncoder:
-    from .invariants import PositionEncoder
-
-    try:
-        if meta.get("features") == "position":
-            return PositionEncoder(**meta)
-        return InvariantEncoder(**meta)
-    except (TypeError, ValueError) as e:
-        raise ModelFileError(f"invariant encoder settings: {e}") from e
+def encoder_from_state(arrays, meta, prefix: str):
+    features = meta.get("features") if isinstance(meta, dict) else None
+    cls = PositionEncoder if features == "position" else InvariantEncoder
+    return _load(cls.from_state, arrays, meta, prefix)

@@ -864,8 +864,10 @@ class MotionLanguageSystem:
                                                         dtype=np.int64)
         la, lmeta = language_state(self.language_model, "language")
         ba, bmeta = bigram_state(self.bigram, "bigram")
+        ea, emeta = encoder_state(self.library.encoder, "encoder")
         arrays.update(la)
         arrays.update(ba)
+        arrays.update(ea)
         import hydra
         import pyro
         import safetensors
@@ -881,7 +883,7 @@ class MotionLanguageSystem:
             "env_names": list(self.env_names),
             "dim": self.library.dim,
             "env_ranges": {k: list(v) for k, v in self.env_ranges.items()},
-            "encoder": encoder_state(self.library.encoder),
+            "encoder": emeta,
             "dependency_kind": self.library.dependency_kind,
             "sharing": self.library.sharing, "holdout": list(self.library.holdout),
             "primitives": prims, "dependencies": deps,
@@ -980,7 +982,7 @@ class MotionLanguageSystem:
                                      f"{start.shape}, expected {expected}")
             starts[pm["name"]] = start
         vocab = Vocabulary(meta["vocabulary"])
-        lib = PrimitiveLibrary(phmms, encoder_from_state(meta["encoder"]), vocab,
+        lib = PrimitiveLibrary(phmms, encoder_from_state(arrays, meta["encoder"], "encoder"), vocab,
                                meta["env_names"], starts, meta["dependency_kind"],
                                meta["sharing"], meta["holdout"], dim=int(meta.get("dim", 2)))
         if len(lib.theta_names) != next(iter(deps)).n_theta_:

@@ -79,6 +79,48 @@ class BigramModel:
         self._check()
         return float(self.log_prob_[self._idx[a], self._idx[b]])
 
+    # State ------------------------------------------------------------------------------
+    #: Fitted attributes: :meth:`state_dict` stores the first two, :meth:`from_state`
+    #: derives the others from them.
+    FITTED = ("vocabulary_", "counts_")
+    DERIVED = ("tokens_", "log_prob_")
+
+    def state_dict(self) -> tuple[dict, dict]:
+        """``(arrays, meta)``: ``counts`` (V + 3, V + 3) over ``<s>``, the vocabulary,
+        ``<unk>``, ``</s>``; metadata ``alpha`` and ``vocabulary``. Raises ``RuntimeError``
+        if the model is not fitted or has a fitted attribute (trailing underscore) it does
+        not know how to store, so that a new attribute cannot be lost silently."""
+        self._check()
+        unknown = sorted(k for k in vars(self) if k.endswith("_") and not k.startswith("_")
+                         and k not in self.FITTED + self.DERIVED)
+        if unknown:
+            raise RuntimeError(f"BigramModel.state_dict does not store {unknown}; add them "
+                               "to FITTED and to state_dict / from_state")
+        return ({"counts": np.asarray(self.counts_, dtype=np.float64)},
+                {"alpha": float(self.alpha), "vocabulary": list(self.vocabulary_.words)})
+
+    @classmethod
+    def from_state(cls, arrays, meta) -> BigramModel:
+        """Rebuild a fitted model from :meth:`state_dict`'s output, checking the counts'
+        shape and finiteness (``ValueError`` naming them otherwise)."""
+        alpha = meta.get("alpha")
+        if isinstance(alpha, bool) or not isinstance(alpha, int | float):
+            raise ValueError(f"alpha: expected a number, got {alpha!r}")
+        model = cls(alpha=float(alpha))
+        model.vocabulary_ = Vocabulary(meta.get("vocabulary") or ())
+        model.tokens_ = (BOS, *model.vocabulary_.words, UNKNOWN, EOS)
+        model._idx = {t: i for i, t in enumerate(model.tokens_)}
+        if "counts" not in arrays:
+            raise ValueError("missing tensor 'counts'")
+        counts = np.asarray(arrays["counts"], dtype=np.float64)
+        if counts.shape != (len(model.tokens_),) * 2:
+            raise ValueError(f"bigram counts have shape {counts.shape}, expected "
+                             f"{(len(model.tokens_),) * 2}")
+        if not np.isfinite(counts).all():
+            raise ValueError("bigram counts contain NaN or inf")
+        model._set_counts(counts)
+        return model
+
     def to_dict(self) -> dict:
         self._check()
         return {"alpha": self.alpha, "vocabulary": self.vocabulary_.to_dict(),
@@ -86,13 +128,5 @@ class BigramModel:
 
     @classmethod
     def from_dict(cls, d: dict) -> BigramModel:
-        model = cls(alpha=float(d["alpha"]))
-        model.vocabulary_ = Vocabulary.from_dict(d["vocabulary"])
-        model.tokens_ = (BOS, *model.vocabulary_.words, UNKNOWN, EOS)
-        model._idx = {t: i for i, t in enumerate(model.tokens_)}
-        counts = np.asarray(d["counts"], dtype=np.float64)
-        if counts.shape != (len(model.tokens_),) * 2:
-            raise ValueError(f"bigram counts have shape {counts.shape}, expected "
-                             f"{(len(model.tokens_),) * 2}")
-        model._set_counts(counts)
-        return model
+        return cls.from_state({"counts": d["counts"]},
+                              {"alpha": d["alpha"], "vocabulary": d["vocabulary"]["words"]})

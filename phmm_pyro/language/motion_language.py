@@ -59,6 +59,29 @@ class Recognition:
         return float(self.probabilities[0])
 
 
+def _array(arrays, key, shape, neg_inf=False):
+    """``arrays[key]`` as float64 of exactly ``shape``, finite (``neg_inf``: -inf allowed),
+    or ``ValueError`` naming it."""
+    if key not in arrays:
+        raise ValueError(f"missing tensor {key!r}")
+    a = np.asarray(arrays[key], dtype=np.float64)
+    if a.shape != tuple(shape):
+        raise ValueError(f"{key}: expected shape {tuple(shape)}, got {a.shape}")
+    if not (np.isfinite(a) | (neg_inf & (a == -np.inf))).all():
+        raise ValueError(f"{key}: contains NaN or inf" + (" (other than -inf)" if neg_inf
+                                                          else ""))
+    return a
+
+
+def _numbers(meta, key):
+    v = meta.get(key)
+    if not isinstance(v, list) or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) and np.isfinite(x)
+            for x in v):
+        raise ValueError(f"{key}: expected a list of finite numbers, got {v!r}")
+    return [float(x) for x in v]
+
+
 class _LanguageModelBase:
     def _check_pairs(self, symbols, sentences):
         symbols, sentences = list(symbols), list(sentences)
@@ -79,6 +102,64 @@ class _LanguageModelBase:
     def _check_fitted(self):
         if not hasattr(self, "log_pw_"):
             raise RuntimeError(f"this {type(self).__name__} is not fitted yet; call fit first")
+
+    # State ------------------------------------------------------------------------------
+    #: Fitted attributes :meth:`state_dict` stores (subclasses extend it).
+    FITTED = ("symbols_", "vocabulary_", "log_prior_", "log_pw_")
+
+    def hyperparameters(self) -> dict:
+        """The ``__init__`` arguments, JSON-able."""
+        raise NotImplementedError
+
+    def state_dict(self) -> tuple[dict, dict]:
+        """``(arrays, meta)``: ``log_prior`` (S,) and ``log_pw`` (S, V) (and the latent
+        model's factors) as NumPy arrays; JSON-able metadata with ``kind``, the
+        hyper-parameters, ``symbols`` and ``vocabulary``. Raises ``RuntimeError`` if the
+        model is not fitted or has a fitted attribute (trailing underscore) it does not know
+        how to store, so that a new attribute cannot be lost silently."""
+        self._check_fitted()
+        unknown = sorted(k for k in vars(self) if k.endswith("_") and not k.startswith("_")
+                         and k not in self.FITTED)
+        if unknown:
+            raise RuntimeError(f"{type(self).__name__}.state_dict does not store {unknown}; "
+                               "add them to FITTED and to state_dict / from_state")
+        arrays = {"log_prior": np.asarray(self.log_prior_, dtype=np.float64),
+                  "log_pw": np.asarray(self.log_pw_, dtype=np.float64)}
+        meta = {"kind": self.kind, "hyper": self.hyperparameters(),
+                "symbols": list(self.symbols_), "vocabulary": list(self.vocabulary_.words)}
+        self._store_extra(arrays, meta)
+        return arrays, meta
+
+    def _store_extra(self, arrays, meta):
+        pass
+
+    @classmethod
+    def from_state(cls, arrays, meta):
+        """Rebuild a fitted model from :meth:`state_dict`'s output, checking every shape
+        and value (``ValueError`` naming the entry otherwise)."""
+        if meta.get("kind") != cls.kind:
+            raise ValueError(f"the state is of a {meta.get('kind')!r} language model, not "
+                             f"{cls.kind!r}")
+        try:
+            lm = cls(**dict(meta.get("hyper", {})))
+        except TypeError as e:
+            raise ValueError(f"{cls.kind} language model settings: {e}") from e
+        symbols = meta.get("symbols")
+        if (not isinstance(symbols, list) or not symbols
+                or len(set(map(repr, symbols))) != len(symbols)):
+            raise ValueError(f"symbols: expected a non-empty list of distinct names, got "
+                             f"{symbols!r}")
+        lm.symbols_ = tuple(symbols)
+        lm.vocabulary_ = Vocabulary(meta.get("vocabulary") or ())
+        S, V = len(lm.symbols_), len(lm.vocabulary_)
+        lm.log_prior_ = _array(arrays, "log_prior", (S,))
+        # log P(w | symbol) may be -inf (a word never seen with a symbol, no smoothing).
+        lm.log_pw_ = _array(arrays, "log_pw", (S, V), neg_inf=True)
+        lm._load_extra(arrays, meta)
+        return lm
+
+    def _load_extra(self, arrays, meta):
+        pass
 
     def word_log_prob(self) -> np.ndarray:
         """``log P(w | lambda)``, shape (n_symbols, V)."""
@@ -115,10 +196,15 @@ class NaiveBayesLanguageModel(_LanguageModelBase):
         Pseudo-count per (symbol, word).
     """
 
+    kind = "naive"
+
     def __init__(self, alpha: float = 0.1):
         if not alpha > 0:
             raise ValueError(f"alpha must be > 0, got {alpha!r}")
         self.alpha = alpha
+
+    def hyperparameters(self) -> dict:
+        return {"alpha": float(self.alpha)}
 
     def fit(self, symbols, sentences):
         counts = self._check_pairs(symbols, sentences)
@@ -165,6 +251,11 @@ class MotionLanguageModel(_LanguageModelBase):
         Fraction of the distinct training (symbol, sentence) pairs recognised by the kept run.
     """
 
+    kind = "latent"
+    FITTED = _LanguageModelBase.FITTED + (
+        "n_latent_", "history_", "log_likelihoods_", "training_recognition_",
+        "p_word_given_latent_", "p_latent_given_symbol_")
+
     def __init__(self, n_latent: int | None = None, n_restarts: int = 5, max_iter: int = 500,
                  tol: float = 1e-10, smoothing: float = 1e-3, seed: int = 0):
         if (n_latent is not None and n_latent < 1) or n_restarts < 1:
@@ -175,6 +266,37 @@ class MotionLanguageModel(_LanguageModelBase):
         self.tol = tol
         self.smoothing = smoothing
         self.seed = seed
+
+    def hyperparameters(self) -> dict:
+        return {"n_latent": None if self.n_latent is None else int(self.n_latent),
+                "n_restarts": int(self.n_restarts), "max_iter": int(self.max_iter),
+                "tol": float(self.tol), "smoothing": float(self.smoothing),
+                "seed": int(self.seed)}
+
+    def _store_extra(self, arrays, meta):
+        arrays["p_word_given_latent"] = np.asarray(self.p_word_given_latent_, dtype=np.float64)
+        arrays["p_latent_given_symbol"] = np.asarray(self.p_latent_given_symbol_,
+                                                     dtype=np.float64)
+        meta.update({"n_latent": int(self.n_latent_),
+                     "history": [float(h) for h in self.history_],
+                     "log_likelihoods": [float(h) for h in self.log_likelihoods_],
+                     "training_recognition": float(self.training_recognition_)})
+
+    def _load_extra(self, arrays, meta):
+        L = meta.get("n_latent")
+        if isinstance(L, bool) or not isinstance(L, int) or L < 1:
+            raise ValueError(f"n_latent: expected an int >= 1, got {L!r}")
+        S, V = len(self.symbols_), len(self.vocabulary_)
+        self.n_latent_ = L
+        self.p_word_given_latent_ = _array(arrays, "p_word_given_latent", (L, V))
+        self.p_latent_given_symbol_ = _array(arrays, "p_latent_given_symbol", (S, L))
+        self.history_ = _numbers(meta, "history")
+        self.log_likelihoods_ = _numbers(meta, "log_likelihoods")
+        rec = _numbers({"training_recognition": [meta.get("training_recognition")]},
+                       "training_recognition")[0]
+        if not 0 <= rec <= 1:
+            raise ValueError(f"training_recognition: expected a fraction, got {rec}")
+        self.training_recognition_ = rec
 
     @staticmethod
     def _informed_start(counts, n_latent):
