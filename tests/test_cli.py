@@ -116,3 +116,14 @@ def test_train_passes_verbose_to_em():
 
     assert compose_config("train", ["verbose=true"]).verbose is True
     assert compose_config("train").verbose is False
+
+
+@pytest.mark.parametrize("query", ["go behind the box left, slow", "go left, it's slow",
+                                   "turn left"])
+def test_sentences_with_commas_and_quotes_are_text(query):
+    """A sentence is text: Hydra would read ``query=a, b`` as a sweep (it did, with the
+    README's own example) and choke on an apostrophe."""
+    from phmm_pyro.cli.common import compose_config
+
+    assert compose_config("generate", [f"query={query}"]).query == query
+    assert compose_config("recognize", [f"sentence={query}"]).sentence == query

@@ -25,10 +25,27 @@ class UserError(Exception):
 _ENV_OVERRIDE = re.compile(r"^env\.[A-Za-z_][A-Za-z0-9_]*=")
 
 
+_TEXT_OVERRIDE = re.compile(r"^(query|sentence)=(.*)$", flags=re.S)
+
+
+def _quote_text(o: str) -> str:
+    """``query=go behind the box left, slow`` as Hydra's quoted string: a sentence is text,
+    and Hydra would read its comma as a sweep or a list."""
+    m = _TEXT_OVERRIDE.match(o)
+    if m is None:
+        return o
+    value = m.group(2)
+    if len(value) >= 2 and value[0] == value[-1] and value[0] in "'\"":
+        return o  # already quoted for Hydra
+    escaped = value.replace("'", "\\'")
+    return f"{m.group(1)}='{escaped}'"
+
+
 def normalise_overrides(overrides: Sequence[str]) -> list[str]:
     """``env.NAME=VALUE`` for any NAME: the ``env`` node starts empty, so Hydra would need
-    ``+env.NAME``; the commands add it (``++``: add or replace) so users never type it."""
-    return [f"++{o}" if _ENV_OVERRIDE.match(o) else o for o in overrides]
+    ``+env.NAME``; the commands add it (``++``: add or replace) so users never type it.
+    ``query=`` and ``sentence=`` are quoted, so a sentence may hold commas."""
+    return [f"++{o}" if _ENV_OVERRIDE.match(o) else _quote_text(o) for o in overrides]
 
 
 def compose_config(config_name: str, overrides: Sequence[str] = ()):
