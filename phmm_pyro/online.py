@@ -445,13 +445,15 @@ class OnlineRecognizer:
         for i, prim in enumerate(self.primitives):
             phmm = self.library.phmms[prim]
             f = getattr(phmm, "f_", None)
-            if f is None or "means" not in phmm.layout.adapt:
+            if f is None or "means" not in getattr(phmm.layout, "adapt", ("means",)):
                 continue
             import torch
 
+            # Each demo's adapted state means, in whatever parametrisation f is expressed
+            # (the layout's decode is the inverse of its encode, offset included).
             bar = phmm.thmm.params_
-            vec = phmm.layout.flatten(bar)[None] + phmm.f_offset_ + torch.as_tensor(f)
-            _, means, _ = phmm.layout.unflatten(vec, bar)
+            f = torch.as_tensor(f, device=phmm.f_offset_.device) + phmm.f_offset_
+            _, means, _ = phmm.layout.decode(f, bar)
             v = means[..., 1].detach().cpu().numpy()  # (n_demos, N, K)
             x = 1.0 / np.asarray(phmm.thmm.durations_, dtype=np.float64)
             if v.shape[0] != x.shape[0] or v.shape[0] < 3 or np.var(x) <= 0:

@@ -24,12 +24,12 @@ ROOT = Path(__file__).resolve().parents[1]
 PRIMS = ("go straight", "turn left", "turn right")
 
 
-def _fit(time_axis):
+def _fit(time_axis, **kwargs):
     ds = make_navigation_dataset(seed=0, n_per_primitive=6, primitives=PRIMS)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return MotionLanguageSystem.fit(ds, n_states=5, time_axis=time_axis,
-                                        thmm_kwargs={"max_iter": 15})
+                                        thmm_kwargs={"max_iter": 15}, **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -340,3 +340,18 @@ def test_benchmark_runs_with_tiny_settings(tmp_path, phase_system, monkeypatch):
     for m in ("latency_median_ms", "cpu_latency_mean_ms", "false_alarm_rate",
               "said_remainder_err_pct", "disagree_early_before_60pct"):
         assert m in set(table.metric), m
+
+
+@pytest.mark.parametrize("parametrisation", ["relative", "effects"])
+def test_duration_aware_states_in_every_parametrisation(parametrisation, held_out):
+    """The duration-aware speed means come from the PHMM's samples of f in whatever
+    parametrisation they are expressed (``model=generalized`` uses ``effects``; the
+    recognizer once assumed the state layout and failed on it)."""
+    system = _fit("phase", phmm_kwargs={"parametrisation": parametrisation})
+    rec = OnlineRecognizer(system, env={"box_size": 2.0})
+    state = _fit("phase")
+    ref = OnlineRecognizer(state, env={"box_size": 2.0})
+    d = held_out[0]
+    est, _ = _stream(rec, d)
+    assert est.best == d.primitive == _stream(ref, d)[0].best
+    assert np.isfinite(rec._vshift).all() and np.abs(rec._vshift).max() > 0
