@@ -174,7 +174,7 @@ class _Layout:
         return log_dur, means, covs
 
 
-class _RelativeLayout:
+class _RelativeLayout(_Layout):
     """Per-state changes in units that mean the same in every primitive (``relative``).
 
     - transitions: log ratio of each state's expected duration (as in ``state``);
@@ -187,19 +187,10 @@ class _RelativeLayout:
     """
 
     def __init__(self, bar: THMMParams, adapt: Sequence[str], signed_floor: float = 0.1):
-        _check_adapt(adapt)
-        self.adapt = tuple(a for a in ADAPTABLE if a in adapt)
-        self.N, self.K, self.D = bar.means.shape
+        super().__init__(bar, adapt)  # the same blocks and sizes as the state layout
         if self.D < 3:
             raise ValueError("relative parametrisations need time, speed and a signed feature")
         self.e2 = float(signed_floor) ** 2
-        self.iu = torch.triu_indices(self.D, self.D)
-        self.sizes = {"transitions": self.N, "means": self.N * self.K * self.D,
-                      "covariances": self.N * self.K * self.iu.shape[1]}
-
-    @property
-    def size(self) -> int:
-        return sum(self.sizes[a] for a in self.adapt)
 
     def names(self) -> list[str]:
         out = []
