@@ -49,7 +49,8 @@ from phmm_pyro.online import DisagreementRule, OnlineRecognizer
 
 DEFAULTS = {"out": "online.csv", "model_path": None, "data": "navigation", "train_seed": 0,
             "test_seed": 1, "n_per_primitive": 10, "scenario": {}, "threads": 1,
-            "rule": {"threshold": 0.005, "hold": 0.1, "correlation_time": 0.4}, "durations": 32}
+            "rule": {"threshold": 0.005, "hold": 0.1, "correlation_time": 0.4}, "durations": 32,
+            "recognizer": {}}
 FRACTIONS = np.round(np.arange(1, 11) / 10, 2)
 REMAINDER_AT = (0.25, 0.5, 0.75)
 
@@ -98,7 +99,8 @@ def run_demo(system, d, cfg_bench, rule):
     # sentence from the recorded likelihoods).
     sentence = d.sentence if scen_has_sentences(system, d) else None
     rec = OnlineRecognizer(system, env=env, rule=rule, durations=int(cfg_bench.durations),
-                           sentence=sentence)
+                           sentence=sentence,
+                           **OmegaConf.to_container(cfg_bench.recognizer, resolve=True))
     T = len(d.t)
     marks = {max(int(round(f * T)) - 1, 0): f for f in FRACTIONS}
     rmarks = {max(int(round(f * T)) - 1, 0): f for f in REMAINDER_AT}
@@ -113,7 +115,7 @@ def run_demo(system, d, cfg_bench, rule):
         e = rec.update(d.t[k], d.xy[k, 0], d.xy[k, 1])
         lat[k] = time.perf_counter() - t0
         cpu[k] = time.thread_time() - c0
-        loglik[k] = [e.log_likelihood[p] for p in rec.primitives]
+        loglik[k] = [e.rule_log_likelihood[p] for p in rec.primitives]
         feats[k] = rec.encoder.speed, rec.encoder.feature
         if k in marks:
             rows.append({"fraction": marks[k], "online": e.best, "phase_err":
@@ -200,6 +202,8 @@ def main():
         if (i + 1) % 10 == 0:
             print(f"{i + 1}/{len(test)} demos", flush=True)
     rec_df = pd.DataFrame(records)
+    # Per demo and fraction (what each method answered), beside the table.
+    rec_df.to_csv(str(cfg.out).removesuffix(".csv") + "_records.csv", index=False)
     out = []
     for f, g in rec_df.groupby("fraction"):
         for m in ("online", "rescore", "nearest"):
@@ -255,6 +259,13 @@ def main():
             {"method": "online", "metric": "n_late_pairs", "fraction": np.nan,
              "value": float(len(late))},
         ]
+        alarms = pr[pr.match & pr.detected_at.notna()]
+        if len(alarms):
+            print("false alarms (matching pairs flagged, at fraction):\n" +
+                  alarms[["performed", "detected_at"]].round(3).to_string(index=False))
+        late_missed = late[late.detected_at.isna()].groupby(["performed", "named"]).size()
+        if len(late_missed):
+            print("late pairs never detected:\n" + late_missed.to_string())
         missed = early[~det].groupby(["performed", "named"]).size()
         if len(missed):
             print("early pairs detected late or never:\n" + missed.to_string())

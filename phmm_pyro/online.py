@@ -71,7 +71,7 @@ from .data import DemonstrationFormatError
 from .invariants import decode
 
 __all__ = ["DisagreementRule", "OnlineEstimate", "OnlineInvariantEncoder", "OnlineRecognizer",
-           "STREAM", "plot_recognition", "recognize_trajectory"]
+           "PositionModel", "STREAM", "plot_recognition", "recognize_trajectory"]
 
 STREAM = "online stream"  # the ``source`` named in errors about streamed samples
 
@@ -212,6 +212,7 @@ class DisagreementRule:
     hold: float = 0.1
     correlation_time: float = 0.4
     latch: bool = True
+    position_weight: float = 0.1
 
     def __post_init__(self):
         if not 0 < self.threshold < 1:
@@ -220,6 +221,8 @@ class DisagreementRule:
             raise ValueError(f"hold must be >= 0 seconds, got {self.hold}")
         if not self.correlation_time > 0:
             raise ValueError(f"correlation_time must be > 0 s, got {self.correlation_time}")
+        if not (math.isfinite(self.position_weight) and self.position_weight >= 0):
+            raise ValueError(f"position_weight must be >= 0, got {self.position_weight}")
 
     def tempered(self, log_likelihood, dt0: float) -> np.ndarray:
         """Tempered posteriors (..., P) from log-likelihoods (..., P) of the primitives."""
@@ -243,6 +246,107 @@ class DisagreementRule:
             else:
                 since = None
         return None
+
+
+# Where the motion is ------------------------------------------------------------------------
+
+
+class PositionModel:
+    """The displacement from the start as a function of phase, per primitive, for one
+    environment: a linear-Gaussian regression on the environment of the demonstrations'
+    paths, on a common phase grid.
+
+    For primitive p and phase tau, ``x - x_0 ~ N(a_p(tau), S_p(tau))``: ``a_p`` the
+    least-squares (ridge on the slopes) prediction at the environment of the demos'
+    displacements from their start at phase tau (their sample index over their length), and
+    ``S_p`` the residual covariance of that regression plus an isotropic floor (``floor``
+    times the mean path length of all demos, the same for every primitive). This is what nearest-demonstration matching
+    knows (where a motion of this primitive is at this point of it), as a density: the
+    time warps and lateral deviations of the demos are its spread; the environment moves its
+    mean (a wider box, a wider detour). The invariant tHMM features (speed, heading) discard
+    it. Planar: the first two coordinates.
+
+    ``log_prob(tau (J,), dx, dy)`` gives the log-density (P, J) for phases ``min(tau, 1)``
+    on a grid of ``n_grid`` phases (nearest grid point for the covariance, linear
+    interpolation for the mean).
+    """
+
+    def __init__(self, mean, cov):
+        mean = np.asarray(mean, dtype=np.float64)  # (P, G, 2)
+        cov = np.asarray(cov, dtype=np.float64)  # (P, G, 2, 2)
+        if mean.ndim != 3 or mean.shape[-1] != 2 or cov.shape != mean.shape + (2,):
+            raise ValueError(f"expected mean (P, G, 2) and cov (P, G, 2, 2), got "
+                             f"{mean.shape} and {cov.shape}")
+        det = cov[..., 0, 0] * cov[..., 1, 1] - cov[..., 0, 1] * cov[..., 1, 0]
+        if not (np.isfinite(mean).all() and np.isfinite(cov).all() and (det > 0).all()):
+            raise ValueError("position model: non-finite mean or singular covariance")
+        self.mean = mean
+        self.cov = cov
+        self._G = mean.shape[1]
+        # Precision entries and log-normaliser per (p, g).
+        self._paa = cov[..., 1, 1] / det
+        self._pbb = cov[..., 0, 0] / det
+        self._pab = -cov[..., 0, 1] / det
+        self._c = -0.5 * np.log(det) - math.log(2 * math.pi)
+
+    @classmethod
+    def from_system(cls, system, primitives, env, floor: float = 0.005, n_grid: int = 101,
+                    ridge: float = 1.0):
+        """From the demonstrations stored with ``system`` (``system.demos``), or ``None``
+        when some primitive has none."""
+        names = tuple(system.library.env_names)
+        q = np.array([float(env[e]) for e in names], dtype=np.float64)
+        grid = np.linspace(0.0, 1.0, n_grid)
+        if not all(system.demos.get(p) for p in primitives):
+            return None
+        # One floor for every primitive: a floor that grew with each primitive's own path
+        # length would favour the short ones wherever all primitives agree (the start).
+        lengths = [np.linalg.norm(np.diff(np.asarray(xy)[:, :2], axis=0), axis=1).sum()
+                   for p in primitives for _, xy in system.demos[p]]
+        var_floor = (floor * max(float(np.mean(lengths)), 1e-9)) ** 2
+        means, covs = [], []
+        for p in primitives:
+            paths = system.demos[p]
+            E = np.stack([np.asarray(e, dtype=np.float64).reshape(-1) for e, _ in paths])
+            Y = np.stack([cls._on_grid(np.asarray(xy, dtype=np.float64)[:, :2], grid)
+                          for _, xy in paths])  # (n, G, 2)
+            n = len(paths)
+            # Standardised environment, centred on the query: the intercept is the
+            # prediction. Ridge on the slopes (none on the intercept).
+            scale = E.std(0)
+            scale = np.where(scale > 1e-12, scale, 1.0)
+            X = np.column_stack([np.ones(n), (E - q) / scale]) if E.shape[1] else np.ones((n, 1))
+            reg = np.diag([0.0] + [ridge] * (X.shape[1] - 1))
+            coef = np.linalg.solve(X.T @ X + reg, X.T @ Y.reshape(n, -1))  # (k, G*2)
+            res = (Y.reshape(n, -1) - X @ coef).reshape(n, len(grid), 2)
+            dof = max(n - np.linalg.matrix_rank(X), 1)
+            cov = np.einsum("ngi,ngj->gij", res, res) / dof
+            cov = cov + var_floor * np.eye(2)
+            means.append(coef[0].reshape(len(grid), 2))
+            covs.append(cov)
+        return cls(np.stack(means), np.stack(covs))
+
+    @staticmethod
+    def _on_grid(xy, grid):
+        """A path's displacement from its start at phases ``grid`` (its index over its
+        length: the stored paths are thinned uniformly in time)."""
+        u = np.linspace(0.0, 1.0, len(xy)) if len(xy) > 1 else np.zeros(1)
+        d = xy - xy[0]
+        if len(xy) == 1:
+            return np.zeros((len(grid), 2))
+        return np.column_stack([np.interp(grid, u, d[:, 0]), np.interp(grid, u, d[:, 1])])
+
+    def log_prob(self, tau, dx, dy):
+        """log N((dx, dy); a_p(tau_j), S_p(tau_j)), shape (P, J)."""
+        u = np.minimum(np.asarray(tau, dtype=np.float64), 1.0) * (self._G - 1)
+        lo = np.minimum(u.astype(np.int64), self._G - 2)
+        w = (u - lo)[None, :, None]
+        m = self.mean[:, lo] * (1.0 - w) + self.mean[:, lo + 1] * w  # (P, J, 2)
+        g = np.rint(u).astype(np.int64)
+        a = dx - m[..., 0]
+        b = dy - m[..., 1]
+        q = self._paa[:, g] * a * a + 2 * self._pab[:, g] * a * b + self._pbb[:, g] * b * b
+        return self._c[:, g] - 0.5 * q
 
 
 # The recognizer ------------------------------------------------------------------------------
@@ -273,6 +377,8 @@ class OnlineEstimate:
     log_likelihood_ended : dict primitive -> log-likelihood if the motion ended here
     named_probability : float or None
         The named primitive's tempered posterior, what the rule thresholds.
+    rule_log_likelihood : dict primitive -> the log-likelihood the rule tempers (the
+        position evidence weighted by the rule's ``position_weight``)
     """
 
     t: float
@@ -286,6 +392,7 @@ class OnlineEstimate:
     log_likelihood: dict
     log_likelihood_ended: dict
     named_probability: float | None = None
+    rule_log_likelihood: dict | None = None
 
 
 class OnlineRecognizer:
@@ -321,6 +428,25 @@ class OnlineRecognizer:
         Include the per-sample 1 / T_j of the phase coordinate (off: measured better).
     duration_aware : bool
         Move each state's speed mean with the duration hypothesis (phase axis only).
+    position : bool
+        Add the position channel (:class:`PositionModel`): where the motion is, from the
+        demonstrations stored in the model file, as one more emission conditioned on the
+        primitive and the duration hypothesis (phase axis only; off, or without stored
+        demonstrations, the recursion is the tHMMs' alone).
+    position_floor : float
+        Standard deviation floor of the position channel, as a fraction of the demos'
+        mean path length (one value for all primitives).
+    model : {"phmm", "thmm"}
+        The states each primitive is filtered with: its PHMM parameterised for the
+        environment and the primitive's name without modifiers (``lib.theta(primitive,
+        env)``: a wider box, a wider detour), or the tHMM's lambda_bar (f = 0, the offline
+        recognition of :mod:`phmm_pyro.describe`). Never the spoken sentence: the
+        recognition does not assume what it checks.
+    position_weight : float
+        Weight of each sample's position evidence relative to its tHMM evidence (> 0).
+        Positions are correlated over longer than the features: after the rule's tempering
+        the channel counts one independent observation per ``correlation_time /
+        position_weight`` seconds.
 
     Notes
     -----
@@ -333,7 +459,9 @@ class OnlineRecognizer:
                  durations=32, duration_margin: float = 1.5,
                  duration_bandwidth: float = 0.1, encoder: OnlineInvariantEncoder | None = None,
                  rate_adapt: bool = True, reference: str = "measured",
-                 feature_noise=0.25, jacobian: bool = False, duration_aware: bool = True):
+                 feature_noise=0.25, jacobian: bool = False, duration_aware: bool = True,
+                 position: bool = True, position_floor: float = 0.005,
+                 position_weight: float = 1.0, model: str = "thmm"):
         lib = system.library
         self.system = system
         self.library = lib
@@ -359,6 +487,14 @@ class OnlineRecognizer:
         if len(shapes) != 1:
             raise ValueError(f"all primitives' tHMMs must have one shape, got {shapes}")
         self.duration_aware = bool(duration_aware) and self.time_axis == "phase"
+        if model not in ("phmm", "thmm"):
+            raise ValueError(f"model must be 'phmm' or 'thmm', got {model!r}")
+        self.model = model
+        if model == "phmm":
+            self._params = [lib.phmms[p].parameters(lib.theta(p, self.env)[0]).params.index(0)
+                            for p in self.primitives]
+        else:
+            self._params = [m.params_ for m in thmms]
         self._set_durations(thmms, durations, duration_margin, duration_bandwidth)
         self._set_model(thmms, feature_noise)
         if not jacobian:
@@ -377,13 +513,22 @@ class OnlineRecognizer:
         self._phi0 = None
         if reference == "start" and base.features == "heading":
             self._phi0 = np.array([lib.starts[p][2] for p in self.primitives])
+        if not (math.isfinite(position_weight) and position_weight > 0):
+            raise ValueError(f"position_weight must be > 0, got {position_weight}")
+        self.position_weight = float(position_weight)
+        self.position_model = None
+        if position and self.time_axis == "phase":
+            self.position_model = PositionModel.from_system(
+                system, self.primitives, self.env, floor=position_floor)
+        self.position = self.position_model is not None
         self._remainder_models = {}
         self.reset()
 
     # Set-up -------------------------------------------------------------------------------
     def _set_model(self, thmms, feature_noise):
-        mu = np.stack([m.params_.means.detach().cpu().numpy() for m in thmms])  # P,N,K,D
-        cov = np.stack([m.params_.covs.detach().cpu().numpy() for m in thmms])
+        pars = self._params
+        mu = np.stack([m.means.detach().cpu().numpy() for m in pars])  # P,N,K,D
+        cov = np.stack([m.covs.detach().cpu().numpy() for m in pars])
         # The causal features are the offline ones plus estimation error: marginalising it
         # adds its variance to every state's feature covariance (a state whose offline
         # feature is exactly constant, e.g. the heading before moving, otherwise makes
@@ -404,8 +549,8 @@ class OnlineRecognizer:
         if self.duration_aware:
             cov = self._duration_aware_speed(mu, cov)
         cov[..., range(1, F + 1), range(1, F + 1)] += noise**2
-        w = np.stack([m.params_.weights.detach().cpu().numpy() for m in thmms])
-        trans = np.stack([m.params_.trans.detach().cpu().numpy() for m in thmms])
+        w = np.stack([m.weights.detach().cpu().numpy() for m in pars])
+        trans = np.stack([m.trans.detach().cpu().numpy() for m in pars])
         P, N, K, D = mu.shape
         prec = np.linalg.inv(cov)
         _, logdet = np.linalg.slogdet(cov)
@@ -424,7 +569,8 @@ class OnlineRecognizer:
         self._dt0 = np.array([m.dt_ for m in thmms])
         self._stay = stay
         self._N, self._K = N, K
-        self._expected = np.array([m.expected_duration() for m in thmms])
+        self._expected = np.array([m.expected_duration(par)
+                                   for m, par in zip(thmms, pars, strict=True)])
         self._r = None
         self._set_rate(1.0, force=True)
 
@@ -467,7 +613,11 @@ class OnlineRecognizer:
             trial[:, :, 1, 1] = new
             if (np.linalg.eigvalsh(trial)[..., 0] > 0).all():
                 cov[i] = trial
-            self._vshift[i] = b[None] * (1.0 / self.durations_ - x.mean())[:, None, None]
+            # The regression is centred where the states' speeds belong: lambda_bar's at
+            # the mean 1 / T of the demos, a parameterised model's at its own duration.
+            centre = x.mean() if self.model == "thmm" else \
+                1.0 / phmm.thmm.expected_duration(self._params[i])
+            self._vshift[i] = b[None] * (1.0 / self.durations_ - centre)[:, None, None]
         return cov
 
     def _set_rate(self, r, force=False):
@@ -543,6 +693,8 @@ class OnlineRecognizer:
         self.encoder.reset()
         self._alpha = None
         self._t0 = self._t_prev = None
+        self._x0 = None
+        self._pos = None
         self._dt_last = -1.0
         self._weight = None
         self._n = 0
@@ -588,6 +740,7 @@ class OnlineRecognizer:
         weight = None
         if self._t0 is None:
             self._t0 = t
+            self._x0 = (x, y)
         elif self.rate_adapt:
             dt = t - self._t_prev
             if abs(dt - self._dt_last) > 1e-9 * dt:  # a new sample period: new transitions
@@ -630,6 +783,15 @@ class OnlineRecognizer:
         lb = lb[..., 0] if self._K == 1 else _logsumexp(lb, -1)
         if self.jacobian:
             lb = lb + self._jac[None, :, None]
+        if self.position_model is not None:
+            # Where the motion is: one more emission, given the primitive and the duration
+            # hypothesis. Every state of a hypothesis gets the same term, so it is kept
+            # apart, (P, J), and weighted when the estimate is formed: the recognition and
+            # the disagreement rule weigh it differently.
+            pl = self.position_model.log_prob(tau, x - self._x0[0], y - self._x0[1])
+            if weight is not None:
+                pl = pl * weight[..., 0]
+            self._pos = pl if self._pos is None else self._pos + pl
         if weight is not None:
             lb = lb * weight
         if self._alpha is None:
@@ -646,14 +808,22 @@ class OnlineRecognizer:
         self._last = self._estimate(t, trel)
         return self._last
 
+    def _position(self, weight):
+        """The weighted position evidence per (primitive, hypothesis), (P, J) or 0."""
+        return 0.0 if self._pos is None else weight * self._pos
+
     def _estimate(self, t, trel):
         alpha = self._alpha
         L = _logsumexp_finite(alpha)  # (P, J); the first state is always reachable
-        joint = self._log_dprior + L
+        base = self._log_dprior + L
+        joint = base + self._position(self.position_weight)
         M = _logsumexp_finite(joint)  # (P,)
+        M_rule = M if self.rule.position_weight == self.position_weight else \
+            _logsumexp_finite(base + self._position(self.rule.position_weight))
         if self._n >= self._N:
             ended = alpha[..., -1] + (self._log_exit[:, None] if self.end_state else 0.0)
-            Me = _logsumexp_finite(self._log_dprior + ended)
+            Me = _logsumexp_finite(self._log_dprior + ended +
+                                   self._position(self.position_weight))
         else:  # the last state cannot be reached in fewer than N samples
             Me = np.full(len(self.primitives), -np.inf)
         post = np.exp(M - M.max())
@@ -668,13 +838,14 @@ class OnlineRecognizer:
             duration = trel + float(g @ self._remaining_samples(b)) * self._dt0[b]
             phase = trel / duration if duration > 0 else 0.0
         probs = dict(zip(self.primitives, post.tolist(), strict=True))
-        flag, named_p = self._disagreement(t, M)
+        flag, named_p = self._disagreement(t, M_rule)
         return OnlineEstimate(
             t=t, probabilities=probs, best=self.primitives[b], phase=phase,
             elapsed=trel / self._expected[b], duration=duration, disagreement=flag,
             named=self.named, log_likelihood=dict(zip(self.primitives, M.tolist(), strict=True)),
             log_likelihood_ended=dict(zip(self.primitives, Me.tolist(), strict=True)),
-            named_probability=named_p)
+            named_probability=named_p,
+            rule_log_likelihood=dict(zip(self.primitives, M_rule.tolist(), strict=True)))
 
     def _remaining_samples(self, p):
         """Expected samples left after the current one, from each state (N,)."""
@@ -712,6 +883,8 @@ class OnlineRecognizer:
             raise RuntimeError("no sample yet; call update first")
         p = self.primitives.index(primitive or self._last.best)
         joint = self._log_dprior[p][:, None] + self._alpha[p]
+        if self._pos is not None:
+            joint = joint + self.position_weight * self._pos[p][:, None]
         return np.exp(joint - _logsumexp(joint.ravel(), 0))
 
     # The rest of the motion ---------------------------------------------------------------
@@ -763,6 +936,8 @@ class OnlineRecognizer:
         trel = est.t - self._t0
         dt0 = float(self._dt0[p])
         alpha = self._alpha[p]  # (J, N)
+        if self._pos is not None:  # the position evidence weighs the hypotheses too
+            alpha = alpha + self.position_weight * self._pos[p][:, None]
         L = _logsumexp(alpha, -1)
         if model == "phmm":
             cands = self._remainder_models_for(prim, use_sentence)

@@ -17,6 +17,7 @@ from phmm_pyro.online import (
     DisagreementRule,
     OnlineInvariantEncoder,
     OnlineRecognizer,
+    PositionModel,
     recognize_trajectory,
 )
 
@@ -76,7 +77,8 @@ def test_last_sample_equals_offline_score_phase_known_duration(phase_system, hel
     for d in held_out[::3]:
         T = d.t[-1] - d.t[0]
         rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=[T],
-                               feature_noise=0.0, jacobian=jacobian, duration_aware=False)
+                               feature_noise=0.0, jacobian=jacobian, duration_aware=False,
+                               position=False)
         e, seq = _stream(rec, d)
         for p in rec.primitives:
             offline = phase_system.library.phmms[p].thmm.score(seq)
@@ -273,7 +275,7 @@ def test_disagreement_flags_the_wrong_sentence_only(phase_system, held_out):
     wrong.reset()
     for k in range(len(d.t)):
         e = wrong.update(d.t[k], *d.xy[k])
-    ll = np.array([e.log_likelihood[p] for p in wrong.primitives])
+    ll = np.array([e.rule_log_likelihood[p] for p in wrong.primitives])
     assert e.named_probability == pytest.approx(
         rule.tempered(ll, phase_system.library.phmms["turn right"].thmm.dt_)[
             wrong.primitives.index("turn right")], rel=1e-12)
@@ -355,3 +357,87 @@ def test_duration_aware_states_in_every_parametrisation(parametrisation, held_ou
     est, _ = _stream(rec, d)
     assert est.best == d.primitive == _stream(ref, d)[0].best
     assert np.isfinite(rec._vshift).all() and np.abs(rec._vshift).max() > 0
+
+
+# The position channel -----------------------------------------------------------------------
+
+
+class _Stub:
+    """Just what PositionModel.from_system reads: env names and stored demo paths."""
+
+    def __init__(self, env_names, demos):
+        self.library = type("L", (), {"env_names": tuple(env_names)})()
+        self.demos = demos
+
+
+def test_position_model_is_the_regression_on_the_environment():
+    """Displacements exactly linear in the environment: the mean at a new environment is
+    that line (an interpolation no demo was at), the residual covariance is only the
+    floor, and log_prob is the bivariate normal density (closed form)."""
+    rng = np.random.default_rng(0)
+
+    def path(box, k):  # a slant of 0.1 m per unit of box, any sample count (linear in
+        uu = np.linspace(0.0, 1.0, k)  # the index: resampling it onto the grid is exact)
+        return np.column_stack([0.1 * box * uu, 2.0 * uu]) + [0.3, -1.0]
+
+    boxes = rng.uniform(1.0, 3.0, 9)
+    demos = {"a": [(np.array([b]), path(b, 40 + i)) for i, b in enumerate(boxes)],
+             "b": [(np.array([b]), path(b, 40)[:, ::-1]) for b in boxes]}
+    pm = PositionModel.from_system(_Stub(["box_size"], demos), ("a", "b"), {"box_size": 1.7},
+                                   floor=0.01, n_grid=41, ridge=1e-9)
+    want = path(1.7, 41) - path(1.7, 41)[0]
+    assert np.allclose(pm.mean[0], want, atol=1e-5)
+    length = np.mean([np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()
+                      for p in demos for _, xy in demos[p]])
+    assert np.allclose(pm.cov[0], (0.01 * length) ** 2 * np.eye(2), atol=1e-8)
+    # Density at a grid phase: the closed-form bivariate normal.
+    tau = np.array([0.25, 1.4])  # beyond 1: the end of the motion
+    dx, dy = 0.05, 0.4
+    lp = pm.log_prob(tau, dx, dy)
+    for j, g in enumerate((10, 40)):
+        S = pm.cov[0, g]
+        r = np.array([dx, dy]) - pm.mean[0, g]
+        ref = -0.5 * r @ np.linalg.solve(S, r) - 0.5 * np.log(np.linalg.det(S)) - np.log(
+            2 * np.pi)
+        assert lp[0, j] == pytest.approx(ref, rel=1e-10)
+
+
+def test_position_model_needs_demos_of_every_primitive():
+    demos = {"a": [(np.array([1.0]), np.zeros((5, 2)) + np.arange(5)[:, None])]}
+    assert PositionModel.from_system(_Stub(["box_size"], demos), ("a", "b"),
+                                     {"box_size": 1.0}) is None
+    with pytest.raises(ValueError, match="singular"):
+        PositionModel(np.zeros((1, 3, 2)), np.zeros((1, 3, 2, 2)))
+
+
+def test_position_channel_is_constant_over_states(phase_system, held_out):
+    """The channel is a term per (primitive, duration hypothesis): with one hypothesis the
+    filtered states are those of the tHMMs alone, and the rule's log-likelihood at weight 0
+    is the likelihood without the channel."""
+    d = held_out[4]
+    T = d.t[-1] - d.t[0]
+    on = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=[T],
+                          rule=DisagreementRule(position_weight=0.0))
+    off = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=[T], position=False)
+    assert on.position and not off.position
+    for k in range(len(d.t) // 2):
+        e_on = on.update(d.t[k], *d.xy[k])
+        e_off = off.update(d.t[k], *d.xy[k])
+    for p in on.primitives:
+        assert np.allclose(on.state_posterior(p), off.state_posterior(p), rtol=1e-10)
+        assert e_on.rule_log_likelihood[p] == pytest.approx(e_off.log_likelihood[p], rel=1e-12)
+        assert e_on.log_likelihood[p] != pytest.approx(e_off.log_likelihood[p], rel=1e-6)
+
+
+def test_position_channel_separates_what_the_features_cannot(phase_system, held_out):
+    """A turn performed to its end is far, in position, from where a straight motion would
+    be: the channel alone (tHMM features made uninformative by a huge feature noise)
+    recognises every held-out demo at its last sample."""
+    rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, feature_noise=(1e3, 1e3))
+    for d in held_out:
+        e, _ = _stream(rec, d)
+        assert e.best == d.primitive, d.demo_id
+    with pytest.raises(ValueError, match="position_weight"):
+        OnlineRecognizer(phase_system, env={"box_size": 2.0}, position_weight=0.0)
+    with pytest.raises(ValueError, match="position_weight"):
+        DisagreementRule(position_weight=-1.0)

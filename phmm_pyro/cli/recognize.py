@@ -47,7 +47,10 @@ def recognize(cfg):
         raise UserError(f"{path}: missing column(s) {missing}")
     system = MotionLanguageSystem.load(model_path)
     rule = DisagreementRule(**OmegaConf.to_container(cfg.rule, resolve=True))
-    rec = OnlineRecognizer(system, env=env_from(cfg), sentence=cfg.get("sentence"), rule=rule)
+    options = cfg.get("recognizer")
+    options = {} if options is None else OmegaConf.to_container(options, resolve=True)
+    rec = OnlineRecognizer(system, env=env_from(cfg), sentence=cfg.get("sentence"), rule=rule,
+                           **options)
     xy = traj[["x", "y"]].to_numpy(float)
     table = recognize_trajectory(rec, traj["t"].to_numpy(float), xy)
     last = table.iloc[-1]

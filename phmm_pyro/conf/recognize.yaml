@@ -12,11 +12,17 @@ env: {}                 # env.NAME=VALUE for every feature the model was trained
 out: recognized.csv
 plot: null              # .png, .pdf or .svg
 # disagreement: the named primitive's tempered posterior (one independent observation per
-# correlation_time seconds) below threshold for hold seconds
+# correlation_time seconds) below threshold for hold seconds; the position evidence
+# weighted by position_weight in it (by recognizer.position_weight in the posterior)
 rule:
   threshold: 0.005
   hold: 0.1
   correlation_time: 0.4
+  position_weight: 0.1
+# OnlineRecognizer options (e.g. recognizer.position=false: the tHMMs' features alone)
+recognizer:
+  position: true
+  position_weight: 1.0
 hydra:
   job:
     name: recognize
