@@ -49,7 +49,7 @@ from phmm_pyro.online import DisagreementRule, OnlineRecognizer
 
 DEFAULTS = {"out": "online.csv", "model_path": None, "data": "navigation", "train_seed": 0,
             "test_seed": 1, "n_per_primitive": 10, "scenario": {}, "threads": 1,
-            "rule": {"threshold": 0.005, "hold": 0.1, "correlation_time": 0.4}, "durations": 32,
+            "rule": {"threshold": 0.005, "hold": 0.1, "correlation_time": 0.4}, "durations": 64,
             "recognizer": {}}
 FRACTIONS = np.round(np.arange(1, 11) / 10, 2)
 REMAINDER_AT = (0.25, 0.5, 0.75)

@@ -40,11 +40,22 @@ Pipeline per sample ``(t, x, y)``:
    it, exactly as :meth:`~phmm_pyro.models.TimeBasedHMM.score` (with ``feature_noise=0``
    and ``duration_aware=False`` the model is the offline one: tested to 1e-8, and the
    filtered state against ``TimeBasedHMM.distribution().filter``).
-4. **Estimate**: the posterior over primitives (uniform prior), the best, its phase
+4. **Where the motion is** (:class:`PositionModel`, ``position``). The invariant features
+   discard position, which is what nearest-demonstration matching uses directly. The
+   displacement from the first sample is one more emission, given the primitive and the
+   duration hypothesis (phase ``t / T_j``): a Gaussian whose mean is a regression on the
+   environment of the stored demos' displacements at that phase and whose covariance is
+   the residual spread (time warps, lateral deviations) plus a floor common to all
+   primitives. Being the same for every state of a hypothesis it is kept apart, (P, J),
+   and weighted when the estimate is formed: by ``position_weight`` in the posterior, by
+   the rule's own ``position_weight`` in the disagreement flag (positions stay correlated
+   over most of a motion; counted like the features, a demo slightly off its primitive's
+   mean path flagged a false disagreement on 14 % of matching pairs).
+5. **Estimate**: the posterior over primitives (uniform prior), the best, its phase
    (posterior mean of ``min(t / T, 1)``; with the absolute axis ``t / (t + E[remaining])``
    from the filtered state), the elapsed fraction of its expected duration, and the
    disagreement flag of a :class:`DisagreementRule` when a sentence was given.
-5. On request, :meth:`OnlineRecognizer.predict_remainder`: GMR over the future phase
+6. On request, :meth:`OnlineRecognizer.predict_remainder`: GMR over the future phase
    weighted by the filtered state propagated through the transitions, with the PHMM
    parameterised for the sentence (or, without one, the primitive's training sentence with
    the largest evidence) and the environment, over the rest of that PHMM's own duration;
@@ -283,11 +294,17 @@ class PositionModel:
         self.mean = mean
         self.cov = cov
         self._G = mean.shape[1]
-        # Precision entries and log-normaliser per (p, g).
-        self._paa = cov[..., 1, 1] / det
-        self._pbb = cov[..., 0, 0] / det
-        self._pab = -cov[..., 0, 1] / det
-        self._c = -0.5 * np.log(det) - math.log(2 * math.pi)
+        # Grid-major tables (G, P): one row gather per hypothesis and sample. The mean at
+        # g and its increment to g + 1 (linear interpolation); the precision entries and
+        # log-normaliser at g (nearest grid point).
+        m = mean.transpose(1, 0, 2)  # (G, P, 2)
+        self._mx, self._my = np.ascontiguousarray(m[..., 0]), np.ascontiguousarray(m[..., 1])
+        dm = np.concatenate([np.diff(m, axis=0), np.zeros_like(m[:1])], 0)
+        self._dx, self._dy = np.ascontiguousarray(dm[..., 0]), np.ascontiguousarray(dm[..., 1])
+        self._paa = np.ascontiguousarray((cov[..., 1, 1] / det).T)
+        self._pbb = np.ascontiguousarray((cov[..., 0, 0] / det).T)
+        self._pab2 = np.ascontiguousarray((-2 * cov[..., 0, 1] / det).T)
+        self._c = np.ascontiguousarray((-0.5 * np.log(det) - math.log(2 * math.pi)).T)
 
     @classmethod
     def from_system(cls, system, primitives, env, floor: float = 0.005, n_grid: int = 101,
@@ -339,14 +356,13 @@ class PositionModel:
     def log_prob(self, tau, dx, dy):
         """log N((dx, dy); a_p(tau_j), S_p(tau_j)), shape (P, J)."""
         u = np.minimum(np.asarray(tau, dtype=np.float64), 1.0) * (self._G - 1)
-        lo = np.minimum(u.astype(np.int64), self._G - 2)
-        w = (u - lo)[None, :, None]
-        m = self.mean[:, lo] * (1.0 - w) + self.mean[:, lo + 1] * w  # (P, J, 2)
+        lo = u.astype(np.int64)  # u >= 0
+        w = (u - lo)[:, None]
         g = np.rint(u).astype(np.int64)
-        a = dx - m[..., 0]
-        b = dy - m[..., 1]
-        q = self._paa[:, g] * a * a + 2 * self._pab[:, g] * a * b + self._pbb[:, g] * b * b
-        return self._c[:, g] - 0.5 * q
+        a = dx - (self._mx[lo] + w * self._dx[lo])  # (J, P)
+        b = dy - (self._my[lo] + w * self._dy[lo])
+        q = self._paa[g] * a * a + self._pab2[g] * a * b + self._pbb[g] * b * b
+        return (self._c[g] - 0.5 * q).T
 
 
 # The recognizer ------------------------------------------------------------------------------
@@ -456,7 +472,7 @@ class OnlineRecognizer:
 
     def __init__(self, system, env: Mapping[str, float] | None = None,
                  sentence: str | None = None, rule: DisagreementRule | None = None,
-                 durations=32, duration_margin: float = 1.5,
+                 durations=64, duration_margin: float = 1.5,
                  duration_bandwidth: float = 0.1, encoder: OnlineInvariantEncoder | None = None,
                  rate_adapt: bool = True, reference: str = "measured",
                  feature_noise=0.25, jacobian: bool = False, duration_aware: bool = True,
@@ -571,8 +587,50 @@ class OnlineRecognizer:
         self._N, self._K = N, K
         self._expected = np.array([m.expected_duration(par)
                                    for m, par in zip(thmms, pars, strict=True)])
+        if self.duration_aware:
+            self._set_polynomial()
         self._r = None
         self._set_rate(1.0, force=True)
+
+    def _set_polynomial(self):
+        """Duration-aware emissions as a polynomial in the sample: ``log N = C @ basis``
+        with ``basis = (1, t, t^2, v, v^2, f, f^2, t v, t f, v f)`` (t the time since the
+        start, v the speed, f the feature) and C (10, P * J * N * K) from the states'
+        precisions and means: under hypothesis j, tau = t / T_j and the speed mean is
+        mu_v + shift_j. Sets ``_poly`` and ``_poly_shape`` (P, J, N, K)."""
+        P, N, K = self._mu_t.shape
+        J = len(self.durations_)
+        two = self._mu_f.shape[-1] > 1
+        i = self._inv_d[None, :, None, None]  # (1, J, 1, 1)
+        e = (slice(None), None)  # (P, 1, N, K): the same for every hypothesis
+        ptt, mt = self._p_tt[e], self._mu_t[e]
+        ptv, pvv = self._p_tf[..., 0][e], self._p_ff[..., 0, 0][e]
+        mv = self._mu_f[..., 0][e] + self._vshift  # (P, J, N, K)
+        if two:
+            ptf, pvf, pff = self._p_tf[..., 1][e], self._p_ff[..., 0, 1][e], \
+                self._p_ff[..., 1, 1][e]
+            mf = self._mu_f[..., 1][e]
+        else:
+            ptf = pvf = pff = mf = np.zeros_like(ptt)
+        # q = ptt dtau^2 + 2 ptv dtau dv + 2 ptf dtau df + pvv dv^2 + 2 pvf dv df + pff df^2
+        # with dtau = i t - mt, dv = v - mv, df = f - mf, expanded in the basis.
+        c1 = (ptt * mt**2 + 2 * ptv * mt * mv + 2 * ptf * mt * mf + pvv * mv**2 +
+              2 * pvf * mv * mf + pff * mf**2)
+        ct = -2 * i * (ptt * mt + ptv * mv + ptf * mf)
+        ctt = ptt * i**2
+        cv = -2 * (ptv * mt + pvv * mv + pvf * mf)
+        cvv = pvv
+        cf = -2 * (ptf * mt + pvf * mv + pff * mf)
+        cff = pff
+        ctv = 2 * ptv * i
+        ctf = 2 * ptf * i
+        cvf = 2 * pvf
+        shape = (P, J, N, K)
+        q = [np.broadcast_to(c, shape) for c in (c1, ct, ctt, cv, cvv, cf, cff, ctv, ctf, cvf)]
+        poly = -0.5 * np.stack(q).reshape(10, -1)
+        poly[0] += np.broadcast_to(self._const[:, None], shape).ravel()
+        self._poly = np.ascontiguousarray(poly)
+        self._poly_shape = shape
 
     def _duration_aware_speed(self, mu, cov):
         """A duration-aware state: the speed mean of each state as a function of T.
@@ -753,29 +811,23 @@ class OnlineRecognizer:
         # Emission log-densities for every primitive, hypothesis and state, (P, J, N).
         # Per (p, n, k) the log-density is a quadratic in tau whose coefficients depend on
         # the features only, so all J hypotheses are one matrix product.
-        df0 = speed - self._mu_f[..., 0]
-        if self._mu_f.shape[-1] > 1:
-            df1 = feat - self._mu_f[..., 1]
-            s1 = self._p_tf[..., 0] * df0 + self._p_tf[..., 1] * df1
-            s2 = (self._p_ff[..., 0, 0] * df0 * df0 + 2 * self._p_ff[..., 0, 1] * df0 * df1
-                  + self._p_ff[..., 1, 1] * df1 * df1)
-        else:
-            s1 = self._p_tf[..., 0] * df0
-            s2 = self._p_ff[..., 0, 0] * df0 * df0
         if self.duration_aware:
-            # The speed mean moves with each hypothesis: (P, J, N, K) differences.
-            dv = (speed - self._mu_f[:, None, ..., 0]) - self._vshift
-            dtau = tau[None, :, None, None] - self._mu_t[:, None]
-            pf = self._p_ff[:, None]
-            ptf = self._p_tf[:, None]
-            q = self._p_tt[:, None] * dtau * dtau + 2 * dtau * ptf[..., 0] * dv + \
-                pf[..., 0, 0] * dv * dv
-            if self._mu_f.shape[-1] > 1:
-                d1 = df1[:, None]
-                q = q + 2 * dtau * ptf[..., 1] * d1 + 2 * pf[..., 0, 1] * dv * d1 + \
-                    pf[..., 1, 1] * d1 * d1
-            lb = self._const[:, None] - 0.5 * q
+            # The speed mean moves with each hypothesis: the log-density of every (p, j, n,
+            # k) is a quadratic polynomial in (t, speed, feature), one matrix product.
+            f = feat if self._mu_f.shape[-1] > 1 else 0.0
+            basis = np.array([1.0, trel, trel * trel, speed, speed * speed, f, f * f,
+                              trel * speed, trel * f, speed * f])
+            lb = (basis @ self._poly).reshape(self._poly_shape)
         else:
+            df0 = speed - self._mu_f[..., 0]
+            if self._mu_f.shape[-1] > 1:
+                df1 = feat - self._mu_f[..., 1]
+                s1 = self._p_tf[..., 0] * df0 + self._p_tf[..., 1] * df1
+                s2 = (self._p_ff[..., 0, 0] * df0 * df0 + 2 * self._p_ff[..., 0, 1] * df0 *
+                      df1 + self._p_ff[..., 1, 1] * df1 * df1)
+            else:
+                s1 = self._p_tf[..., 0] * df0
+                s2 = self._p_ff[..., 0, 0] * df0 * df0
             coef = np.stack([self._qa, self._p_tt_mu - s1,
                              self._c0 + self._mu_t * s1 - 0.5 * s2]).reshape(3, -1)
             basis = np.stack([tau * tau, tau, np.ones_like(tau)], 1)  # (J, 3)
@@ -816,16 +868,24 @@ class OnlineRecognizer:
         alpha = self._alpha
         L = _logsumexp_finite(alpha)  # (P, J); the first state is always reachable
         base = self._log_dprior + L
-        joint = base + self._position(self.position_weight)
-        M = _logsumexp_finite(joint)  # (P,)
-        M_rule = M if self.rule.position_weight == self.position_weight else \
-            _logsumexp_finite(base + self._position(self.rule.position_weight))
-        if self._n >= self._N:
+        pos = self._position(self.position_weight)
+        joint = base + pos
+        # One log-sum-exp over the hypotheses for the posterior, the rule and the ended
+        # likelihood at once (small arrays: the calls, not the arithmetic, cost).
+        rows = [joint]
+        separate_rule = self._pos is not None and \
+            self.rule.position_weight != self.position_weight
+        if separate_rule:
+            rows.append(base + self._position(self.rule.position_weight))
+        ended_ok = self._n >= self._N  # the last state needs N samples
+        if ended_ok:
             ended = alpha[..., -1] + (self._log_exit[:, None] if self.end_state else 0.0)
-            Me = _logsumexp_finite(self._log_dprior + ended +
-                                   self._position(self.position_weight))
-        else:  # the last state cannot be reached in fewer than N samples
-            Me = np.full(len(self.primitives), -np.inf)
+            rows.append(self._log_dprior + ended + pos)
+        out = _logsumexp(np.stack(rows), -1) if ended_ok else _logsumexp_finite(np.stack(rows))
+        M = out[0]  # (P,)
+        M_rule = out[1] if separate_rule else M
+        # the last state cannot be reached in fewer than N samples
+        Me = out[-1] if ended_ok else np.full(len(self.primitives), -np.inf)
         post = np.exp(M - M.max())
         post /= post.sum()
         b = int(np.argmax(post))

@@ -441,3 +441,24 @@ def test_position_channel_separates_what_the_features_cannot(phase_system, held_
         OnlineRecognizer(phase_system, env={"box_size": 2.0}, position_weight=0.0)
     with pytest.raises(ValueError, match="position_weight"):
         DisagreementRule(position_weight=-1.0)
+
+
+def test_duration_aware_polynomial_equals_the_direct_quadratic_form(phase_system):
+    """The duration-aware emissions are evaluated as a polynomial in (t, speed, feature);
+    against the Gaussian log-density written out per (p, j, n, k) with the shifted speed
+    mean."""
+    rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=6)
+    rng = np.random.default_rng(3)
+    for t, v, f in rng.uniform([0.0, 0.0, -1.0], [6.0, 1.2, 1.0], (5, 3)):
+        got = (np.array([1.0, t, t * t, v, v * v, f, f * f, t * v, t * f, v * f]) @ rec._poly
+               ).reshape(rec._poly_shape)
+        tau = t * rec._inv_d[None, :, None, None]
+        x = np.stack(np.broadcast_arrays(tau - rec._mu_t[:, None],
+                                         v - rec._mu_f[:, None, ..., 0] - rec._vshift,
+                                         f - rec._mu_f[:, None, ..., 1] + 0 * tau), -1)
+        prec = np.zeros(rec._poly_shape + (3, 3))
+        prec[..., 0, 0] = rec._p_tt[:, None]
+        prec[..., 0, 1:] = prec[..., 1:, 0] = rec._p_tf[:, None]
+        prec[..., 1:, 1:] = rec._p_ff[:, None]
+        want = rec._const[:, None] - 0.5 * np.einsum("...i,...ij,...j", x, prec, x)
+        assert np.allclose(got, want, rtol=1e-10, atol=1e-8)

@@ -49,8 +49,11 @@ def recognize(cfg):
     rule = DisagreementRule(**OmegaConf.to_container(cfg.rule, resolve=True))
     options = cfg.get("recognizer")
     options = {} if options is None else OmegaConf.to_container(options, resolve=True)
-    rec = OnlineRecognizer(system, env=env_from(cfg), sentence=cfg.get("sentence"), rule=rule,
-                           **options)
+    try:
+        rec = OnlineRecognizer(system, env=env_from(cfg), sentence=cfg.get("sentence"),
+                               rule=rule, **options)
+    except TypeError as err:  # an unknown recognizer.NAME
+        raise UserError(f"recognizer: {err}") from None
     xy = traj[["x", "y"]].to_numpy(float)
     table = recognize_trajectory(rec, traj["t"].to_numpy(float), xy)
     last = table.iloc[-1]
