@@ -279,10 +279,13 @@ class PositionModel:
 
     ``log_prob(tau (J,), dx, dy)`` gives the log-density (P, J) for phases ``min(tau, 1)``
     on a grid of ``n_grid`` phases (nearest grid point for the covariance, linear
-    interpolation for the mean).
+    interpolation for the mean). ``start_log_prob(x, y)`` (P,) is the density of where the
+    motion starts, in absolute coordinates (the demos' start mean and covariance plus the
+    floor), taken once, at the first sample: nothing in navigation (every demo starts at
+    the origin), much on LASA (each shape starts in its own region).
     """
 
-    def __init__(self, mean, cov):
+    def __init__(self, mean, cov, start_mean=None, start_cov=None):
         mean = np.asarray(mean, dtype=np.float64)  # (P, G, 2)
         cov = np.asarray(cov, dtype=np.float64)  # (P, G, 2, 2)
         if mean.ndim != 3 or mean.shape[-1] != 2 or cov.shape != mean.shape + (2,):
@@ -293,6 +296,15 @@ class PositionModel:
             raise ValueError("position model: non-finite mean or singular covariance")
         self.mean = mean
         self.cov = cov
+        self.start_mean = self.start_cov = None
+        if start_mean is not None:
+            sm = np.asarray(start_mean, dtype=np.float64)
+            sc = np.asarray(start_cov, dtype=np.float64)
+            if sm.shape != (mean.shape[0], 2) or sc.shape != (mean.shape[0], 2, 2) or not (
+                    np.isfinite(sm).all() and np.isfinite(sc).all() and
+                    (np.linalg.det(sc) > 0).all()):
+                raise ValueError("position model: bad start mean or covariance")
+            self.start_mean, self.start_cov = sm, sc
         self._G = mean.shape[1]
         # Grid-major tables (G, P): one row gather per hypothesis and sample. The mean at
         # g and its increment to g + 1 (linear interpolation); the precision entries and
@@ -321,7 +333,7 @@ class PositionModel:
         lengths = [np.linalg.norm(np.diff(np.asarray(xy)[:, :2], axis=0), axis=1).sum()
                    for p in primitives for _, xy in system.demos[p]]
         var_floor = (floor * max(float(np.mean(lengths)), 1e-9)) ** 2
-        means, covs = [], []
+        means, covs, starts = [], [], []
         for p in primitives:
             paths = system.demos[p]
             E = np.stack([np.asarray(e, dtype=np.float64).reshape(-1) for e, _ in paths])
@@ -341,7 +353,13 @@ class PositionModel:
             cov = cov + var_floor * np.eye(2)
             means.append(coef[0].reshape(len(grid), 2))
             covs.append(cov)
-        return cls(np.stack(means), np.stack(covs))
+            # Where this primitive's demos start (absolute: the frame the environment is
+            # described in); a single demo gets the floor.
+            x0 = np.stack([np.asarray(xy, dtype=np.float64)[0, :2] for _, xy in paths])
+            starts.append((x0.mean(0), np.cov(x0.T, bias=True).reshape(2, 2) +
+                           var_floor * np.eye(2)))
+        return cls(np.stack(means), np.stack(covs), np.stack([m for m, _ in starts]),
+                   np.stack([c for _, c in starts]))
 
     @staticmethod
     def _on_grid(xy, grid):
@@ -352,6 +370,15 @@ class PositionModel:
         if len(xy) == 1:
             return np.zeros((len(grid), 2))
         return np.column_stack([np.interp(grid, u, d[:, 0]), np.interp(grid, u, d[:, 1])])
+
+    def start_log_prob(self, x, y):
+        """log N((x, y); start mean_p, start cov_p), shape (P,) (0 without a start model)."""
+        if self.start_mean is None:
+            return np.zeros(self.mean.shape[0])
+        r = np.array([x, y]) - self.start_mean
+        sol = np.linalg.solve(self.start_cov, r[..., None])[..., 0]
+        return -0.5 * (r * sol).sum(-1) - 0.5 * np.log(np.linalg.det(self.start_cov)) - \
+            math.log(2 * math.pi)
 
     def log_prob(self, tau, dx, dy):
         """log N((dx, dy); a_p(tau_j), S_p(tau_j)), shape (P, J)."""
@@ -843,6 +870,8 @@ class OnlineRecognizer:
             pl = self.position_model.log_prob(tau, x - self._x0[0], y - self._x0[1])
             if weight is not None:
                 pl = pl * weight[..., 0]
+            if self._pos is None:  # the first sample: where the motion starts, too
+                pl = pl + self.position_model.start_log_prob(x, y)[:, None]
             self._pos = pl if self._pos is None else self._pos + pl
         if weight is not None:
             lb = lb * weight

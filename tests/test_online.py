@@ -462,3 +462,23 @@ def test_duration_aware_polynomial_equals_the_direct_quadratic_form(phase_system
         prec[..., 1:, 1:] = rec._p_ff[:, None]
         want = rec._const[:, None] - 0.5 * np.einsum("...i,...ij,...j", x, prec, x)
         assert np.allclose(got, want, rtol=1e-10, atol=1e-8)
+
+
+def test_start_density_is_the_demos_start_gaussian():
+    """Where each primitive's demos start (absolute): mean and ML covariance plus the
+    floor, and its closed-form density; equal starts tell the primitives nothing."""
+    rng = np.random.default_rng(1)
+    line = np.column_stack([np.zeros(20), np.linspace(0.0, 1.0, 20)])
+    a0 = rng.normal([1.0, 2.0], 0.05, (6, 2))
+    demos = {"a": [(np.zeros(0), line + s) for s in a0],
+             "b": [(np.zeros(0), line + [-1.0, 0.0]) for _ in range(4)]}
+    pm = PositionModel.from_system(_Stub([], demos), ("a", "b"), {}, floor=0.01)
+    floor = (0.01 * 1.0) ** 2
+    S = np.cov(a0.T, bias=True) + floor * np.eye(2)
+    assert np.allclose(pm.start_mean[0], a0.mean(0)) and np.allclose(pm.start_cov[0], S)
+    x = np.array([1.02, 1.97])
+    r = x - a0.mean(0)
+    want = -0.5 * r @ np.linalg.inv(S) @ r - 0.5 * np.log(np.linalg.det(S)) - np.log(2 * np.pi)
+    lp = pm.start_log_prob(*x)
+    assert lp[0] == pytest.approx(want, rel=1e-12)
+    assert lp[1] < lp[0] - 1e3  # "b" starts 2 m away, within 1 cm
