@@ -6,7 +6,7 @@
         [sharings=[shared,per_primitive]] [theta_words=[all,modifiers,interactions]]
         [theta_words_for=[effects]] [protocols=[paper,new_primitive]] [baselines=true]
         [regeneration=true] [first_implementation=true] [features=heading]
-        [time_axis=phase] [n_states=8]
+        [time_axis=phase] [n_states=8] [speeds=[dependency,pooled]]
 
 Without options: one seed, every parametrisation x dependency x sharing, the theta words of
 the shared ``effects`` models, and the first implementation's row (state, gmm, no anchor).
@@ -83,7 +83,8 @@ DEFAULTS = {"out": "phmm.csv", "seeds": [0], "scenario": "default", "features": 
             "sharings": ["shared", "per_primitive"],
             "theta_words": ["all", "modifiers", "interactions"],
             "theta_words_for": ["effects"], "baselines": False, "first_implementation": True,
-            "protocols": ["paper", "new_primitive"], "regeneration": False}
+            "protocols": ["paper", "new_primitive"], "regeneration": False,
+            "speeds": ["dependency"]}
 
 
 def sentence(primitive, adverb):
@@ -187,18 +188,20 @@ def summarise(sub):
 
 
 def configurations(cfg):
-    for par, words, dep, sharing in itertools.product(
-            cfg.parametrisations, cfg.theta_words, cfg.dependencies, cfg.sharings):
+    for par, words, dep, sharing, speed in itertools.product(
+            cfg.parametrisations, cfg.theta_words, cfg.dependencies, cfg.sharings, cfg.speeds):
+        if speed != "dependency" and (par != "effects" or dep == "none"):
+            continue  # the pooled speed replaces an effects coordinate of a dependency
         if dep == "none" and (par != cfg.parametrisations[0] or words != cfg.theta_words[0]
                               or sharing != cfg.sharings[0]):
             continue  # the plain tHMM does not depend on f's parametrisation, theta, sharing
         if words != cfg.theta_words[0] and (sharing != "shared" or par not in
                                             cfg.theta_words_for):
             continue  # theta's words matter to a shared model; ablated on chosen ones
-        yield par, words, dep, sharing, True
+        yield par, words, dep, sharing, True, speed
     if cfg.first_implementation:
         # The first implementation: state-indexed f, all words, paper GMM, no anchor.
-        yield "state", "all", "gmm", "shared", False
+        yield "state", "all", "gmm", "shared", False, "dependency"
 
 
 def run_protocol(protocol, seed, cfg, scen):
@@ -215,7 +218,7 @@ def run_protocol(protocol, seed, cfg, scen):
     thmms = fit_thmms(seqs, template=template)
     thmm_s = time.perf_counter() - start
     rows = []
-    for par, words, dep, sharing, anchor in configurations(cfg):
+    for par, words, dep, sharing, anchor, speed in configurations(cfg):
         if protocol == "new_primitive" and sharing == "per_primitive" and dep != "none":
             continue  # three plain demos: a per-primitive dependency has nothing to learn
         start = time.perf_counter()
@@ -223,7 +226,7 @@ def run_protocol(protocol, seed, cfg, scen):
                           holdout=[HELD_OUT] if sharing == "shared" else [],
                           vocabulary=vocab, thmms=thmms,
                           phmm_kwargs={"parametrisation": par, "theta_words": words,
-                                       "anchor": anchor})
+                                       "anchor": anchor, "speed": speed})
         fit_s = time.perf_counter() - start + thmm_s
         others = [p for p in lib.primitives if p != HELD_OUT]
         seen = evaluate(lib, scen, others, (1.0, 2.0, 3.0))
@@ -233,7 +236,7 @@ def run_protocol(protocol, seed, cfg, scen):
                 "parametrisation": par if dep != "none" else "-",
                 "theta_words": (words if anchor else f"{words}, no anchor")
                 if dep != "none" else "-",
-                "dependency": dep, "sharing": sharing, "fit_seconds": fit_s}
+                "dependency": dep, "sharing": sharing, "speed": speed, "fit_seconds": fit_s}
         order = orderings(lib, scen)
         for group, sub in (("seen", seen), ("held_out", held), ("extrapolated", extra)):
             row = {**base, "group": group, **summarise(sub)}
@@ -241,7 +244,7 @@ def run_protocol(protocol, seed, cfg, scen):
                 row.update(order)
             rows.append(row)
         rows += per_primitive_rows(base, seen, held)
-        print(f"{protocol} seed={seed} {par}/{words}/{dep}/{sharing}: held-out "
+        print(f"{protocol} seed={seed} {par}/{words}/{dep}/{sharing}/{speed}: held-out "
               f"{rows[-3]['position_error_pct']:.2f} % / {rows[-3]['duration_error_pct']:.2f} "
               f"%, seen {rows[-4]['position_error_pct']:.2f} / "
               f"{rows[-4]['duration_error_pct']:.2f}, ordered {order['durations_ordered']} "
@@ -261,7 +264,7 @@ def run_protocol(protocol, seed, cfg, scen):
             extra = evaluate(gen, scen, data.primitives, (0.8, 4.0, 5.0))
             base = {"protocol": protocol, "scenario": cfg.scenario, "seed": seed,
                     "parametrisation": "-", "theta_words": "-", "dependency": name,
-                    "sharing": "-", "fit_seconds": np.nan}
+                    "sharing": "-", "speed": "-", "fit_seconds": np.nan}
             for group, sub in (("seen", seen), ("held_out", held), ("extrapolated", extra)):
                 rows.append({**base, "group": group, **summarise(sub)})
             rows += per_primitive_rows(base, seen, held)
@@ -301,7 +304,8 @@ def main():
                 regen.append(regeneration_bound(lib, data, scen).assign(seed=int(seed)))
             pd.DataFrame(rows).to_csv(out, index=False)
     table = pd.DataFrame(rows)
-    keys = ["protocol", "parametrisation", "theta_words", "dependency", "sharing", "group"]
+    keys = ["protocol", "parametrisation", "theta_words", "dependency", "sharing", "speed",
+            "group"]
     num = [c for c in table.columns if c not in keys + [
         "scenario", "seed", "worst_primitive", "worst_duration_primitive", "extent_m",
         "true_extent_m"]]

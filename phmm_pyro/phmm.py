@@ -381,6 +381,7 @@ class _EffectsLayout:
 
 
 PARAMETRISATIONS = ("state", "relative", "effects")
+SPEED_MODELS = ("dependency", "pooled")
 
 
 def make_layout(bar: THMMParams, adapt: Sequence[str] = ADAPTABLE,
@@ -553,6 +554,17 @@ class ParametricHMM:
         constant response to the words naming the primitive (which its centred samples
         never constrain) cancels. False: ``E[f | theta] + offset`` (the first
         implementation).
+    speed : {"dependency", "pooled"}
+        ``effects`` only. ``"dependency"``: the dependency model predicts every effect
+        coordinate. ``"pooled"``: the log speed gain is one linear effect of theta's
+        modifiers (adverbs, environment) shared by every primitive, estimated within
+        primitives over all of them (:func:`fit_dependency`), while the dependency model
+        keeps the path: the log path-length ratio (log duration ratio + log speed gain) and
+        the feature gains. A walker's speed is what "fast" changes in every primitive; the
+        box changes the path. Fitted per primitive from ~25 demos with 8 % duration jitter,
+        the speed picked up spurious box trends (a turn's duration falling 4 % per unit of
+        box); pooled over seven primitives that noise averages out, and the duration is the
+        path over the speed.
     """
 
     def __init__(self, thmm: TimeBasedHMM, adapt: Sequence[str] = ADAPTABLE,
@@ -560,8 +572,14 @@ class ParametricHMM:
                  eig_floor: float = 0.1, theta_names: Sequence[str] | None = None,
                  parametrisation: str = "state", signed_floor: float = 0.1,
                  theta_words: str = "all", anchor: bool = False,
-                 signed_gain: str = "slope"):
+                 signed_gain: str = "slope", speed: str = "dependency"):
         thmm._check_fitted()
+        if speed not in SPEED_MODELS:
+            raise ValueError(f"speed must be one of {list(SPEED_MODELS)}, got {speed!r}")
+        if speed == "pooled" and parametrisation != "effects":
+            raise ValueError("speed='pooled' needs parametrisation='effects' (its log speed "
+                             f"gain coordinate), got {parametrisation!r}")
+        self.speed = speed
         if theta_words not in THETA_WORDS:
             raise ValueError(f"theta_words must be one of {list(THETA_WORDS)}, got "
                              f"{theta_words!r}")
@@ -686,6 +704,8 @@ class ParametricHMM:
             # (kept out of the centred samples, so a shared model never learns it); the
             # anchor removes the dependency's mean response over this primitive's demos.
             f = f - anchor + self.f_offset_.to(dev)
+        if self.speed == "pooled":
+            f = self._pooled_speed(f, theta, given)
         if not torch.isfinite(f).all():
             raise FloatingPointError("the dependency model returned non-finite values")
         params, clipped, floored = self._project(
@@ -701,6 +721,24 @@ class ParametricHMM:
             gw = self.dependency.group_weights(self.design.transform(theta),
                                                self.design.given(given))
         return Parameterisation(params, extra, clipped, floored, gw, f_clipped)
+
+    def _pooled_speed(self, f, theta, given):
+        """Replace the log speed gain by the pooled linear effect of theta, keeping the
+        dependency's path length (log duration ratio + log speed gain)."""
+        if getattr(self, "speed_coef_", None) is None:
+            raise RuntimeError("speed='pooled' but no pooled speed model was fitted; fit the "
+                               "library (fit_dependency) first")
+        centre = self.speed_centre_
+        q = np.array(theta, dtype=np.float64)
+        if given is not None:  # unknown components: this primitive's mean, no effect
+            unknown = np.setdiff1d(np.arange(q.shape[1]), np.asarray(given, dtype=np.int64))
+            q[:, unknown] = centre[unknown]
+        gain = self.f_offset_[1].item() + (q - centre) @ self.speed_coef_
+        f = f.clone()
+        length = f[:, 0] + f[:, 1]
+        f[:, 1] = torch.as_tensor(gain, dtype=f.dtype, device=f.device)
+        f[:, 0] = length - f[:, 1]
+        return f
 
     def _project(self, log_dur, means, covs):
         bar = self.thmm.params_
@@ -731,7 +769,7 @@ class ParametricHMM:
     #: Fitted attributes :meth:`state_dict` stores; ``adapted_`` (the per-demo models, only
     #: an intermediate of f) is deliberately left out.
     FITTED = ("f_offset_", "f_", "theta_", "state_duration_range_", "f_anchor_", "f_range_",
-              "theta_range_")
+              "theta_range_", "speed_coef_", "speed_centre_")
     NOT_STORED = ("adapted_",)
 
     def state_dict(self) -> tuple[dict, dict]:
@@ -752,13 +790,15 @@ class ParametricHMM:
                        "f_lo": self.f_range_[0].detach().cpu().numpy(),
                        "f_hi": self.f_range_[1].detach().cpu().numpy(),
                        "theta_lo": self.theta_range_[0], "theta_hi": self.theta_range_[1]})
+        if getattr(self, "speed_coef_", None) is not None:
+            arrays.update({"speed_coef": self.speed_coef_, "speed_centre": self.speed_centre_})
         meta = {"thmm": tmeta, "adapt": list(self.layout.adapt),
                 "n_adapt_iter": self.n_adapt_iter, "relevance": self.relevance,
                 "duration_bound": self.duration_bound, "eig_floor": self.eig_floor,
                 "theta_names": self.theta_names, "parametrisation": self.parametrisation,
                 "signed_floor": self.signed_floor, "signed_gain": self.signed_gain,
                 "theta_words": self.theta_words, "anchor": self.anchor,
-                "design": self.design.state_dict()}
+                "speed": self.speed, "design": self.design.state_dict()}
         return arrays, meta
 
     @classmethod
@@ -772,7 +812,8 @@ class ParametricHMM:
                 eig_floor=float(meta["eig_floor"]), theta_names=meta["theta_names"],
                 parametrisation=meta["parametrisation"],
                 signed_floor=float(meta["signed_floor"]), signed_gain=meta["signed_gain"],
-                theta_words=meta["theta_words"], anchor=bool(meta["anchor"]))
+                theta_words=meta["theta_words"], anchor=bool(meta["anchor"]),
+                speed=meta.get("speed", "dependency"))
         p.design = ThetaDesign.from_state(meta["design"])
 
         def get(key, shape):
@@ -799,6 +840,9 @@ class ParametricHMM:
         p.f_range_ = tuple(torch.as_tensor(get(f"f_{k}", (M,)), dtype=DTYPE)
                            for k in ("lo", "hi"))
         p.theta_range_ = tuple(get(f"theta_{k}", (P,)) for k in ("lo", "hi"))
+        if p.speed == "pooled":
+            p.speed_coef_ = get("speed_coef", (P,))
+            p.speed_centre_ = get("speed_centre", (P,))
         return p
 
     # Pyro -----------------------------------------------------------------------------------
@@ -847,6 +891,10 @@ def fit_dependency(phmms: Mapping[str, ParametricHMM], kind="gmm",
     unknown = set(holdout) - set(phmms)
     if unknown:
         raise ValueError(f"holdout names unknown primitives {sorted(unknown)}")
+    speeds = {p.speed for p in phmms.values()}
+    if len(speeds) > 1:
+        raise ValueError(f"the PHMMs of one library must share one speed model, got "
+                         f"{sorted(speeds)}")
     modes = {p.theta_words for p in phmms.values()}
     sizes = {p.layout.size for p in phmms.values()}
     if len(modes) > 1 or len(sizes) > 1:
@@ -863,6 +911,8 @@ def fit_dependency(phmms: Mapping[str, ParametricHMM], kind="gmm",
             p.set_dependency(dep, design, (p.theta_.min(0), p.theta_.max(0)),
                              (p.f_.min(0), p.f_.max(0)))
             out[name] = dep
+        if speeds == {"pooled"}:
+            fit_pooled_speed(phmms, [n for n in phmms if n not in set(holdout)])
         return out
     train = [n for n in phmms if n not in set(holdout)]
     if not train:
@@ -875,4 +925,33 @@ def fit_dependency(phmms: Mapping[str, ParametricHMM], kind="gmm",
     for name, p in phmms.items():
         p.set_dependency(dep, design, (theta.min(0), theta.max(0)), (f.min(0), f.max(0)))
         out[name] = dep
+    if speeds == {"pooled"}:
+        fit_pooled_speed(phmms, train)
     return out
+
+
+def fit_pooled_speed(phmms: Mapping[str, ParametricHMM], train: Sequence[str],
+                     ridge: float = 1e-3) -> np.ndarray:
+    """The log speed gain as one linear effect of theta's modifiers shared by the
+    primitives ``train`` (the within-primitive estimator: each primitive's samples and theta
+    centred on its own means, so the words naming a primitive and its own mean speed do not
+    enter), set on every PHMM (``speed_coef_`` over theta, ``speed_centre_`` its own mean
+    theta). Modifiers: the components of theta that vary within some training primitive.
+    ``ridge`` is relative to each modifier's within-primitive variance. Returns the
+    coefficients."""
+    if not train:
+        raise ValueError("no primitive to pool the speed model over")
+    X = np.concatenate([phmms[n].theta_ - phmms[n].theta_.mean(0) for n in train])
+    y = np.concatenate([phmms[n].f_[:, 1] - phmms[n].f_[:, 1].mean() for n in train])
+    mods = np.flatnonzero(X.std(0) > 1e-12)
+    coef = np.zeros(X.shape[1])
+    if mods.size:
+        Xm = X[:, mods]
+        reg = ridge * np.diag((Xm ** 2).sum(0))
+        coef[mods] = np.linalg.solve(Xm.T @ Xm + reg, Xm.T @ y)
+    if not np.isfinite(coef).all():
+        raise FloatingPointError("the pooled speed model has non-finite coefficients")
+    for p in phmms.values():
+        p.speed_coef_ = coef.copy()
+        p.speed_centre_ = p.theta_.mean(0)
+    return coef
