@@ -34,10 +34,10 @@ GROUPS = ["seen", "held_out", "extrapolated"]
 CV = ["position_error_pct", "duration_error_pct", "endpoint_error", "log_likelihood_per_sample",
       "sentence_recognition_pct", "motion_recognition_pct"]
 KEYS = ["system", "data", "dependency", "sharing", "n_states", "features", "time_axis",
-        "language", "parametrisation", "theta_words", "protocol"]
+        "language", "parametrisation", "theta_words", "speed", "protocol"]
 # Older metrics files lack the newer keys: what those runs used.
 KEY_DEFAULTS = {"data": "navigation", "parametrisation": "state", "theta_words": "all",
-                "protocol": "complete"}
+                "speed": "dependency", "protocol": "complete"}
 
 
 def load_runs(sweep_dir: Path) -> pd.DataFrame:
@@ -91,7 +91,7 @@ def baseline_runs(runs: pd.DataFrame) -> pd.DataFrame:
                        "features": features if name == "direct GMR" else "-",
                        "time_axis": "phase" if name == "direct GMR" else "-",
                        "language": "-", "parametrisation": "-", "theta_words": "-",
-                       "protocol": protocol, "seed": seed}
+                       "speed": "-", "protocol": protocol, "seed": seed}
                 for g in summary.to_dict(orient="records"):
                     for k in METRICS:
                         row[f"{g['group']}/{k}"] = g[k]
@@ -124,14 +124,14 @@ def to_markdown(table: pd.DataFrame) -> str:
     short = {"log_likelihood_per_sample": "log-lik/sample",
              "sentence_recognition_pct": "sentence recog. %",
              "motion_recognition_pct": "motion recog. %", "endpoint_error": "endpoint"}
-    head = ["system", "data", "protocol", "parametrisation", "theta", "dependency", "sharing",
-            "N", "features"] + [
+    head = ["system", "data", "protocol", "parametrisation", "theta", "speed", "dependency",
+            "sharing", "N", "features"] + [
         c.split("/")[0] + ": " + short.get(c.split("/")[1], c.split("/")[1].replace(
             "_error_pct", " %")) for c in cols]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, r in table.iterrows():
         cells = [r["system"], r["data"], r["protocol"], r["parametrisation"], r["theta_words"],
-                 r["dependency"], r["sharing"],
+                 r["speed"], r["dependency"], r["sharing"],
                  str(r["n_states"]) if r["n_states"] else "-", r["features"]]
         cells += ["-" if pd.isna(r[c + " mean"]) else
                   f"{r[c + ' mean']:.2f} ± {r[c + ' std']:.2f}" for c in cols]

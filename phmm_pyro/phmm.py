@@ -32,6 +32,7 @@ outside the training range of theta are flagged.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -326,6 +327,14 @@ class _EffectsLayout:
         return ["log_duration_ratio", "log_speed_gain"] + [
             f"{self.signed_gain}_gain_minus_1[{d}]" for d in range(2, self.D)]
 
+    @staticmethod
+    def profile_speed(thmm, params=None) -> float:
+        """Mean speed of the trained model's generated profile (what log speed gains are
+        relative to)."""
+        t_bar, mean_bar, _ = thmm.generate(params=params if params is not None else
+                                           thmm.params_)
+        return float(np.trapezoid(mean_bar[:, 0], t_bar) / t_bar[-1])
+
     def _u(self, x):
         if self.signed_gain == "scale":
             return x
@@ -340,7 +349,7 @@ class _EffectsLayout:
         t_bar, mean_bar, _ = thmm.generate(params=bar)
         T_bar = float(t_bar[-1])
         phase_bar = t_bar / T_bar
-        v_bar = float(np.trapezoid(mean_bar[:, 0], t_bar) / T_bar)
+        v_bar = self.profile_speed(thmm, bar)
         rows = []
         for seq in sequences:
             seq = np.asarray(seq, dtype=np.float64)
@@ -733,7 +742,7 @@ class ParametricHMM:
         if given is not None:  # unknown components: this primitive's mean, no effect
             unknown = np.setdiff1d(np.arange(q.shape[1]), np.asarray(given, dtype=np.int64))
             q[:, unknown] = centre[unknown]
-        gain = self.f_offset_[1].item() + (q - centre) @ self.speed_coef_
+        gain = self.speed_intercept_[0] + (q - centre) @ self.speed_coef_
         f = f.clone()
         length = f[:, 0] + f[:, 1]
         f[:, 1] = torch.as_tensor(gain, dtype=f.dtype, device=f.device)
@@ -769,7 +778,7 @@ class ParametricHMM:
     #: Fitted attributes :meth:`state_dict` stores; ``adapted_`` (the per-demo models, only
     #: an intermediate of f) is deliberately left out.
     FITTED = ("f_offset_", "f_", "theta_", "state_duration_range_", "f_anchor_", "f_range_",
-              "theta_range_", "speed_coef_", "speed_centre_")
+              "theta_range_", "speed_coef_", "speed_centre_", "speed_intercept_")
     NOT_STORED = ("adapted_",)
 
     def state_dict(self) -> tuple[dict, dict]:
@@ -791,7 +800,8 @@ class ParametricHMM:
                        "f_hi": self.f_range_[1].detach().cpu().numpy(),
                        "theta_lo": self.theta_range_[0], "theta_hi": self.theta_range_[1]})
         if getattr(self, "speed_coef_", None) is not None:
-            arrays.update({"speed_coef": self.speed_coef_, "speed_centre": self.speed_centre_})
+            arrays.update({"speed_coef": self.speed_coef_, "speed_centre": self.speed_centre_,
+                           "speed_intercept": self.speed_intercept_})
         meta = {"thmm": tmeta, "adapt": list(self.layout.adapt),
                 "n_adapt_iter": self.n_adapt_iter, "relevance": self.relevance,
                 "duration_bound": self.duration_bound, "eig_floor": self.eig_floor,
@@ -843,6 +853,7 @@ class ParametricHMM:
         if p.speed == "pooled":
             p.speed_coef_ = get("speed_coef", (P,))
             p.speed_centre_ = get("speed_centre", (P,))
+            p.speed_intercept_ = get("speed_intercept", (1,))
         return p
 
     # Pyro -----------------------------------------------------------------------------------
@@ -932,13 +943,22 @@ def fit_dependency(phmms: Mapping[str, ParametricHMM], kind="gmm",
 
 def fit_pooled_speed(phmms: Mapping[str, ParametricHMM], train: Sequence[str],
                      ridge: float = 1e-3) -> np.ndarray:
-    """The log speed gain as one linear effect of theta's modifiers shared by the
-    primitives ``train`` (the within-primitive estimator: each primitive's samples and theta
-    centred on its own means, so the words naming a primitive and its own mean speed do not
-    enter), set on every PHMM (``speed_coef_`` over theta, ``speed_centre_`` its own mean
-    theta). Modifiers: the components of theta that vary within some training primitive.
-    ``ridge`` is relative to each modifier's within-primitive variance. Returns the
-    coefficients."""
+    """The log speed of every primitive as one linear effect of theta's modifiers shared by
+    the primitives ``train``, with partially pooled intercepts; set on every PHMM.
+
+    Per demo d of primitive p, ``y_d = log v_d`` (its mean speed). The slopes ``beta`` are
+    the within-primitive estimator over ``train`` (samples and theta centred on each
+    primitive's means, so the words naming a primitive do not enter); ``ridge`` is relative
+    to each modifier's within-primitive variance. Each primitive's intercept, its mean
+    ``y`` moved to a common reference theta, is shrunk towards the training primitives'
+    mean by the empirical-Bayes factor ``tau^2 / (tau^2 + s^2 / n_p)`` (``tau^2`` the
+    between-primitive variance of the intercepts beyond their noise, ``s^2`` the residual
+    variance, ``n_p`` the primitive's demos): primitives that walk at one speed share it,
+    measured on all their demos, and a primitive taught from three demos borrows it;
+    primitives whose speeds truly differ keep their own. Sets ``speed_coef_`` (over theta),
+    ``speed_centre_`` (the reference theta) and ``speed_intercept_`` (the log speed gain
+    over the primitive's trained profile at the reference). Returns the slopes.
+    """
     if not train:
         raise ValueError("no primitive to pool the speed model over")
     X = np.concatenate([phmms[n].theta_ - phmms[n].theta_.mean(0) for n in train])
@@ -951,7 +971,27 @@ def fit_pooled_speed(phmms: Mapping[str, ParametricHMM], train: Sequence[str],
         coef[mods] = np.linalg.solve(Xm.T @ Xm + reg, Xm.T @ y)
     if not np.isfinite(coef).all():
         raise FloatingPointError("the pooled speed model has non-finite coefficients")
-    for p in phmms.values():
+    dof = max(len(y) - len(train) - mods.size, 1)
+    s2 = float(((y - X @ coef) ** 2).sum() / dof)
+    ref = np.concatenate([phmms[n].theta_ for n in train]).mean(0)
+    ref[~np.isin(np.arange(len(ref)), mods)] = 0.0  # only modifiers move the speed
+    # Each primitive's mean log speed at the reference: its trained profile's mean speed,
+    # the mean gain of its demos over it, moved along the slopes.
+    level, noise = {}, {}
+    for name, p in phmms.items():
+        raw = p.f_[:, 1] + p.f_offset_[1].item()
+        level[name] = (math.log(p.layout.profile_speed(p.thmm)) + float(raw.mean()) +
+                       float((ref - p.theta_.mean(0)) @ coef))
+        noise[name] = s2 / len(raw)
+    a = np.array([level[n] for n in train])
+    centre = float(a.mean())
+    tau2 = max(float(a.var(ddof=1)) - float(np.mean([noise[n] for n in train])), 0.0) \
+        if len(train) > 1 else np.inf
+    for name, p in phmms.items():
+        k = 1.0 if not np.isfinite(tau2) else (tau2 / (tau2 + noise[name]) if tau2 + noise[
+            name] > 0 else 0.0)
+        shrunk = centre + k * (level[name] - centre)
         p.speed_coef_ = coef.copy()
-        p.speed_centre_ = p.theta_.mean(0)
+        p.speed_centre_ = ref.copy()
+        p.speed_intercept_ = np.array([shrunk - math.log(p.layout.profile_speed(p.thmm))])
     return coef

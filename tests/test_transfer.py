@@ -270,3 +270,68 @@ def test_state_round_trip_keeps_parametrisation_design_and_anchor(small):
     for x, y in zip(a.params, b.params, strict=True):
         torch.testing.assert_close(x, y)
     assert a.extrapolated == b.extrapolated == [[], ["env:box_size"]]
+
+
+POOLED = {"dependency": "gmm_groups",
+          "phmm_kwargs": {"parametrisation": "effects", "anchor": True, "speed": "pooled"}}
+
+
+@pytest.fixture(scope="module")
+def pooled(small):
+    return _quiet_fit(small, holdout=[HELD_OUT], **POOLED)
+
+
+def test_pooled_speed_recovers_the_adverbs_and_no_box_effect(pooled):
+    """The scenario's walker speed is normal_speed / factor whatever the primitive and the
+    box (fast 0.6, slow 1.6): the pooled slopes are the log speed ratios and the box slope
+    is near 0; the intercepts are shrunk together (every primitive walks at one speed)."""
+    lib = pooled
+    coef = lib.phmms["turn left"].speed_coef_
+    fast, slow, box = (lib.index_of(n) for n in ("word:fast", "word:slow", "env:box_size"))
+    assert coef[fast] == pytest.approx(np.log(1 / 0.6), abs=0.06)
+    assert coef[slow] == pytest.approx(np.log(1 / 1.6), abs=0.06)
+    assert abs(coef[box]) < 0.02
+    # One shared coefficient vector, and the words naming primitives never enter it.
+    for p in lib.phmms.values():
+        assert np.array_equal(p.speed_coef_, coef)
+    naming = [lib.index_of(f"word:{w}") for w in ("turn", "behind", "left")]
+    assert np.all(coef[naming] == 0)
+    # Plain speeds at the reference: the same walker in every primitive (within 3 %).
+    speeds = [np.exp(p.speed_intercept_[0]) * p.layout.profile_speed(p.thmm)
+              for p in lib.phmms.values()]
+    assert max(speeds) / min(speeds) < 1.03
+
+
+def test_pooled_speed_keeps_the_path_and_orders_durations(pooled):
+    """Only the speed changes: the path length (log duration ratio + log speed gain) is
+    the dependency's; durations are ordered fast < none < slow at every box."""
+    for name in (HELD_OUT, "turn left"):
+        theta = np.stack([pooled.theta(s, {"box_size": b})[0]
+                          for s in (f"{name} fast", name, f"{name} slow") for b in (1.0, 3.0)])
+        p = pooled.phmms[name]
+        fp = p._pooled_speed(torch.zeros(len(theta), p.layout.size, dtype=torch.float64) +
+                             torch.tensor([0.3, 0.1, 0.0], dtype=torch.float64), theta, None)
+        assert torch.allclose(fp[:, 0] + fp[:, 1], torch.full((len(theta),), 0.4,
+                                                              dtype=torch.float64))
+        dur = [pooled.generate(name, t).duration for t in theta]
+        assert dur[0] < dur[2] < dur[4] and dur[1] < dur[3] < dur[5]
+
+
+def test_pooled_speed_needs_effects_and_survives_the_model_file(pooled, small, tmp_path):
+    with pytest.raises(ValueError, match="effects"):
+        ParametricHMM(pooled.phmms["turn left"].thmm, parametrisation="state", speed="pooled")
+    with pytest.raises(ValueError, match="speed"):
+        ParametricHMM(pooled.phmms["turn left"].thmm, parametrisation="effects", speed="x")
+    from phmm_pyro import MotionLanguageSystem
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        system = MotionLanguageSystem.fit(small.select(["turn left", HELD_OUT]),
+                                          holdout=[HELD_OUT], **POOLED)
+    system.save(tmp_path / "m.safetensors")
+    back = MotionLanguageSystem.load(tmp_path / "m.safetensors")
+    for s in (f"{HELD_OUT} fast", "turn left slow"):
+        a = system.generate(s, env={"box_size": 2.5})
+        b = back.generate(s, env={"box_size": 2.5})
+        assert a.duration == pytest.approx(b.duration, rel=1e-12)
+        assert back.library.phmms["turn left"].speed == "pooled"

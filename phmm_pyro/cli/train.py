@@ -47,6 +47,19 @@ def _features_name(cfg) -> str:
     return str(cfg.features.features)
 
 
+def _phmm_kwargs(cfg) -> dict:
+    """``cfg.phmm`` for :class:`~phmm_pyro.phmm.ParametricHMM`; ``speed: auto`` (what
+    ``model=generalized`` sets) is ``pooled`` with the effects parametrisation, which has a
+    speed coordinate to pool, and ``dependency`` with the others (so that sweeps over
+    ``parametrisation`` run)."""
+    from omegaconf import OmegaConf
+
+    kw = OmegaConf.to_container(cfg.phmm, resolve=True)
+    if kw.get("speed") == "auto":
+        kw["speed"] = "pooled" if kw.get("parametrisation") == "effects" else "dependency"
+    return kw
+
+
 def train(cfg, out_dir: str | Path | None = None) -> dict:
     """Train from a composed config; returns ``{"system", "metrics", "model_path"}``.
 
@@ -87,7 +100,7 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
                     time_axis=cfg.time_axis.name, dependency=instantiate(cfg.dependency),
                     sharing=cfg.sharing.mode, holdout=list(cfg.holdout),
                     language=instantiate(cfg.language), thmm_kwargs=thmm_kwargs,
-                    phmm_kwargs=OmegaConf.to_container(cfg.phmm, resolve=True))
+                    phmm_kwargs=_phmm_kwargs(cfg))
 
     def fit(dataset, config=None):
         with warnings.catch_warnings():
@@ -110,6 +123,7 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
                               "_groups" if getattr(dep, "init", None) == "groups" else ""),
                           "parametrisation": cfg.phmm.get("parametrisation", "state"),
                           "theta_words": cfg.phmm.get("theta_words", "all"),
+                          "speed": _phmm_kwargs(cfg).get("speed", "dependency"),
                           "protocol": cfg.get("protocol", "complete"),
                           "sharing": cfg.sharing.mode, "n_states": int(cfg.n_states),
                           "features": _features_name(cfg), "time_axis": cfg.time_axis.name,

@@ -32,6 +32,9 @@ thmm:
 phmm:
   theta_words: all      # all | modifiers | interactions: what the dependency sees of theta
   anchor: false         # centre predictions on the primitive's own demos
+  speed: dependency     # dependency | pooled (effects only: one speed effect of the modifiers
+                        # for all primitives, partially pooled intercepts) | auto (pooled with
+                        # effects, else dependency)
   relevance: 2.0
   duration_bound: 1.5
   eig_floor: 0.1
