@@ -6,7 +6,7 @@
         [sharings=[shared,per_primitive]] [theta_words=[all,modifiers,interactions]]
         [theta_words_for=[effects]] [protocols=[paper,new_primitive]] [baselines=true]
         [regeneration=true] [first_implementation=true] [features=heading]
-        [time_axis=phase] [n_states=8] [speeds=[dependency,pooled]] [signed_floor=0.1]
+        [time_axis=phase] [n_states=8] [speeds=[dependency,pooled]] [signed_floor=0.03]
 
 Without options: one seed, every parametrisation x dependency x sharing, the theta words of
 the shared ``effects`` models, and the first implementation's row (state, gmm, no anchor).
@@ -84,7 +84,7 @@ DEFAULTS = {"out": "phmm.csv", "seeds": [0], "scenario": "default", "features": 
             "theta_words": ["all", "modifiers", "interactions"],
             "theta_words_for": ["effects"], "baselines": False, "first_implementation": True,
             "protocols": ["paper", "new_primitive"], "regeneration": False,
-            "speeds": ["dependency"], "signed_floor": 0.1}
+            "speeds": ["dependency"], "signed_floor": None}
 
 
 def sentence(primitive, adverb):
@@ -227,7 +227,8 @@ def run_protocol(protocol, seed, cfg, scen):
                           vocabulary=vocab, thmms=thmms,
                           phmm_kwargs={"parametrisation": par, "theta_words": words,
                                        "anchor": anchor, "speed": speed,
-                                       "signed_floor": float(cfg.signed_floor)})
+                                       "signed_floor": None if cfg.signed_floor is None
+                                       else float(cfg.signed_floor)})
         fit_s = time.perf_counter() - start + thmm_s
         others = [p for p in lib.primitives if p != HELD_OUT]
         seen = evaluate(lib, scen, others, (1.0, 2.0, 3.0))

@@ -390,6 +390,12 @@ class _EffectsLayout:
 
 
 PARAMETRISATIONS = ("state", "relative", "effects")
+# Default e of each parametrisation's signed gains. relative: per state mean (radians);
+# effects: against the mean square of the trained profile over a whole motion, mostly near
+# 0 outside a detour's sidestep, so e = 0.1 shrank a detour's gain a third of the way to 1
+# (lateral extent slope 0.75 of the truth's; 0.03: 0.80, per-primitive position 1.9 -> 1.45
+# %, README).
+SIGNED_FLOOR = {"relative": 0.1, "effects": 0.03}
 SPEED_MODELS = ("dependency", "pooled")
 
 
@@ -548,9 +554,11 @@ class ParametricHMM:
         What f is (:func:`make_layout`): per-state additive changes (the first
         implementation), per-state relative changes, or a few effect coordinates shared by
         every primitive with this primitive's own parameters as loadings.
-    signed_floor : float
+    signed_floor : float, optional
         ``e`` of the gains on signed features (feature units, radians for heading): below
-        it a state mean counts as zero and its gain as 1.
+        it a state mean (``relative``) or the profile's root mean square (``effects``)
+        counts as zero and the gain as 1. Default: ``SIGNED_FLOOR`` (0.1 for ``relative``,
+        0.03 for ``effects``).
     signed_gain : {"slope", "scale"}
         ``effects`` only: a signed feature's gain acts on ``tan(feature)`` (heading: the
         lateral slope) or on the feature itself (curvature, angular rate).
@@ -579,7 +587,7 @@ class ParametricHMM:
     def __init__(self, thmm: TimeBasedHMM, adapt: Sequence[str] = ADAPTABLE,
                  n_adapt_iter: int = 1, relevance: float = 2.0, duration_bound: float = 1.5,
                  eig_floor: float = 0.1, theta_names: Sequence[str] | None = None,
-                 parametrisation: str = "state", signed_floor: float = 0.1,
+                 parametrisation: str = "state", signed_floor: float | None = None,
                  theta_words: str = "all", anchor: bool = False,
                  signed_gain: str = "slope", speed: str = "dependency"):
         thmm._check_fitted()
@@ -594,9 +602,11 @@ class ParametricHMM:
                              f"{theta_words!r}")
         self.thmm = thmm
         self.parametrisation = parametrisation
+        if signed_floor is None:
+            signed_floor = SIGNED_FLOOR.get(parametrisation, 0.1)
         self.signed_floor = float(signed_floor)
         self.signed_gain = signed_gain
-        self.layout = make_layout(thmm.params_, adapt, parametrisation, signed_floor,
+        self.layout = make_layout(thmm.params_, adapt, parametrisation, self.signed_floor,
                                   signed_gain)
         self.theta_words = theta_words
         self.anchor = bool(anchor)

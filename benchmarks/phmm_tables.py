@@ -1,0 +1,101 @@
+"""The README's transfer tables from ``phmm_experiment.py`` outputs (the raw per-seed CSVs).
+
+    python benchmarks/phmm_tables.py phmm_default.csv [phmm_perturbed.csv ...]
+
+Prints two Markdown tables, one row per (scenario, configuration): the transfer table
+(seen, held out, orderings, extent slope, the new primitive) and the per-primitive table
+(the worst primitive's mean error in range, mean +- std over seeds; the worst single query in
+range on any seed; the extrapolated box sizes).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import pandas as pd
+
+CONFIG = ["parametrisation", "theta_words", "dependency", "sharing", "speed"]
+
+
+def label(row) -> str:
+    if row["dependency"] in ("nearest demonstration", "direct GMR"):
+        return row["dependency"]
+    if row["dependency"] == "none":
+        return "tHMM (`none`)"
+    if str(row["theta_words"]).endswith("no anchor"):
+        return "first implementation: state, gmm, shared, no anchor"
+    out = f"{row['parametrisation']}, {row['dependency']}, {row['sharing']}"
+    if row["theta_words"] not in ("all", "-"):
+        out += f", theta {row['theta_words']}"
+    if row.get("speed") == "pooled":
+        out += ", pooled speed"
+    return out
+
+
+def pm(x, digits=2) -> str:
+    x = pd.to_numeric(pd.Series(x), errors="coerce").dropna()
+    if x.empty:
+        return "-"
+    return f"{x.mean():.{digits}f} ± {x.std(ddof=0):.{digits}f}"
+
+
+def pair(sub, group) -> str:
+    g = sub[sub.group == group]
+    if g.empty:
+        return "-"
+    return f"{pm(g.position_error_pct)} / {pm(g.duration_error_pct)}"
+
+
+def count(sub, col) -> str:
+    g = sub[sub.group == "held_out"]
+    if col not in g or g[col].isna().all():
+        return "-"
+    return str(int(g[col].astype(bool).sum()))
+
+
+def main(paths):
+    frames = []
+    for p in paths:
+        t = pd.read_csv(p)
+        if "speed" not in t:
+            t["speed"] = "dependency"
+        frames.append(t)
+    table = pd.concat(frames, ignore_index=True)
+    table["speed"] = table["speed"].fillna("-")
+    rows, per = [], []
+    for (scen, *cfg), sub in table.groupby(["scenario"] + CONFIG, sort=False, dropna=False):
+        name = label(dict(zip(CONFIG, cfg, strict=True)))
+        paper, new = sub[sub.protocol == "paper"], sub[sub.protocol == "new_primitive"]
+        n = paper.seed.nunique()
+        order = "/".join(count(paper, c) for c in ("durations_ordered", "marginal_ordered",
+                                                   "extent_increasing"))
+        held = paper[paper.group == "held_out"]
+        slope = pm(held.extent_slope_ratio) if "extent_slope_ratio" in held else "-"
+        new_inc = count(new, "extent_increasing")
+        rows.append(f"| {scen} | {name} | {pair(paper, 'seen')} | {pair(paper, 'held_out')} | "
+                    f"{order} | {slope} | {pair(new, 'held_out')} | "
+                    f"{new_inc + '/' + str(new.seed.nunique()) if new_inc != '-' else '-'} |")
+        w = paper[paper.group == "per_primitive_worst"]
+        if not w.empty:
+            per.append(f"| {scen} | {name} | {pm(w.position_error_pct)} / "
+                       f"{pm(w.duration_error_pct)} | "
+                       f"{w.position_error_pct_max.max():.2f} / "
+                       f"{w.duration_error_pct_max.max():.2f} | {pair(paper, 'extrapolated')} "
+                       f"| {n} |")
+    print("| scenario | system | seen: position / duration % | held out: position / duration "
+          "% | ordered (of 5) | extent slope / truth | new primitive: position / duration % "
+          "| new: extent increasing |")
+    print("|---|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
+    print()
+    print("| scenario | system | worst primitive (mean over seeds): position / duration % | "
+          "worst single query (any seed): position / duration % | extrapolated (box 0.8, 4, "
+          "5): position / duration % | seeds |")
+    print("|---|---|---|---|---|---|")
+    print("\n".join(per))
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2:
+        raise SystemExit(__doc__)
+    main(sys.argv[1:])
