@@ -217,6 +217,11 @@ class DisagreementRule:
     ``softmax(beta * log p(samples so far | primitive))`` with ``beta = dt_0 /
     correlation_time`` (dt_0 the training sample period): roughly one independent
     observation per ``correlation_time`` seconds, whatever the sample rate.
+
+    In that log-likelihood the recognizer's position channel is weighted by
+    ``position_weight`` (0.1): positions stay correlated over most of a motion, so counted
+    like the features (weight 1) a motion slightly off its primitive's mean path raised
+    false alarms on 14 % of matching pairs (navigation, held-out demos).
     """
 
     threshold: float = 0.005
@@ -392,6 +397,92 @@ class PositionModel:
         return (self._c[g] - 0.5 * q).T
 
 
+class DemoPaths:
+    """Where the motion is, against every stored demonstration at the same time since the
+    start: a mixture over each primitive's demos of Gaussian paths.
+
+    For primitive p, ``p(x_1..t | p) = sum_d w_d prod_k N(x_k - x_0; r_d(t_k), sigma^2 I)``
+    with ``r_d`` the displacement of demo d from its start, at the same time since the
+    start (held at its end after it), and ``w_d`` a kernel in the environment (``bandwidth``
+    times the environment's spread over the demos). What nearest-demonstration matching
+    does, as a likelihood. Per sample: one interpolation per demo and a running sum;
+    ``log_prob()`` gives the per-primitive log-likelihood so far (P,).
+    """
+
+    def __init__(self, disp, times, owner, log_w, sigma, n_primitives):
+        self.disp = np.asarray(disp, dtype=np.float64)  # (D, L, 2) padded
+        self.times = np.asarray(times, dtype=np.float64)  # (D, L) padded with the end time
+        self.owner = np.asarray(owner, dtype=np.int64)  # (D,) sorted
+        self.log_w = np.asarray(log_w, dtype=np.float64)
+        self.sigma2 = float(sigma) ** 2
+        self.P = int(n_primitives)
+        self._starts = np.searchsorted(self.owner, np.arange(self.P))
+        self._L = self.disp.shape[1]
+        self._end = self.times[:, -1]
+        self._n = np.array([(t < e).sum() + 1 for t, e in zip(self.times, self._end,
+                                                               strict=True)])
+        self._step = self._end / np.maximum(self._n - 1, 1)
+        self.reset()
+
+    def reset(self):
+        self.acc = np.zeros(len(self.owner))
+
+    @classmethod
+    def from_system(cls, system, primitives, env, sigma: float = 0.02,
+                    bandwidth: float = 0.5):
+        """From the demos and their durations stored with ``system``, or ``None`` without."""
+        names = tuple(system.library.env_names)
+        q = np.array([float(env[e]) for e in names], dtype=np.float64)
+        disp, owner, envs, durs = [], [], [], []
+        for i, p in enumerate(primitives):
+            paths = system.demos.get(p) or []
+            d = (system.demo_stats.get(p) or {}).get("durations")
+            if not paths or d is None or len(d) != len(paths):
+                return None
+            for (e, xy), T in zip(paths, d, strict=True):
+                xy = np.asarray(xy, dtype=np.float64)[:, :2]
+                disp.append(xy - xy[0])
+                owner.append(i)
+                envs.append(np.asarray(e, dtype=np.float64).reshape(-1))
+                durs.append(float(T))
+        L = max(len(x) for x in disp)
+        pad = np.stack([np.vstack([x, np.repeat(x[-1:], L - len(x), 0)]) for x in disp])
+        times = np.stack([np.concatenate([np.linspace(0.0, T, len(x)),
+                                          np.full(L - len(x), T)])
+                          for x, T in zip(disp, durs, strict=True)])
+        E = np.stack(envs)
+        owner = np.array(owner)
+        log_w = np.zeros(len(owner))
+        if E.shape[1]:
+            h = bandwidth * np.where(E.std(0) > 1e-12, E.std(0), 1.0)
+            log_w = -0.5 * (((E - q) / h) ** 2).sum(1)
+        for i in range(len(primitives)):  # normalised within each primitive
+            m = owner == i
+            log_w[m] -= np.logaddexp.reduce(log_w[m])
+        length = float(np.mean([np.linalg.norm(np.diff(x, axis=0), axis=1).sum()
+                                for x in disp]))
+        return cls(pad, times, owner, log_w, sigma * max(length, 1e-9), len(primitives))
+
+    def update(self, t, dx, dy, weight=None):
+        """Take the displacement (dx, dy) at time ``t`` since the start."""
+        u = np.minimum(t / self._step, self._n - 1.0)
+        lo = np.minimum(u.astype(np.int64), self._L - 2)
+        f = (u - lo)[:, None]
+        idx = np.arange(len(lo))
+        r = self.disp[idx, lo] * (1.0 - f) + self.disp[idx, lo + 1] * f
+        d2 = (dx - r[:, 0]) ** 2 + (dy - r[:, 1]) ** 2
+        ll = -0.5 * d2 / self.sigma2 - math.log(2 * math.pi * self.sigma2)
+        if weight is not None:
+            ll = ll * weight[self.owner]
+        self.acc += ll
+
+    def log_prob(self, weight: float = 1.0):
+        """log sum_d w_d exp(weight * acc_d) per primitive, (P,)."""
+        z = self.log_w + weight * self.acc
+        m = np.maximum.reduceat(z, self._starts)
+        return m + np.log(np.add.reduceat(np.exp(z - m[self.owner]), self._starts))
+
+
 # The recognizer ------------------------------------------------------------------------------
 
 
@@ -450,7 +541,7 @@ class OnlineRecognizer:
         The spoken command; enables the disagreement flag against the primitive it names.
     rule : DisagreementRule, optional
     durations : int or sequence of float
-        Number of log-spaced duration hypotheses (phase time axis), or the hypotheses
+        Number of log-spaced duration hypotheses (phase time axis; 64), or the hypotheses
         themselves in seconds (one value: the duration is known).
     duration_margin : float
         The grid spans the training durations divided / multiplied by this.
@@ -479,17 +570,25 @@ class OnlineRecognizer:
     position_floor : float
         Standard deviation floor of the position channel, as a fraction of the demos'
         mean path length (one value for all primitives).
-    model : {"phmm", "thmm"}
-        The states each primitive is filtered with: its PHMM parameterised for the
-        environment and the primitive's name without modifiers (``lib.theta(primitive,
-        env)``: a wider box, a wider detour), or the tHMM's lambda_bar (f = 0, the offline
-        recognition of :mod:`phmm_pyro.describe`). Never the spoken sentence: the
-        recognition does not assume what it checks.
     position_weight : float
-        Weight of each sample's position evidence relative to its tHMM evidence (> 0).
-        Positions are correlated over longer than the features: after the rule's tempering
-        the channel counts one independent observation per ``correlation_time /
-        position_weight`` seconds.
+        Weight of each sample's position evidence relative to its tHMM evidence in the
+        posterior (> 0; the disagreement rule has its own, ``DisagreementRule.
+        position_weight``).
+    paths : bool
+        With ``position``, also weigh the motion against every stored demonstration at the
+        same time since the start (:class:`DemoPaths`; needs the demos' durations, which
+        model files written before them lack).
+    paths_sigma : float
+        Its standard deviation, as a fraction of the demos' mean path length.
+    template : bool
+        With ``position``, the phase template of :class:`PositionModel` (off: only where
+        the motion starts, and the demo paths).
+    model : {"thmm", "phmm"}
+        The states each primitive is filtered with: the tHMM's lambda_bar (f = 0, the
+        offline recognition of :mod:`phmm_pyro.describe`; the default) or its PHMM
+        parameterised for the environment and the primitive's name without modifiers
+        (``lib.theta(primitive, env)``: a wider box, a wider detour; measured no better).
+        Never the spoken sentence: the recognition does not assume what it checks.
 
     Notes
     -----
@@ -504,7 +603,8 @@ class OnlineRecognizer:
                  rate_adapt: bool = True, reference: str = "measured",
                  feature_noise=0.25, jacobian: bool = False, duration_aware: bool = True,
                  position: bool = True, position_floor: float = 0.005,
-                 position_weight: float = 1.0, model: str = "thmm"):
+                 position_weight: float = 1.0, model: str = "thmm", paths: bool = True,
+                 paths_sigma: float = 0.02, template: bool = True):
         lib = system.library
         self.system = system
         self.library = lib
@@ -564,6 +664,10 @@ class OnlineRecognizer:
             self.position_model = PositionModel.from_system(
                 system, self.primitives, self.env, floor=position_floor)
         self.position = self.position_model is not None
+        self.template = bool(template)
+        self.paths_model = DemoPaths.from_system(system, self.primitives, self.env,
+                                                 sigma=paths_sigma) \
+            if paths and self.position_model is not None else None
         self._remainder_models = {}
         self.reset()
 
@@ -780,6 +884,8 @@ class OnlineRecognizer:
         self._t0 = self._t_prev = None
         self._x0 = None
         self._pos = None
+        if getattr(self, "paths_model", None) is not None:
+            self.paths_model.reset()
         self._dt_last = -1.0
         self._weight = None
         self._n = 0
@@ -868,8 +974,13 @@ class OnlineRecognizer:
             # apart, (P, J), and weighted when the estimate is formed: the recognition and
             # the disagreement rule weigh it differently.
             pl = self.position_model.log_prob(tau, x - self._x0[0], y - self._x0[1])
+            if not self.template:
+                pl = np.zeros_like(pl)
             if weight is not None:
                 pl = pl * weight[..., 0]
+            if self.paths_model is not None:
+                self.paths_model.update(trel, x - self._x0[0], y - self._x0[1],
+                                        None if weight is None else weight[:, 0, 0])
             if self._pos is None:  # the first sample: where the motion starts, too
                 pl = pl + self.position_model.start_log_prob(x, y)[:, None]
             self._pos = pl if self._pos is None else self._pos + pl
@@ -911,6 +1022,12 @@ class OnlineRecognizer:
             ended = alpha[..., -1] + (self._log_exit[:, None] if self.end_state else 0.0)
             rows.append(self._log_dprior + ended + pos)
         out = _logsumexp(np.stack(rows), -1) if ended_ok else _logsumexp_finite(np.stack(rows))
+        M_hyp = out[0]  # over the hypotheses only: what normalises their posterior
+        if self.paths_model is not None:
+            pr = self.paths_model.log_prob(self.position_weight)
+            out = out + pr
+            if separate_rule:
+                out[1] += self.paths_model.log_prob(self.rule.position_weight) - pr
         M = out[0]  # (P,)
         M_rule = out[1] if separate_rule else M
         # the last state cannot be reached in fewer than N samples
@@ -918,7 +1035,7 @@ class OnlineRecognizer:
         post = np.exp(M - M.max())
         post /= post.sum()
         b = int(np.argmax(post))
-        wj = np.exp(joint[b] - M[b])  # posterior over duration hypotheses
+        wj = np.exp(joint[b] - M_hyp[b])  # posterior over duration hypotheses
         if self.time_axis == "phase":
             duration = float(wj @ self.durations_)
             phase = min(float(wj @ np.minimum(trel * self._inv_d, 1.0)), 1.0)

@@ -296,7 +296,8 @@ def demonstration_summary(dataset: DemonstrationSet, encoder) -> tuple[dict, dic
 
     Returns ``(stats, demos)``: ``stats[p]`` has ``duration`` (min, max) s, ``peak_speed``
     (max over demos of the encoder's smoothed speed) m/s and ``path_length`` (min, max) m;
-    ``demos[p]`` is a list of ``(env values (E,), positions (<= 80, D))`` paths, thinned.
+    ``demos[p]`` is a list of ``(env values (E,), positions (<= 80, D))`` paths, thinned
+    uniformly in sample index; ``stats[p]["durations"]`` their durations, in that order.
     """
     stats, demos = {}, {}
     for name in dataset.primitives:
@@ -314,7 +315,7 @@ def demonstration_summary(dataset: DemonstrationSet, encoder) -> tuple[dict, dic
             paths.append((np.array([d.env[e] for e in dataset.env_names], dtype=np.float64),
                           pos[keep]))
         stats[name] = {"duration": [min(dur), max(dur)], "peak_speed": max(peak),
-                       "path_length": [min(length), max(length)]}
+                       "path_length": [min(length), max(length)], "durations": dur}
         demos[name] = paths
     return stats, demos
 
@@ -431,6 +432,12 @@ def check_semantics(system) -> None:
         vals = [*st["duration"], st["peak_speed"], *st["path_length"]]
         if not all(isinstance(v, int | float) and np.isfinite(v) and v > 0 for v in vals):
             raise ModelFileError(f"demonstration statistics of {name!r}: not positive numbers")
+        durs = st.get("durations")  # per stored demo (files before it lack them)
+        if durs is not None and (
+                len(durs) != len(system.demos.get(name, [])) or not all(
+                    isinstance(v, int | float) and np.isfinite(v) and v > 0 for v in durs)):
+            raise ModelFileError(f"demonstration statistics of {name!r}: durations are not "
+                                 "one positive number per stored demonstration")
     for dep in deps.values():
         if getattr(dep, "kind", None) == "gmm":
             _check_probabilities(dep.weights_, "dependency GMM weights", axis=0)

@@ -482,3 +482,49 @@ def test_start_density_is_the_demos_start_gaussian():
     lp = pm.start_log_prob(*x)
     assert lp[0] == pytest.approx(want, rel=1e-12)
     assert lp[1] < lp[0] - 1e3  # "b" starts 2 m away, within 1 cm
+
+
+def test_demo_paths_is_the_mixture_over_demos_at_the_same_time():
+    """Against the mixture written out: each demo's displacement interpolated at the
+    sample's time since the start (held after its end), isotropic Gaussian, weights a
+    kernel in the environment normalised per primitive."""
+    from phmm_pyro.online import DemoPaths
+
+    rng = np.random.default_rng(2)
+    demos, durs = {}, {}
+    for p, sign in (("a", 1.0), ("b", -1.0)):
+        demos[p], durs[p] = [], []
+        for _ in range(3):
+            n, T, box = int(rng.integers(20, 40)), rng.uniform(2.0, 4.0), rng.uniform(1, 3)
+            u = np.linspace(0.0, 1.0, n)
+            xy = np.column_stack([sign * 0.1 * box * u ** 2, 2.0 * u]) + rng.normal(0, 1, 2)
+            demos[p].append((np.array([box]), xy))
+            durs[p].append(T)
+    stub = _Stub(["box_size"], demos)
+    stub.demo_stats = {p: {"durations": durs[p]} for p in demos}
+    dp = DemoPaths.from_system(stub, ("a", "b"), {"box_size": 2.0}, sigma=0.05,
+                               bandwidth=0.5)
+    stream = [(0.0, 0.0, 0.0), (0.7, 0.01, 0.5), (1.9, 0.05, 1.3), (5.0, 0.2, 2.0)]
+    for t, x, y in stream:
+        dp.update(t, x, y)
+    E = np.array([e[0] for p in demos for e, _ in demos[p]])
+    h = 0.5 * E.std()
+    length = np.mean([np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()
+                      for p in demos for _, xy in demos[p]])
+    s2 = (0.05 * length) ** 2
+    for i, p in enumerate(("a", "b")):
+        logw = np.array([-0.5 * ((e[0] - 2.0) / h) ** 2 for e, _ in demos[p]])
+        logw -= np.logaddexp.reduce(logw)
+        terms = []
+        for (_e, xy), T, lw in zip(demos[p], durs[p], logw, strict=True):
+            d = xy - xy[0]
+            tt = np.linspace(0.0, T, len(d))
+            acc = 0.0
+            for t, x, y in stream:
+                r = np.array([np.interp(t, tt, d[:, 0]), np.interp(t, tt, d[:, 1])])
+                acc += -0.5 * ((x - r[0]) ** 2 + (y - r[1]) ** 2) / s2 - np.log(2 * np.pi * s2)
+            terms.append(lw + acc)
+        assert dp.log_prob()[i] == pytest.approx(np.logaddexp.reduce(terms), rel=1e-10)
+    # Without the demos' durations (older model files) there is no such channel.
+    del stub.demo_stats["b"]["durations"]
+    assert DemoPaths.from_system(stub, ("a", "b"), {"box_size": 2.0}) is None

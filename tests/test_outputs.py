@@ -393,12 +393,17 @@ def test_semantic_checks_name_the_part(model_file, tmp_path):
     def stats(m):
         m["demo_stats"].pop(next(iter(m["demo_stats"])))
 
+    def durations(m):
+        st = m["demo_stats"][next(iter(m["demo_stats"]))]
+        st["durations"] = st["durations"][:-1]
+
     cases = [
         (dict(edit_arrays=negative_transition), "transition matrix: probabilities outside"),
         (dict(edit_arrays=row_sum), "transition matrix: row"),
         (dict(edit_arrays=not_pd), "not positive definite"),
         (dict(edit_meta=names), "primitive names differ between the library"),
         (dict(edit_meta=stats), "demonstration statistics"),
+        (dict(edit_meta=durations), "one positive number per stored demonstration"),
         (dict(edit_arrays=row_sum, rehash=False), "fails its sha256 check"),
         (dict(edit_text=lambda t: t.replace('"vocabulary": [', '"vocabulary": ["zz", '),
               rehash=False), "metadata fails its sha256"),

@@ -335,3 +335,30 @@ def test_pooled_speed_needs_effects_and_survives_the_model_file(pooled, small, t
         b = back.generate(s, env={"box_size": 2.5})
         assert a.duration == pytest.approx(b.duration, rel=1e-12)
         assert back.library.phmms["turn left"].speed == "pooled"
+
+
+@pytest.mark.slow
+def test_experiment_and_tables_scripts(tmp_path, monkeypatch, capsys):
+    """benchmarks/phmm_experiment.py on one seed and configuration, then phmm_tables.py on
+    its CSV: the README rows, with the configuration's label and mean +- std cells."""
+    import sys
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parents[1] / "benchmarks"
+    monkeypatch.syspath_prepend(str(bench))
+    out = tmp_path / "x.csv"
+    monkeypatch.setattr(sys, "argv", [
+        "phmm_experiment.py", f"out={out}", "seeds=[0]", "parametrisations=[effects]",
+        "theta_words=[all]", "dependencies=[gmm_groups]", "sharings=[shared]",
+        "speeds=[pooled]", "protocols=[paper]", "first_implementation=false"])
+    import phmm_experiment
+    import phmm_tables
+
+    phmm_experiment.main()
+    capsys.readouterr()
+    phmm_tables.main([str(out)])
+    text = capsys.readouterr().out
+    rows = [line for line in text.splitlines() if "pooled speed" in line]
+    assert len(rows) == 2 and all(line.startswith("| default | effects, gmm_groups") for line
+                                  in rows)
+    assert " ± " in rows[0] and "5/5/5" not in rows[0] and "1/1/1" in rows[0]
