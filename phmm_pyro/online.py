@@ -422,6 +422,14 @@ class DemoPaths:
         self._n = np.array([(t < e).sum() + 1 for t, e in zip(self.times, self._end,
                                                                strict=True)])
         self._step = self._end / np.maximum(self._n - 1, 1)
+        self._inv_step = 1.0 / np.where(self._step > 0, self._step, 1.0)
+        # Flat tables: one 1-d gather per coordinate and sample.
+        self._x = np.ascontiguousarray(self.disp[..., 0]).ravel()
+        self._y = np.ascontiguousarray(self.disp[..., 1]).ravel()
+        self._base = np.arange(len(self.owner)) * self._L
+        self._top = self._n - 1.0
+        self._c = -math.log(2 * math.pi * self.sigma2)
+        self._h = -0.5 / self.sigma2
         self.reset()
 
     def reset(self):
@@ -465,13 +473,14 @@ class DemoPaths:
 
     def update(self, t, dx, dy, weight=None):
         """Take the displacement (dx, dy) at time ``t`` since the start."""
-        u = np.minimum(t / self._step, self._n - 1.0)
+        u = np.minimum(t * self._inv_step, self._top)
         lo = np.minimum(u.astype(np.int64), self._L - 2)
-        f = (u - lo)[:, None]
-        idx = np.arange(len(lo))
-        r = self.disp[idx, lo] * (1.0 - f) + self.disp[idx, lo + 1] * f
-        d2 = (dx - r[:, 0]) ** 2 + (dy - r[:, 1]) ** 2
-        ll = -0.5 * d2 / self.sigma2 - math.log(2 * math.pi * self.sigma2)
+        f = u - lo
+        i = self._base + lo
+        x0, y0 = self._x.take(i), self._y.take(i)
+        ex = dx - (x0 + f * (self._x.take(i + 1) - x0))
+        ey = dy - (y0 + f * (self._y.take(i + 1) - y0))
+        ll = self._h * (ex * ex + ey * ey) + self._c
         if weight is not None:
             ll = ll * weight[self.owner]
         self.acc += ll
