@@ -53,9 +53,14 @@ def test_every_config_group_composes_and_instantiates(group, option, tmp_path):
     assert cfg.time_axis.name in ("absolute", "phase")
     if group == "model":
         expected = {"generalized": ("GMMDependency", "shared"),
-                    "per_primitive": ("GMMDependency", "per_primitive"),
+                    "per_primitive": ("LinearDependency", "per_primitive"),
                     "thmm": ("NoDependency", "per_primitive")}[option]
         assert cfg.dependency._target_.endswith(expected[0]) and cfg.sharing.mode == expected[1]
+        if option != "thmm":  # effects with the speed pooled over the primitives
+            from phmm_pyro.cli.train import _phmm_kwargs
+
+            kw = _phmm_kwargs(cfg)
+            assert kw["parametrisation"] == "effects" and kw["speed"] == "pooled"
     if option == "paper":
         assert list(cfg.holdout) == ["go behind the box left"] and cfg.paper_figures
 

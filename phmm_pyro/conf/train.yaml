@@ -11,8 +11,8 @@ defaults:
   - parametrisation: state
   - sharing: shared
   - language: latent
+  - _self_                # before the model preset: its phmm.* values (anchor, speed) win
   - model: generalized
-  - _self_
   - experiment: null      # last: an experiment preset overrides this file's values
   - override hydra/job_logging: run_file
 
