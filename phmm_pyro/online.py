@@ -87,17 +87,39 @@ __all__ = ["DisagreementRule", "OnlineEstimate", "OnlineInvariantEncoder", "Onli
 STREAM = "online stream"  # the ``source`` named in errors about streamed samples
 
 
+# Terms more than e^-600 below the largest are dropped: they change nothing in double
+# precision, and exp of -708..-745 gives subnormal numbers, which the CPU computes 10-100x
+# slower (a stream whose primitives' likelihoods are hundreds of nats apart took 0.56
+# instead of 0.33 ms per update).
+_FLOOR = -600.0
+
+
+def _exp_floor(d):
+    """exp(d) where d > -600, else 0 (d may hold -inf or nan)."""
+    with np.errstate(invalid="ignore"):
+        keep = d > _FLOOR
+    return np.exp(d, where=keep, out=np.zeros_like(d))
+
+
 def _logsumexp(a, axis):
     m = np.max(a, axis=axis, keepdims=True)
     m = np.where(np.isfinite(m), m, 0.0)
     with np.errstate(divide="ignore"):  # all -inf (a state not reachable yet): -inf
-        return np.squeeze(m, axis) + np.log(np.sum(np.exp(a - m), axis=axis))
+        return np.squeeze(m, axis) + np.log(np.sum(_exp_floor(a - m), axis=axis))
 
 
 def _logsumexp_finite(a):
     """logsumexp over the last axis where every row has a finite maximum."""
     m = a.max(-1)
-    return m + np.log(np.exp(a - m[..., None]).sum(-1))
+    return m + np.log(_exp_floor(a - m[..., None]).sum(-1))
+
+
+def _logaddexp(x, y):
+    """np.logaddexp without subnormal intermediates (see ``_FLOOR``)."""
+    m = np.maximum(x, y)
+    with np.errstate(invalid="ignore"):  # -inf - -inf: nan, dropped
+        d = np.minimum(x, y) - m
+    return m + np.log1p(_exp_floor(d))
 
 
 # Causal invariants ---------------------------------------------------------------------------
@@ -243,7 +265,7 @@ class DisagreementRule:
     def tempered(self, log_likelihood, dt0: float) -> np.ndarray:
         """Tempered posteriors (..., P) from log-likelihoods (..., P) of the primitives."""
         z = np.asarray(log_likelihood, dtype=np.float64) * (dt0 / self.correlation_time)
-        z = np.exp(z - z.max(-1, keepdims=True))
+        z = _exp_floor(z - z.max(-1, keepdims=True))
         return z / z.sum(-1, keepdims=True)
 
     def first_alarm(self, t, probability) -> float | None:
@@ -489,7 +511,7 @@ class DemoPaths:
         """log sum_d w_d exp(weight * acc_d) per primitive, (P,)."""
         z = self.log_w + weight * self.acc
         m = np.maximum.reduceat(z, self._starts)
-        return m + np.log(np.add.reduceat(np.exp(z - m[self.owner]), self._starts))
+        return m + np.log(np.add.reduceat(_exp_floor(z - m[self.owner]), self._starts))
 
 
 # The recognizer ------------------------------------------------------------------------------
@@ -1001,7 +1023,7 @@ class OnlineRecognizer:
         else:
             a = self._alpha
             alpha = a + self._log_stay_b
-            alpha[..., 1:] = np.logaddexp(alpha[..., 1:], a[..., :-1] + self._log_move)
+            alpha[..., 1:] = _logaddexp(alpha[..., 1:], a[..., :-1] + self._log_move)
             alpha += lb
         self._alpha = alpha
         self._t_prev = t
