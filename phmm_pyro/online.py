@@ -95,17 +95,18 @@ _FLOOR = -600.0
 
 
 def _exp_floor(d):
-    """exp(d) where d > -600, else 0 (d may hold -inf or nan)."""
-    with np.errstate(invalid="ignore"):
-        keep = d > _FLOOR
-    return np.exp(d, where=keep, out=np.zeros_like(d))
+    """exp(max(d, -600)): below, e^-600 (~1e-261) stands for anything smaller, -inf and
+    nan included (never subnormal)."""
+    return np.exp(np.fmax(d, _FLOOR))
 
 
 def _logsumexp(a, axis):
     m = np.max(a, axis=axis, keepdims=True)
-    m = np.where(np.isfinite(m), m, 0.0)
-    with np.errstate(divide="ignore"):  # all -inf (a state not reachable yet): -inf
-        return np.squeeze(m, axis) + np.log(np.sum(_exp_floor(a - m), axis=axis))
+    finite = np.isfinite(m)
+    m = np.where(finite, m, 0.0)
+    out = np.squeeze(m, axis) + np.log(np.sum(_exp_floor(a - m), axis=axis))
+    # all -inf (a state not reachable yet): -inf
+    return np.where(np.squeeze(finite, axis), out, -np.inf)
 
 
 def _logsumexp_finite(a):
@@ -117,7 +118,7 @@ def _logsumexp_finite(a):
 def _logaddexp(x, y):
     """np.logaddexp without subnormal intermediates (see ``_FLOOR``)."""
     m = np.maximum(x, y)
-    with np.errstate(invalid="ignore"):  # -inf - -inf: nan, dropped
+    with np.errstate(invalid="ignore"):  # -inf - -inf: nan, floored (m stays -inf)
         d = np.minimum(x, y) - m
     return m + np.log1p(_exp_floor(d))
 
@@ -344,6 +345,11 @@ class PositionModel:
         self._pbb = np.ascontiguousarray((cov[..., 0, 0] / det).T)
         self._pab2 = np.ascontiguousarray((-2 * cov[..., 0, 1] / det).T)
         self._c = np.ascontiguousarray((-0.5 * np.log(det) - math.log(2 * math.pi)).T)
+        # One table (G, 4, P) gathered once per sample at the interpolation row, and the
+        # nearest-row precision table (G, 4, P) gathered once.
+        self._lin = np.ascontiguousarray(np.stack([self._mx, self._dx, self._my, self._dy], 1))
+        self._near = np.ascontiguousarray(np.stack([self._paa, self._pab2, self._pbb,
+                                                    self._c], 1))
 
     @classmethod
     def from_system(cls, system, primitives, env, floor: float = 0.005, n_grid: int = 101,
@@ -412,11 +418,12 @@ class PositionModel:
         u = np.minimum(np.asarray(tau, dtype=np.float64), 1.0) * (self._G - 1)
         lo = u.astype(np.int64)  # u >= 0
         w = (u - lo)[:, None]
-        g = np.rint(u).astype(np.int64)
-        a = dx - (self._mx[lo] + w * self._dx[lo])  # (J, P)
-        b = dy - (self._my[lo] + w * self._dy[lo])
-        q = self._paa[g] * a * a + self._pab2[g] * a * b + self._pbb[g] * b * b
-        return (self._c[g] - 0.5 * q).T
+        lin = self._lin[lo]  # (J, 4, P)
+        near = self._near[np.rint(u).astype(np.int64)]
+        a = dx - (lin[:, 0] + w * lin[:, 1])  # (J, P)
+        b = dy - (lin[:, 2] + w * lin[:, 3])
+        q = near[:, 0] * a * a + near[:, 1] * a * b + near[:, 2] * b * b
+        return (near[:, 3] - 0.5 * q).T
 
 
 class DemoPaths:
@@ -1063,15 +1070,15 @@ class OnlineRecognizer:
         M_rule = out[1] if separate_rule else M
         # the last state cannot be reached in fewer than N samples
         Me = out[-1] if ended_ok else np.full(len(self.primitives), -np.inf)
-        post = np.exp(M - M.max())
+        post = _exp_floor(M - M.max())
         post /= post.sum()
         b = int(np.argmax(post))
-        wj = np.exp(joint[b] - M_hyp[b])  # posterior over duration hypotheses
+        wj = _exp_floor(joint[b] - M_hyp[b])  # posterior over duration hypotheses
         if self.time_axis == "phase":
             duration = float(wj @ self.durations_)
             phase = min(float(wj @ np.minimum(trel * self._inv_d, 1.0)), 1.0)
         else:
-            g = np.exp(alpha[b, 0] - L[b, 0])
+            g = _exp_floor(alpha[b, 0] - L[b, 0])
             duration = trel + float(g @ self._remaining_samples(b)) * self._dt0[b]
             phase = trel / duration if duration > 0 else 0.0
         probs = dict(zip(self.primitives, post.tolist(), strict=True))
