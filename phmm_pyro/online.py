@@ -79,6 +79,7 @@ import numpy as np
 import pandas as pd
 
 from .data import DemonstrationFormatError
+from .evaluation import path_length
 from .invariants import decode
 
 __all__ = ["DisagreementRule", "OnlineEstimate", "OnlineInvariantEncoder", "OnlineRecognizer",
@@ -290,6 +291,13 @@ class DisagreementRule:
 # Where the motion is ------------------------------------------------------------------------
 
 
+def _mean_path_length(system, primitives) -> float:
+    """Mean planar path length of the demos stored with ``system`` (the scale of the
+    position channels' spreads)."""
+    return max(float(np.mean([path_length(np.asarray(xy)[:, :2]) for p in primitives
+                              for _, xy in system.demos[p]])), 1e-9)
+
+
 class PositionModel:
     """The displacement from the start as a function of phase, per primitive, for one
     environment: a linear-Gaussian regression on the environment of the demonstrations'
@@ -334,22 +342,16 @@ class PositionModel:
                 raise ValueError("position model: bad start mean or covariance")
             self.start_mean, self.start_cov = sm, sc
         self._G = mean.shape[1]
-        # Grid-major tables (G, P): one row gather per hypothesis and sample. The mean at
-        # g and its increment to g + 1 (linear interpolation); the precision entries and
-        # log-normaliser at g (nearest grid point).
+        # Grid-major tables, one row gather each per hypothesis and sample: (G, 4, P) the
+        # mean at g and its increment to g + 1 (linear interpolation), and (G, 4, P) the
+        # precision entries and log-normaliser at g (nearest grid point).
         m = mean.transpose(1, 0, 2)  # (G, P, 2)
-        self._mx, self._my = np.ascontiguousarray(m[..., 0]), np.ascontiguousarray(m[..., 1])
         dm = np.concatenate([np.diff(m, axis=0), np.zeros_like(m[:1])], 0)
-        self._dx, self._dy = np.ascontiguousarray(dm[..., 0]), np.ascontiguousarray(dm[..., 1])
-        self._paa = np.ascontiguousarray((cov[..., 1, 1] / det).T)
-        self._pbb = np.ascontiguousarray((cov[..., 0, 0] / det).T)
-        self._pab2 = np.ascontiguousarray((-2 * cov[..., 0, 1] / det).T)
-        self._c = np.ascontiguousarray((-0.5 * np.log(det) - math.log(2 * math.pi)).T)
-        # One table (G, 4, P) gathered once per sample at the interpolation row, and the
-        # nearest-row precision table (G, 4, P) gathered once.
-        self._lin = np.ascontiguousarray(np.stack([self._mx, self._dx, self._my, self._dy], 1))
-        self._near = np.ascontiguousarray(np.stack([self._paa, self._pab2, self._pbb,
-                                                    self._c], 1))
+        self._lin = np.ascontiguousarray(np.stack([m[..., 0], dm[..., 0], m[..., 1],
+                                                   dm[..., 1]], 1))
+        self._near = np.ascontiguousarray(np.stack([
+            cov[..., 1, 1] / det, -2 * cov[..., 0, 1] / det, cov[..., 0, 0] / det,
+            -0.5 * np.log(det) - math.log(2 * math.pi)], 1).transpose(2, 1, 0))
 
     @classmethod
     def from_system(cls, system, primitives, env, floor: float = 0.005, n_grid: int = 101,
@@ -363,9 +365,7 @@ class PositionModel:
             return None
         # One floor for every primitive: a floor that grew with each primitive's own path
         # length would favour the short ones wherever all primitives agree (the start).
-        lengths = [np.linalg.norm(np.diff(np.asarray(xy)[:, :2], axis=0), axis=1).sum()
-                   for p in primitives for _, xy in system.demos[p]]
-        var_floor = (floor * max(float(np.mean(lengths)), 1e-9)) ** 2
+        var_floor = (floor * _mean_path_length(system, primitives)) ** 2
         means, covs, starts = [], [], []
         for p in primitives:
             paths = system.demos[p]
@@ -398,10 +398,10 @@ class PositionModel:
     def _on_grid(xy, grid):
         """A path's displacement from its start at phases ``grid`` (its index over its
         length: the stored paths are thinned uniformly in time)."""
-        u = np.linspace(0.0, 1.0, len(xy)) if len(xy) > 1 else np.zeros(1)
-        d = xy - xy[0]
         if len(xy) == 1:
             return np.zeros((len(grid), 2))
+        u = np.linspace(0.0, 1.0, len(xy))
+        d = xy - xy[0]
         return np.column_stack([np.interp(grid, u, d[:, 0]), np.interp(grid, u, d[:, 1])])
 
     def start_log_prob(self, x, y):
@@ -438,25 +438,24 @@ class DemoPaths:
     ``log_prob()`` gives the per-primitive log-likelihood so far (P,).
     """
 
-    def __init__(self, disp, times, owner, log_w, sigma, n_primitives):
-        self.disp = np.asarray(disp, dtype=np.float64)  # (D, L, 2) padded
-        self.times = np.asarray(times, dtype=np.float64)  # (D, L) padded with the end time
+    def __init__(self, disp, lengths, durations, owner, log_w, sigma, n_primitives):
+        self.disp = np.asarray(disp, dtype=np.float64)  # (D, L, 2), padded with the end
+        n = np.asarray(lengths, dtype=np.int64)  # (D,) points of each demo
+        self.durations = np.asarray(durations, dtype=np.float64)  # (D,) s
         self.owner = np.asarray(owner, dtype=np.int64)  # (D,) sorted
         self.log_w = np.asarray(log_w, dtype=np.float64)
         self.sigma2 = float(sigma) ** 2
         self.P = int(n_primitives)
         self._starts = np.searchsorted(self.owner, np.arange(self.P))
         self._L = self.disp.shape[1]
-        self._end = self.times[:, -1]
-        self._n = np.array([(t < e).sum() + 1 for t, e in zip(self.times, self._end,
-                                                               strict=True)])
-        self._step = self._end / np.maximum(self._n - 1, 1)
-        self._inv_step = 1.0 / np.where(self._step > 0, self._step, 1.0)
+        # Points are equally spaced in time over each demo's duration.
+        step = self.durations / np.maximum(n - 1, 1)
+        self._inv_step = 1.0 / np.where(step > 0, step, 1.0)
         # Flat tables: one 1-d gather per coordinate and sample.
         self._x = np.ascontiguousarray(self.disp[..., 0]).ravel()
         self._y = np.ascontiguousarray(self.disp[..., 1]).ravel()
         self._base = np.arange(len(self.owner)) * self._L
-        self._top = self._n - 1.0
+        self._top = n - 1.0
         self._c = -math.log(2 * math.pi * self.sigma2)
         self._h = -0.5 / self.sigma2
         self.reset()
@@ -484,9 +483,6 @@ class DemoPaths:
                 durs.append(float(T))
         L = max(len(x) for x in disp)
         pad = np.stack([np.vstack([x, np.repeat(x[-1:], L - len(x), 0)]) for x in disp])
-        times = np.stack([np.concatenate([np.linspace(0.0, T, len(x)),
-                                          np.full(L - len(x), T)])
-                          for x, T in zip(disp, durs, strict=True)])
         E = np.stack(envs)
         owner = np.array(owner)
         log_w = np.zeros(len(owner))
@@ -496,9 +492,8 @@ class DemoPaths:
         for i in range(len(primitives)):  # normalised within each primitive
             m = owner == i
             log_w[m] -= np.logaddexp.reduce(log_w[m])
-        length = float(np.mean([np.linalg.norm(np.diff(x, axis=0), axis=1).sum()
-                                for x in disp]))
-        return cls(pad, times, owner, log_w, sigma * max(length, 1e-9), len(primitives))
+        return cls(pad, [len(x) for x in disp], durs, owner, log_w,
+                   sigma * _mean_path_length(system, primitives), len(primitives))
 
     def update(self, t, dx, dy, weight=None):
         """Take the displacement (dx, dy) at time ``t`` since the start."""
@@ -1011,9 +1006,8 @@ class OnlineRecognizer:
             # hypothesis. Every state of a hypothesis gets the same term, so it is kept
             # apart, (P, J), and weighted when the estimate is formed: the recognition and
             # the disagreement rule weigh it differently.
-            pl = self.position_model.log_prob(tau, x - self._x0[0], y - self._x0[1])
-            if not self.template:
-                pl = np.zeros_like(pl)
+            pl = self.position_model.log_prob(tau, x - self._x0[0], y - self._x0[1]) \
+                if self.template else np.zeros((len(self.primitives), len(tau)))
             if weight is not None:
                 pl = pl * weight[..., 0]
             if self.paths_model is not None:

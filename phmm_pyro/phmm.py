@@ -987,21 +987,20 @@ def fit_pooled_speed(phmms: Mapping[str, ParametricHMM], train: Sequence[str],
     ref[~np.isin(np.arange(len(ref)), mods)] = 0.0  # only modifiers move the speed
     # Each primitive's mean log speed at the reference: its trained profile's mean speed,
     # the mean gain of its demos over it, moved along the slopes.
-    level, noise = {}, {}
-    for name, p in phmms.items():
-        raw = p.f_[:, 1] + p.f_offset_[1].item()
-        level[name] = (math.log(p.layout.profile_speed(p.thmm)) + float(raw.mean()) +
-                       float((ref - p.theta_.mean(0)) @ coef))
-        noise[name] = s2 / len(raw)
+    log_profile = {n: math.log(p.layout.profile_speed(p.thmm)) for n, p in phmms.items()}
+    level = {n: log_profile[n] + float(p.f_[:, 1].mean()) + p.f_offset_[1].item() +
+             float((ref - p.theta_.mean(0)) @ coef) for n, p in phmms.items()}
+    noise = {n: s2 / len(p.f_) for n, p in phmms.items()}
     a = np.array([level[n] for n in train])
     centre = float(a.mean())
     tau2 = max(float(a.var(ddof=1)) - float(np.mean([noise[n] for n in train])), 0.0) \
         if len(train) > 1 else np.inf
     for name, p in phmms.items():
-        k = 1.0 if not np.isfinite(tau2) else (tau2 / (tau2 + noise[name]) if tau2 + noise[
-            name] > 0 else 0.0)
-        shrunk = centre + k * (level[name] - centre)
+        # tau^2 / (tau^2 + s^2 / n): 1 keeps the primitive's own level, 0 the shared one.
+        total = tau2 + noise[name]
+        k = 1.0 if not np.isfinite(tau2) else (tau2 / total if total > 0 else 0.0)
         p.speed_coef_ = coef.copy()
         p.speed_centre_ = ref.copy()
-        p.speed_intercept_ = np.array([shrunk - math.log(p.layout.profile_speed(p.thmm))])
+        p.speed_intercept_ = np.array([centre + k * (level[name] - centre) -
+                                       log_profile[name]])
     return coef
