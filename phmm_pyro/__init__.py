@@ -14,7 +14,7 @@ import importlib
 __version__ = "0.1.0"
 
 _LAZY = {
-    "GenerationResult": ".system", "ModelFileError": ".system", "MotionLanguageSystem": ".system",
+    "GenerationResult": ".system", "ModelFileError": ".io.errors", "MotionLanguageSystem": ".system",
     "ParametricHMM": ".phmm",
     "THMMParams": ".models", "TimeBasedHMM": ".models", "TimeBasedHMMDistribution": ".models",
     "fit_thmms": ".models",

@@ -14,6 +14,7 @@ import pytest
 
 from phmm_pyro import ModelFileError, MotionLanguageSystem
 from phmm_pyro.data import make_navigation_dataset, save_demonstrations
+from phmm_pyro.scenarios import scenario_from_config
 from phmm_pyro.system import (
     AmbiguousQueryError,
     GenerationError,
@@ -34,7 +35,8 @@ def small():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         system = MotionLanguageSystem.fit(data, n_states=4, thmm_kwargs={"max_iter": 15},
-                                          config={"data": NAV})
+                                          config={"data": NAV},
+                                          obstacles=scenario_from_config({"data": NAV}).obstacles)
     return system, data
 
 

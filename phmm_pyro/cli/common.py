@@ -9,11 +9,26 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-__all__ = ["CONFIG_DIR", "UserError", "check_output_path", "compose_config", "env_from",
+__all__ = ["CONFIG_DIR", "UserError", "check_output_path", "compose_config", "config_dir",
+           "env_from",
            "normalise_overrides", "one_line_errors", "required", "run_command"]
 
-CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
-"""The Hydra config directory shipped inside the package (``phmm_pyro/conf``)."""
+
+
+def config_dir() -> str:
+    """The Hydra config directory: ``phmm_pyro/conf`` in an installed wheel (where the
+    build maps the top-level ``conf/`` to), else the top-level ``conf/`` of the checkout the
+    package is imported from (an editable install, or ``PYTHONPATH`` on a checkout)."""
+    package = Path(__file__).resolve().parents[1]
+    for candidate in (package / "conf", package.parent / "conf"):
+        if (candidate / "train.yaml").is_file():
+            return str(candidate)
+    raise FileNotFoundError(f"no Hydra configs (train.yaml) in {package / 'conf'} or "
+                            f"{package.parent / 'conf'}: reinstall phmm-pyro")
+
+
+CONFIG_DIR = config_dir()
+"""The Hydra config directory (:func:`config_dir`)."""
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +77,7 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
     :func:`one_line_errors` imports nothing heavy."""
     types: list[type[BaseException]] = [UserError, FileNotFoundError, KeyError, TypeError,
                                          ValueError]
-    for module, name in (("phmm_pyro.system", "ModelFileError"),
+    for module, name in (("phmm_pyro.io.errors", "ModelFileError"),
                          ("phmm_pyro.data.format", "DemonstrationFormatError")):
         if module in sys.modules:
             types.append(getattr(sys.modules[module], name))

@@ -1,6 +1,6 @@
 """``phmm-describe``: trajectory -> primitive, theta and a sentence.
 
-    phmm-describe model_path=PATH trajectory=FILE.csv [env.NAME=VALUE ...]
+    phmm-describe model_path=PATH trajectory=FILE.csv [env.NAME=VALUE ...] [device=cpu]
 
 FILE.csv has columns t, x, y (and z for 3-D models): e.g. the output of ``phmm-generate``, or
 one demo of a dataset. Environment features left unset are estimated by maximum likelihood.
@@ -51,7 +51,7 @@ def describe(cfg):
         raise UserError(f"no trajectory file at {path}")
     traj = pd.read_csv(path)
     traj = one_trajectory(traj, path, cfg.get("demo_id"))
-    system = MotionLanguageSystem.load(model_path)
+    system = MotionLanguageSystem.load(model_path, device=cfg.get("device") or "cpu")
     res = system.describe(traj, env=env_from(cfg))
     log.info(f"primitive:   {res.primitive} (p = {res.probabilities[res.primitive]:.3f})")
     log.info(f"environment: {res.env}")

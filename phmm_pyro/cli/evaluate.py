@@ -1,6 +1,6 @@
 """``phmm-evaluate``: a trained model's ground-truth metrics, as Markdown and CSV.
 
-    phmm-evaluate model_path=PATH [out=metrics.csv]
+    phmm-evaluate model_path=PATH [out=metrics.csv] [device=cpu]
 
 Ground truth exists only for a scenario with a generator behind it (``data=navigation``);
 for any other data the held-out-demonstration metrics are the ``cross_validation`` block of
@@ -21,12 +21,13 @@ log = logging.getLogger(__name__)
 def evaluate(cfg):
     """Ground-truth metrics of the model ``cfg.model_path``; the table is written to ``cfg.out``."""
     from phmm_pyro import MotionLanguageSystem
-    from phmm_pyro._io import atomic_write
     from phmm_pyro.evaluation import markdown_table
+    from phmm_pyro.io.files import atomic_write
     from phmm_pyro.scenarios import scenario_from_config
 
     out = check_output_path(cfg.get("out"), "out", (".csv",))
-    system = MotionLanguageSystem.load(required(cfg, "model_path", "PATH/model.safetensors"))
+    system = MotionLanguageSystem.load(required(cfg, "model_path", "PATH/model.safetensors"),
+                                       device=cfg.get("device") or "cpu")
     scenario = scenario_from_config(system.config)
     truth = None if scenario is None else scenario.ground_truth(system, system.library.holdout)
     if truth is None:

@@ -1,8 +1,11 @@
 """``phmm-generate``: sentence + environment -> trajectory.
 
     phmm-generate model_path=PATH query="SENTENCE" env.NAME=VALUE ... out=traj.csv plot=traj.png
+        [device=cpu]
 
-Every environment feature the model was trained with is given as ``env.NAME=VALUE``.
+Every environment feature the model was trained with is given as ``env.NAME=VALUE``. The
+path is kept clear of the obstacles of the scenario the model was trained on (its config's
+``data``), for the primitives whose demonstrations kept clear of them.
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ def generate(cfg):
     writes its outputs and prints one ``warning:`` line per flag (``strict=true``: exit 2).
     """
     from phmm_pyro import MotionLanguageSystem
-    from phmm_pyro._io import atomic_write
+    from phmm_pyro.io.files import atomic_write
+    from phmm_pyro.scenarios import scenario_from_config
     from phmm_pyro.system import GenerationPolicy
 
     model_path = required(cfg, "model_path", "PATH/model.safetensors")
@@ -36,7 +40,9 @@ def generate(cfg):
     out = check_output_path(cfg.get("out"), "out", (".csv",))
     plot = check_output_path(cfg.get("plot"), "plot", (".png", ".pdf", ".svg"))
     policy = GenerationPolicy(**{k: cfg[k] for k in POLICY_KEYS if cfg.get(k) is not None})
-    system = MotionLanguageSystem.load(model_path)
+    system = MotionLanguageSystem.load(model_path, device=cfg.get("device") or "cpu")
+    scenario = scenario_from_config(system.config)
+    system.obstacles = None if scenario is None else scenario.obstacles
     system.policy = policy
     env = env_from(cfg)
     res = system.generate(query, env)
@@ -55,9 +61,8 @@ def generate(cfg):
         log.info(f"wrote {out}")
     if plot:
         from phmm_pyro.plotting import plot_generated
-        from phmm_pyro.scenarios import scenario_from_config
 
-        plot_generated(res, plot, scenario_from_config(system.config), env,
+        plot_generated(res, plot, scenario, env,
                        demos=system.nearest_demos(res.primitive, res.theta))
         log.info(f"wrote {plot}")
     return res

@@ -45,7 +45,7 @@ def recognize(cfg):
     missing = [c for c in ("t", "x", "y") if c not in traj.columns]
     if missing:
         raise UserError(f"{path}: missing column(s) {missing}")
-    system = MotionLanguageSystem.load(model_path)
+    system = MotionLanguageSystem.load(model_path, device=cfg.get("device") or "cpu")
     rule = DisagreementRule(**OmegaConf.to_container(cfg.rule, resolve=True))
     options = cfg.get("recognizer")
     options = {} if options is None else OmegaConf.to_container(options, resolve=True)

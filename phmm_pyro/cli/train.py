@@ -80,8 +80,8 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
     from omegaconf import OmegaConf
 
     from phmm_pyro import MotionLanguageSystem
-    from phmm_pyro._io import atomic_write
     from phmm_pyro.evaluation import cross_validate
+    from phmm_pyro.io.files import atomic_write
     from phmm_pyro.models import ConvergenceWarning
     from phmm_pyro.system import check_fit_inputs
 
@@ -102,15 +102,16 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
                     language=instantiate(cfg.language), thmm_kwargs=thmm_kwargs,
                     phmm_kwargs=_phmm_kwargs(cfg))
 
-    def fit(dataset, config=None):
+    def fit(dataset, config=None, obstacles=None):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            return MotionLanguageSystem.fit(dataset, config=config, **settings)
+            return MotionLanguageSystem.fit(dataset, config=config, obstacles=obstacles,
+                                            **settings)
 
     t1 = _stage(2, n, f"fitting tHMMs, PHMM samples, dependency "
                       f"({cfg.dependency._target_.rsplit('.', 1)[-1]}, {cfg.sharing.mode}) "
                       f"and the language models")
-    system = fit(data, OmegaConf.to_container(cfg, resolve=True))
+    system = fit(data, OmegaConf.to_container(cfg, resolve=True), obstacles=scenario.obstacles)
     fit_s = time.perf_counter() - t1
     out_dir.mkdir(parents=True, exist_ok=True)
     model_path = system.save(out_dir / "model.safetensors")

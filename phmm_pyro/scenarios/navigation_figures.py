@@ -17,8 +17,8 @@ import numpy as np
 import pandas as pd
 from matplotlib.patches import Rectangle
 
-from .._io import atomic_write
 from ..data.navigation import box_rectangle, ground_truth
+from ..io.files import atomic_write
 from ..plotting import label_axes, plt, save_figure
 
 __all__ = ["add_box", "paper_figures", "plot_dataset_figure"]

@@ -5,6 +5,7 @@ defaults:
   - _self_
 
 model_path: null        # required
+device: cpu             # where the model's tensors go (cpu | cuda | cuda:1 ...)
 query: null             # the sentence (required)
 env: {}                 # env.NAME=VALUE for every feature the model was trained with
 out: null

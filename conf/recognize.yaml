@@ -5,6 +5,7 @@ defaults:
   - _self_
 
 model_path: null        # required
+device: cpu             # where the model's tensors go (cpu | cuda | cuda:1 ...)
 trajectory: null        # required: a CSV of one trajectory (t, x, y)
 demo_id: null           # which demonstration, when the file holds several
 sentence: null          # the spoken command, if any: enables the disagreement flag

@@ -4,6 +4,7 @@ defaults:
   - _self_
 
 model_path: null        # required
+device: cpu             # where the model's tensors go (cpu | cuda | cuda:1 ...)
 out: metrics.csv
 hydra:
   job:

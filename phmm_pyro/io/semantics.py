@@ -1,0 +1,90 @@
+"""What a loaded model must mean: probabilities, covariances, matching primitive names.
+
+The checks run on a rebuilt system (anything with the facade's ``library``,
+``language_model``, ``bigram``, ``training_sentences``, ``demo_stats`` and ``demos``) and each
+names the part that fails, as :class:`~phmm_pyro.io.errors.ModelFileError`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import ModelFileError
+
+__all__ = ["check_pd", "check_probabilities", "check_semantics"]
+
+
+def _host(tensor) -> np.ndarray:
+    """A tensor's values on the host (the model may live on any device)."""
+    return tensor.detach().cpu().numpy()
+
+
+def check_probabilities(p, what, axis=-1, sub_stochastic_last=False, tol=1e-6):
+    """Refuse values outside [0, 1] or rows (along ``axis``) not summing to one; with
+    ``sub_stochastic_last`` the last row may sum to less (an end state's exit)."""
+    p = np.asarray(p, dtype=np.float64)
+    if not np.isfinite(p).all() or (p < -tol).any() or (p > 1 + tol).any():
+        raise ModelFileError(f"{what}: probabilities outside [0, 1]")
+    sums = p.sum(axis)
+    ok = np.abs(sums - 1.0) <= 1e-6 * max(p.shape[axis], 1)
+    if sub_stochastic_last:
+        ok[..., -1] = sums[..., -1] <= 1 + 1e-6
+    if not ok.all():
+        bad = np.argwhere(~ok)[0].tolist()
+        raise ModelFileError(f"{what}: row {bad} sums to {float(sums[tuple(bad)]):.6g}, "
+                             f"expected 1")
+
+
+def check_pd(covs, what):
+    """Refuse covariances (..., D, D) that are not symmetric positive definite."""
+    c = np.asarray(covs, dtype=np.float64)
+    if not np.allclose(c, np.swapaxes(c, -1, -2), rtol=1e-8, atol=1e-12):
+        raise ModelFileError(f"{what}: covariance not symmetric")
+    ev = np.linalg.eigvalsh(c)
+    if not (ev > 0).all():
+        bad = np.argwhere(~(ev > 0).all(-1))[0].tolist()
+        raise ModelFileError(f"{what}: covariance {bad} is not positive definite")
+
+
+def check_semantics(system) -> None:
+    """Meaning checks on a loaded system, each naming the part: probabilities in [0, 1]
+    with rows summing to one, positive-definite covariances, and the same primitives in
+    the library, the language model, the training sentences and the bounds."""
+    lib = system.library
+    prims = list(lib.primitives)
+    for other, names in (("language model", list(system.language_model.symbols_)),
+                         ("training sentences", list(system.training_sentences)),
+                         ("demonstration statistics", list(system.demo_stats))):
+        if sorted(names) != sorted(prims):
+            raise ModelFileError(f"primitive names differ between the library {sorted(prims)} "
+                                 f"and the {other} {sorted(names)}")
+    deps = {}
+    for name, p in lib.phmms.items():
+        par = p.thmm.params_
+        check_probabilities(_host(par.trans), f"primitive {name!r} transition matrix",
+                             sub_stochastic_last=bool(p.thmm.end_state))
+        check_probabilities(_host(par.weights), f"primitive {name!r} mixture weights")
+        check_pd(_host(par.covs), f"primitive {name!r} tHMM")
+        lo, hi = (_host(r) for r in p.state_duration_range_)
+        if not ((lo >= 1 - 1e-9).all() and (hi >= lo).all()):
+            raise ModelFileError(f"primitive {name!r}: state duration range invalid")
+        deps[id(p.dependency)] = p.dependency
+        st = system.demo_stats[name]
+        vals = [*st["duration"], st["peak_speed"], *st["path_length"]]
+        if not all(isinstance(v, int | float) and np.isfinite(v) and v > 0 for v in vals):
+            raise ModelFileError(f"demonstration statistics of {name!r}: not positive numbers")
+        durs = st.get("durations")  # per stored demo (files before it lack them)
+        if durs is not None and (
+                len(durs) != len(system.demos.get(name, [])) or not all(
+                    isinstance(v, int | float) and np.isfinite(v) and v > 0 for v in durs)):
+            raise ModelFileError(f"demonstration statistics of {name!r}: durations are not "
+                                 "one positive number per stored demonstration")
+    for dep in deps.values():
+        if getattr(dep, "kind", None) == "gmm":
+            check_probabilities(dep.weights_, "dependency GMM weights", axis=0)
+            check_pd(dep.covs_, "dependency GMM")
+    lm = system.language_model
+    check_probabilities(np.exp(lm.log_prior_), "language model prior P(symbol)", axis=0)
+    check_probabilities(np.exp(lm.log_pw_), "language model P(word | symbol)")
+    if (np.asarray(system.bigram.counts_) < 0).any():
+        raise ModelFileError("bigram: negative counts")

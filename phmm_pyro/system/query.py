@@ -1,0 +1,224 @@
+"""A query's words and environment: checked once, turned into theta, judged for ambiguity.
+
+:func:`check_env_values` is the one environment check (generation, description and online
+recognition call it). :class:`QueryParser` holds what depends only on the fit - the
+vocabulary's index, the training ranges of the environment features, the core words of
+each primitive and the stop-words - so that preparing a query is a few dictionary look-ups
+(:meth:`QueryParser.prepare`).
+
+theta = [binary word vector over the vocabulary, environment features] (docs/design.md s. 6-7).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..language import tokenize
+from .errors import AmbiguousQueryError, GenerationError
+
+__all__ = ["STOP_WORDS", "PreparedQuery", "QueryParser", "check_env_values"]
+
+# Function words that never name a motion on their own (English); with the words that occur
+# in every primitive's training sentences (e.g. the adverbs) they are a system's stop-words.
+STOP_WORDS = frozenset(
+    "a an the of to and or then please now and at in on by with for from into onto it its "
+    "this that is be you robot".split())
+
+
+def check_env_values(env, env_names, require_all: bool = True) -> dict:
+    """Environment features as floats; refuses booleans, text, None and non-finite values,
+    naming the feature (``env`` must be a mapping of feature name -> number), names outside
+    ``env_names`` and, with ``require_all``, missing ones."""
+    if env is None:
+        env = {}
+    if not isinstance(env, Mapping):
+        raise TypeError(f"env must be a mapping of feature name -> number, got "
+                        f"{type(env).__name__}")
+    out = {}
+    for k, v in env.items():
+        if isinstance(v, bool | np.bool_) or not isinstance(v, numbers.Real):
+            raise TypeError(f"environment feature {k!r} must be a number, got "
+                            f"{type(v).__name__} {v!r}")
+        out[k] = float(v)
+    missing = [e for e in env_names if e not in out]
+    if missing and require_all:
+        raise ValueError(f"missing environment feature(s) {missing}; expected "
+                         f"{list(env_names)}")
+    extra = [e for e in out if e not in env_names]
+    if extra:
+        raise ValueError(f"unknown environment feature(s) {extra}; expected {list(env_names)}")
+    bad = {k: v for k, v in out.items() if not np.isfinite(v)}
+    if bad:
+        raise ValueError(f"environment features must be finite, got {bad}")
+    return out
+
+
+@dataclass
+class PreparedQuery:
+    """A query checked and turned into theta, with every flag raised on the way.
+
+    ``theta`` (P,) holds the environment features after clamping; ``clamped`` maps a
+    feature to (asked, used); ``extrapolated`` lists ``env:NAME`` for each feature outside
+    its training range as asked; ``warnings`` one line per flag so far.
+    """
+
+    sentence: str
+    env: dict
+    recognition: object
+    primitive: str
+    theta: np.ndarray
+    unknown: tuple
+    ambiguity: str | None
+    strict: bool
+    clamped: dict = field(default_factory=dict)
+    extrapolated: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+
+
+class QueryParser:
+    """Sentence + environment -> :class:`PreparedQuery`, from tables built once per fit.
+
+    Parameters
+    ----------
+    vocabulary : Vocabulary
+        theta's words, in order.
+    env_names : sequence of str
+        theta's environment features, in order.
+    env_ranges : mapping
+        Feature -> (lowest, highest) value in the demonstrations.
+    training_sentences : mapping
+        Primitive -> its training sentences (for the core words and the stop-words).
+    """
+
+    def __init__(self, vocabulary, env_names: Sequence[str], env_ranges: Mapping,
+                 training_sentences: Mapping[str, Sequence[str]]):
+        self.index = dict(vocabulary.index)
+        self.n_words = len(vocabulary)
+        self.env_names = tuple(env_names)
+        self.env_set = frozenset(self.env_names)
+        self.ranges = {n: tuple(float(v) for v in env_ranges[n]) for n in self.env_names
+                       if n in env_ranges}
+        sets = {p: [set(tokenize(s)) for s in ss] for p, ss in training_sentences.items()}
+        self.core = {p: set.intersection(*v) for p, v in sets.items() if v}
+        occurs: dict = {}
+        for p, v in sets.items():
+            for w in set.union(*v) if v else ():
+                occurs.setdefault(w, set()).add(p)
+        self.occurs = occurs
+        everywhere = {w for w, ps in occurs.items() if len(ps) == len(sets)}
+        self.stop = STOP_WORDS | everywhere
+
+    def check_env(self, env, require_all: bool = True) -> dict:
+        """:func:`check_env_values` against this fit's features (fast path for a plain
+        dict of floats naming exactly them)."""
+        if (type(env) is dict and len(env) == len(self.env_names)
+                and all(type(v) is float and k in self.env_set and math.isfinite(v)
+                        for k, v in env.items())):
+            return dict(env)
+        return check_env_values(env, self.env_names, require_all)
+
+    def theta(self, tokens: Sequence[str], env: Mapping[str, float]
+              ) -> tuple[np.ndarray, list[str]]:
+        """theta (P,) for a sentence's tokens and a checked environment, and the tokens
+        outside the vocabulary (in order)."""
+        theta = np.zeros(self.n_words + len(self.env_names), dtype=np.float64)
+        unknown = []
+        for t in tokens:
+            i = self.index.get(t)
+            if i is None:
+                unknown.append(t)
+            else:
+                theta[i] = 1.0
+        theta[self.n_words:] = [env[e] for e in self.env_names]
+        return theta, unknown
+
+    def ambiguity(self, sentence: str, recognition, min_probability: float) -> str | None:
+        """Why a sentence is ambiguous, or None.
+
+        Ambiguous: the best primitive's probability is below ``min_probability``, or the
+        sentence names more than one primitive - it contains all the core words of two
+        primitives neither of which contains the other (``turn left and go straight``), or
+        a word only another primitive's sentences use. Raises :class:`AmbiguousQueryError`
+        for a sentence whose known words are all stop-words.
+        """
+        recog, core, occurs = recognition, self.core, self.occurs
+        words = [w for w in recog.tokens if w in occurs]
+        if words and all(w in self.stop for w in words):
+            raise AmbiguousQueryError(
+                f"ambiguous: {sentence!r} names no primitive (only stop-words "
+                f"{sorted(set(words))}); say which motion, e.g. {recog.best!r}")
+        named = {p for p, c in core.items() if c and c <= set(words)}
+        named = {p for p in named if not any(core[p] < core[o] for o in named)}
+        named |= {next(iter(occurs[w])) for w in words if len(occurs[w]) == 1}
+        if len(named) > 1:
+            return (f"the sentence names more than one primitive: {sorted(named)} "
+                    f"(best {recog.best!r}, p = {recog.probability:.2f})")
+        if recog.probability < min_probability:
+            return (f"best primitive {recog.best!r} has p = {recog.probability:.2f} < "
+                    f"min_probability {min_probability:g}; runner-up "
+                    f"{recog.symbols[1]!r} p = {float(recog.probabilities[1]):.2f}"
+                    if len(recog.symbols) > 1 else
+                    f"best primitive {recog.best!r} has p = {recog.probability:.2f} < "
+                    f"min_probability {min_probability:g}")
+        return None
+
+    def prepare(self, sentence: str, env, recognition, primitive: str | None, policy,
+                strict: bool) -> PreparedQuery:
+        """Choose the primitive (``recognition.best`` unless ``primitive``),
+        judge ambiguity and clamp the environment to ``policy.extrapolation_limit``.
+
+        Raises :class:`AmbiguousQueryError` (stop-words only; ambiguous under ``strict``)
+        and :class:`GenerationError` (a feature <= 0 that was positive in every
+        demonstration; a clamp under ``strict``). ``env`` is what :meth:`check_env`
+        returned (checked before the sentence is recognised, so a bad environment is the
+        error reported first).
+        """
+        warnings = []
+        if primitive is None:
+            prim = recognition.best
+            why = self.ambiguity(sentence, recognition, policy.min_probability)
+        else:
+            prim, why = primitive, None
+        if why is not None:
+            if strict:
+                raise AmbiguousQueryError(f"ambiguous (strict): {why}")
+            warnings.append(f"ambiguous: {why}")
+        theta, unknown = self.theta(recognition.tokens, env)
+        clamped, extrapolated = {}, []
+        lim = policy.extrapolation_limit
+        for j, name in enumerate(self.env_names):
+            if name not in self.ranges:
+                continue
+            lo, hi = self.ranges[name]
+            v = env[name]
+            if v < lo - 1e-12 or v > hi + 1e-12:
+                extrapolated.append(f"env:{name}")
+            if lo > 0 and v <= 0:
+                raise GenerationError(
+                    f"environment feature {name!r} = {v:g}: every demonstration had it "
+                    f"positive ({lo:g} to {hi:g}); a value <= 0 is not a scene the system "
+                    f"was taught")
+            a, b = lo - lim * (hi - lo), hi + lim * (hi - lo)
+            if lo > 0:
+                a = max(a, 0.0)
+            used = min(max(v, a), b)
+            if used != v:
+                clamped[name] = (v, used)
+                theta[self.n_words + j] = used
+                warnings.append(f"clamped {name} = {v:g} to {used:g} (training range "
+                                f"{lo:g} to {hi:g}, extrapolation_limit {lim:g})")
+        if clamped and strict:
+            raise GenerationError("strict: " + "; ".join(w for w in warnings
+                                                          if w.startswith("clamped")))
+        for name in extrapolated:
+            if name[4:] not in clamped:
+                lo, hi = self.ranges[name[4:]]
+                warnings.append(f"extrapolating in {name} = {env[name[4:]]:g} (training "
+                                f"range {lo:g} to {hi:g})")
+        return PreparedQuery(sentence, env, recognition, prim, theta, tuple(unknown), why,
+                             strict, clamped, extrapolated, warnings)
