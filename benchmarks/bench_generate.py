@@ -11,6 +11,15 @@ run, by the library of another checkout (e.g. the code before a change) in a sub
 (on ``baseline_model_path``, or a model it trains itself: model files need not be readable
 across versions). One row per (code, mode): median and p95 latency per query in ms, wall
 clock and CPU time of this process (CPU time is steadier on a shared machine).
+
+Then a per-stage profile of single queries (CPU ms, median over the queries), each stage
+called as ``generate`` calls it: the language model's recognition, the rest of the query's
+preparation (environment check, theta, ambiguity, clamping), the PHMM's parameters, the
+tHMM's GMR over time, the decoding to task space and its columns (the library's
+``generate`` less the two before), the result (kinematic columns, bounds, obstacles) and
+the trajectory DataFrame (built on access; included in the result before the change). A
+loaded model's obstacles are those of the scenario it was trained on (as ``phmm-generate``
+does). The stage table is written beside ``out`` as ``*_stages.csv``.
 """
 
 from __future__ import annotations
@@ -33,20 +42,28 @@ DEFAULTS = {"out": "generate.csv", "n_queries": 1000, "model_path": None, "batch
             "seed": 0, "baseline": None, "baseline_model_path": None, "worker": False}
 
 
-def measure(cfg) -> list[dict]:
-    """Time the queries with whatever ``phmm_pyro`` is importable; rows without labels."""
+def measure(cfg) -> tuple[list[dict], dict]:
+    """Time the queries with whatever ``phmm_pyro`` is importable: rows without labels, and
+    the stage profile."""
     from phmm_pyro import MotionLanguageSystem
 
     warnings.simplefilter("ignore")
     torch.set_num_threads(1)
     if cfg.model_path:
+        from phmm_pyro.scenarios import scenario_from_config
+
         system = MotionLanguageSystem.load(cfg.model_path)
+        scenario = scenario_from_config(system.config)
+        system.obstacles = None if scenario is None else scenario.obstacles
         sentences = sorted({s for v in system.training_sentences.values() for s in v})
     else:
         from phmm_pyro.data import make_navigation_dataset
 
+        from phmm_pyro.scenarios import NavigationScenario
+
         data = make_navigation_dataset(seed=0)
         system = MotionLanguageSystem.fit(data)
+        system.obstacles = NavigationScenario().obstacles
         sentences = sorted(set(data.sentences))
     rng = np.random.default_rng(int(cfg.seed))
     queries = []
@@ -76,7 +93,52 @@ def measure(cfg) -> list[dict]:
         rows.append({"mode": mode, "n_queries": len(w), "median_ms": float(np.median(w)),
                      "p95_ms": float(np.percentile(w, 95)),
                      "median_cpu_ms": float(np.median(c))})
-    return rows
+    return rows, stage_profile(system, queries)
+
+
+def stage_profile(system, queries) -> dict:
+    """CPU ms per stage of single-query generation: medians over ``queries``; the rows in
+    parentheses are differences of those medians (a stage timed with what it calls)."""
+    clock = time.process_time
+    lib = system.library
+    keys = ("recognize (language model)", "prepare (all, with recognize)",
+            "parameters (PHMM)", "GMR over time (tHMM)",
+            "library generate (parameters, GMR, decode, columns)",
+            "result (policy, kinematics, obstacles)", "trajectory DataFrame (on access)")
+    times = {k: [] for k in keys}
+    for sentence, env in queries:
+        c0 = clock()
+        system.language_model.recognize(sentence)
+        c1 = clock()
+        q = system._prepare(sentence, env, None, None)
+        c2 = clock()
+        prim = q["primitive"] if isinstance(q, dict) else q.primitive
+        theta = q["theta"] if isinstance(q, dict) else q.theta
+        phmm = lib.phmms[prim]
+        par = phmm.parameters(theta[None])
+        c3 = clock()
+        phmm.thmm.generate(params=par.params.index(0))
+        c4 = clock()
+        motion = lib.generate(prim, theta)
+        c5 = clock()
+        res = system._result(q, motion, None)
+        c6 = clock()
+        res.trajectory  # noqa: B018 (built on access after the change, in result before)
+        c7 = clock()
+        for k, a, b in zip(keys, (c0, c1, c2, c3, c4, c5, c6), (c1, c2, c3, c4, c5, c6, c7),
+                           strict=True):
+            times[k].append(1e3 * (b - a))
+    out = {k: float(np.median(v)) for k, v in times.items()}
+    lib_ms = out["library generate (parameters, GMR, decode, columns)"]
+    out["(prepare less recognize)"] = (out["prepare (all, with recognize)"]
+                                       - out["recognize (language model)"])
+    out["(decode and columns: library less parameters and GMR)"] = (
+        lib_ms - out["parameters (PHMM)"] - out["GMR over time (tHMM)"])
+    out["(total: prepare + library + result + DataFrame)"] = (
+        out["prepare (all, with recognize)"] + lib_ms
+        + out["result (policy, kinematics, obstacles)"]
+        + out["trajectory DataFrame (on access)"])
+    return out
 
 
 def main():
@@ -87,7 +149,7 @@ def main():
     import phmm_pyro
 
     here = Path(phmm_pyro.__file__).resolve().parents[1]
-    rows = []
+    rows, stages = [], {}
     if cfg.baseline:
         env = {**os.environ, "PYTHONPATH": str(Path(cfg.baseline).resolve()),
                "OMP_NUM_THREADS": "1"}
@@ -99,15 +161,21 @@ def main():
                               text=True, timeout=3600)
         if proc.returncode != 0:
             raise SystemExit(f"error: the baseline run failed: {proc.stderr.strip()[-500:]}")
-        rows += [{"code": f"before ({cfg.baseline})", **r}
-                 for r in json.loads(proc.stdout.strip().splitlines()[-1])]
-    rows += [{"code": f"after ({here})", **r} for r in measure(cfg)]
+        before, stages[f"before ({cfg.baseline})"] = json.loads(
+            proc.stdout.strip().splitlines()[-1])
+        rows += [{"code": f"before ({cfg.baseline})", **r} for r in before]
+    after, stages[f"after ({here})"] = measure(cfg)
+    rows += [{"code": f"after ({here})", **r} for r in after]
     machine = (f"{platform.system()} {platform.machine()}, {os.cpu_count()} cores, torch "
                f"{torch.__version__}, load {os.getloadavg()[0]:.1f}")
     table = pd.DataFrame(rows).assign(machine=machine)
     table.to_csv(cfg.out, index=False)
     print(table.drop(columns="machine").round(3).to_string(index=False))
-    print(f"machine: {machine}\nwrote {cfg.out}")
+    profile = pd.DataFrame(stages).rename_axis("stage (median CPU ms, single query)")
+    out_stages = Path(cfg.out).with_name(Path(cfg.out).stem + "_stages.csv")
+    profile.assign(machine=machine).to_csv(out_stages)
+    print(profile.round(3).to_string())
+    print(f"machine: {machine}\nwrote {cfg.out} and {out_stages}")
 
 
 if __name__ == "__main__":
