@@ -58,7 +58,6 @@ def measure(cfg) -> tuple[list[dict], dict]:
         sentences = sorted({s for v in system.training_sentences.values() for s in v})
     else:
         from phmm_pyro.data import make_navigation_dataset
-
         from phmm_pyro.scenarios import NavigationScenario
 
         data = make_navigation_dataset(seed=0)

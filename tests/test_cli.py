@@ -76,14 +76,41 @@ def test_commands_import_without_torch():
     assert proc.returncode == 0 and "data: file, lasa, navigation" in proc.stdout, proc.stdout
 
 
-def test_configs_ship_inside_the_package():
+def test_configs_at_the_top_level_of_a_checkout():
     from phmm_pyro.cli import CONFIG_DIR
 
     conf = Path(CONFIG_DIR)
-    assert conf.parent == ROOT / "phmm_pyro"
-    for name in ("train", "generate", "describe", "evaluate", "make_dataset"):
+    assert conf == ROOT / "conf"  # the design card's layout: conf/ beside phmm_pyro/
+    for name in ("train", "generate", "describe", "evaluate", "make_dataset", "recognize"):
         assert (conf / f"{name}.yaml").is_file()
-    assert not (ROOT / "conf").exists()
+    assert not (ROOT / "phmm_pyro" / "conf").exists()
+
+
+def test_the_wheel_ships_the_configs_as_phmm_pyro_conf(tmp_path):
+    """``pip install .`` gets every config as ``phmm_pyro/conf``, and the installed package
+    uses that copy (the wheel unpacked on ``PYTHONPATH``: what an install puts in
+    site-packages)."""
+    import zipfile
+
+    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
+                           "--no-build-isolation", "-q", "-w", str(tmp_path), str(ROOT)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (wheel,) = tmp_path.glob("phmm_pyro-*.whl")
+    with zipfile.ZipFile(wheel) as z:
+        shipped = sorted(n[len("phmm_pyro/conf/"):] for n in z.namelist()
+                         if n.startswith("phmm_pyro/conf/"))
+        z.extractall(tmp_path / "site")
+    expected = sorted(str(f.relative_to(ROOT / "conf")) for f in (ROOT / "conf").rglob("*.yaml"))
+    assert shipped == expected
+    code = ("from phmm_pyro.cli import CONFIG_DIR, compose_config\n"
+            "print(CONFIG_DIR)\n"
+            "print(compose_config('train', ['model=generalized']).phmm.parametrisation)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, cwd=tmp_path,
+                          env={**os.environ, "PYTHONPATH": str(tmp_path / "site")})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split() == [str(tmp_path / "site" / "phmm_pyro" / "conf"), "effects"]
 
 
 def test_env_overrides_need_no_plus():

@@ -91,7 +91,7 @@ def test_train_writes_model_and_metrics(trained):
 def test_save_load_generate_identical(trained, tmp_path):
     res, out = trained
     system = res["system"]
-    loaded = MotionLanguageSystem.load(out / "model.safetensors")
+    loaded = MotionLanguageSystem.load(out / "model.safetensors", obstacles=system.obstacles)
     for q, env in [("go behind the box left fast", {"box_size": 2.0}),
                    ("turn right slow", {"box_size": 1.0}), ("go straight", {"box_size": 5.0})]:
         a, b = system.generate(q, env), loaded.generate(q, env)
@@ -105,6 +105,62 @@ def test_save_load_generate_identical(trained, tmp_path):
     assert first.keys() == again.keys()
     for k in first:
         np.testing.assert_array_equal(first[k], again[k])
+
+
+def _tensors(system):
+    """Every tensor of the system's models (the tHMMs' parameters and the PHMMs' own)."""
+    import torch
+
+    out = []
+    for p in system.library.phmms.values():
+        out += list(p.thmm.params_)
+        out += [v for v in vars(p).values() if isinstance(v, torch.Tensor)]
+        out += [t for v in vars(p).values() if isinstance(v, tuple)
+                for t in v if isinstance(t, torch.Tensor)]
+    return out
+
+
+def test_load_on_a_device(trained):
+    import torch
+
+    res, out = trained
+    path = out / "model.safetensors"
+    default = MotionLanguageSystem.load(path)
+    for device in ("cpu", torch.device("cpu")):
+        system = MotionLanguageSystem.load(path, device=device)
+        assert system.device == torch.device("cpu")
+        tensors = _tensors(system)
+        assert len(tensors) > 4 * len(system.primitives)
+        assert all(t.device.type == "cpu" for t in tensors)
+        a = system.generate("turn right slow", {"box_size": 1.5})
+        b = default.generate("turn right slow", {"box_size": 1.5})
+        pd.testing.assert_frame_equal(a.trajectory, b.trajectory, check_exact=True)
+    with pytest.raises(ValueError, match="not a torch device"):
+        MotionLanguageSystem.load(path, device="nonsense")
+
+
+@pytest.mark.xfail(strict=True, reason="issue 18, core-phmm: ParametricHMM.from_state(device=) "
+                   "puts the PHMM's tensors on the device; drop this mark after the merge")
+def test_load_on_the_meta_device_places_every_tensor_there(trained):
+    """torch's meta device: a tensor the model file's loading creates on the CPU shows."""
+    system = MotionLanguageSystem.load(trained[1] / "model.safetensors", device="meta")
+    tensors = _tensors(system)
+    assert tensors and all(t.device.type == "meta" for t in tensors)
+
+
+def test_every_command_takes_a_device(trained, tmp_path):
+    for name in ("train", "generate", "describe", "evaluate", "recognize"):
+        assert "device" in compose_config(name), name
+    model = trained[1] / "model.safetensors"
+    proc = run("generate", f"model_path={model}", "query='turn left'", "env.box_size=2",
+               f"out={tmp_path / 'a.csv'}", "device=cpu", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    proc = run("generate", f"model_path={model}", "query='turn left'", "env.box_size=2",
+               f"out={tmp_path / 'b.csv'}", "device=abacus", cwd=tmp_path)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "not a torch device" in lines[0], \
+        proc.stderr
+    assert not (tmp_path / "b.csv").exists()
 
 
 def test_same_seed_same_model_tensors(trained, tmp_path):

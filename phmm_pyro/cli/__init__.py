@@ -3,7 +3,8 @@
 
 Each command is a plain function of a composed config (``train(cfg)``, ``generate(cfg)``, ...)
 in its own module, plus a ``main()`` that runs it under Hydra with the configs shipped in
-:mod:`phmm_pyro.conf`. Hydra lives only here and in ``conf/``; the library never imports it.
+the top-level ``conf/`` (shipped in the wheel as ``phmm_pyro/conf``; :func:`config_dir` finds
+it). Hydra lives only here and in ``conf/``; the library never imports it.
 Heavy imports (torch, Pyro) happen inside the command functions, so a command prints its first
 line, or ``--help``, without waiting for them.
 
@@ -17,6 +18,14 @@ From Python::
 
 from __future__ import annotations
 
-from .common import CONFIG_DIR, UserError, compose_config, env_from, normalise_overrides
+from .common import (
+    CONFIG_DIR,
+    UserError,
+    compose_config,
+    config_dir,
+    env_from,
+    normalise_overrides,
+)
 
-__all__ = ["CONFIG_DIR", "UserError", "compose_config", "env_from", "normalise_overrides"]
+__all__ = ["CONFIG_DIR", "UserError", "compose_config", "config_dir", "env_from",
+           "normalise_overrides"]

@@ -10,8 +10,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 __all__ = ["CONFIG_DIR", "UserError", "check_output_path", "compose_config", "config_dir",
-           "env_from",
-           "normalise_overrides", "one_line_errors", "required", "run_command"]
+           "env_from", "normalise_overrides", "one_line_errors", "required", "run_command"]
 
 
 
