@@ -68,7 +68,7 @@ def baseline_runs(runs: pd.DataFrame) -> pd.DataFrame:
     from phmm_pyro.baselines import DirectGMR, NearestDemonstration
     from phmm_pyro.data import make_navigation_dataset
     from phmm_pyro.evaluation import summarise
-    from phmm_pyro.library import few_demo_dataset
+    from phmm_pyro.system.library import few_demo_dataset
     from phmm_pyro.scenarios.navigation import evaluate_baseline
 
     rows = []

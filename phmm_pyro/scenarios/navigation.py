@@ -44,11 +44,11 @@ class NavigationScenario(Scenario):
     def load(self):
         """The demonstrations; with ``few_demo={"primitive": ..., "n_demos": 3, "env": {...}}``
         that primitive keeps only its first plain demos in that environment (the few-demo
-        protocol, :func:`~phmm_pyro.library.few_demo_dataset`)."""
+        protocol, :func:`~phmm_pyro.system.library.few_demo_dataset`)."""
         data = make_navigation_dataset(seed=self.seed, n_per_primitive=self.n_per_primitive,
                                        **self.kwargs)
         if self.few_demo is not None:
-            from ..library import few_demo_dataset
+            from ..system.library import few_demo_dataset
 
             data = few_demo_dataset(data, **self.few_demo)
         return data
