@@ -68,8 +68,8 @@ def baseline_runs(runs: pd.DataFrame) -> pd.DataFrame:
     from phmm_pyro.baselines import DirectGMR, NearestDemonstration
     from phmm_pyro.data import make_navigation_dataset
     from phmm_pyro.evaluation import summarise
-    from phmm_pyro.system.library import few_demo_dataset
     from phmm_pyro.scenarios.navigation import evaluate_baseline
+    from phmm_pyro.system.library import few_demo_dataset
 
     rows = []
     holdout = [h for h in runs["holdout"].iloc[0].split(",") if h]

@@ -296,6 +296,17 @@ class MotionLanguageSystem:
                              getattr(self.library.phmms[primitive], "theta_", None), theta,
                              len(self.library.vocabulary), k)
 
+    def demo_statistics(self, primitive: str) -> dict:
+        """The statistics of ``primitive``'s demonstrations stored with the model
+        (``duration`` (min, max) s, ``peak_speed``, ``path_length`` (min, max), and
+        ``durations``, one per stored demo where the file has them); ``{}`` if none."""
+        return dict(self.demo_stats.get(primitive) or {})
+
+    def demo_paths(self, primitive: str) -> list:
+        """``primitive``'s stored demonstrations, ``[(env values (E,), positions (n, D))]``
+        (thinned uniformly in time); ``[]`` if the model file has none."""
+        return list(self.demos.get(primitive) or [])
+
     def avoids_obstacles(self, primitive: str) -> bool:
         """Whether every stored demonstration of ``primitive`` keeps clear of the
         obstacles of its own scene (:attr:`obstacles`): only then are its generated paths

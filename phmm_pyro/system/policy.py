@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..data import DemonstrationSet
-from ..evaluation import path_length
+from ..ops.kinematics import arc_length, path_length, step_speed
 from .errors import GenerationError
 
 __all__ = ["GenerationPolicy", "bound_motion", "clear_obstacles", "demonstration_summary",
@@ -105,8 +105,7 @@ def path_invariants(t, xy, moving_fraction: float):
     """Speed (first differences) and curvature of a path that was moved after decoding."""
     t = np.asarray(t, dtype=np.float64)
     d = np.diff(np.asarray(xy, dtype=np.float64), axis=0)
-    step = np.linalg.norm(d, axis=1)
-    v = step / np.diff(t)
+    v = step_speed(t, xy)
     phi = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
     heading = np.append(phi, phi[-1])
     speed = np.append(v, 0.0)
@@ -139,8 +138,7 @@ def clear_obstacles(xy, obstacles, margin: float = 0.1, max_rounds: int = 6):
             if not inside.any():
                 break
             if s is None:  # arc length of the path as given (only when it intrudes)
-                s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0),
-                                                                    axis=1))])
+                s = arc_length(xy)
                 length = max(s[-1], 1e-12)
             p = xy[inside]
             exits = np.stack([p[:, 0] - x0, x1 - p[:, 0], p[:, 1] - y0, y1 - p[:, 1]], 1)
@@ -184,7 +182,7 @@ def demonstration_summary(dataset: DemonstrationSet, encoder) -> tuple[dict, dic
             pos = np.asarray(d.pos, dtype=np.float64)
             speed = getattr(encoder.encode(d.t, pos), "speed", None)
             if speed is None:  # position features: smoothed first differences
-                step = np.linalg.norm(np.diff(pos, axis=0), axis=1) / np.diff(d.t)
+                step = step_speed(d.t, pos)
                 speed = np.convolve(step, np.ones(5) / 5, mode="same")
             peak.append(float(np.max(speed)))
             length.append(path_length(pos))
