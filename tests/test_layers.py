@@ -16,7 +16,7 @@ PKG = Path(__file__).resolve().parents[1] / "phmm_pyro"
 
 # Lowest first; a module may import from its own layer and the ones before it.
 LAYERS = (
-    ("base", ("phmm_pyro", "phmm_pyro.io.files", "phmm_pyro._io")),
+    ("base", ("phmm_pyro", "phmm_pyro.errors", "phmm_pyro.io.files", "phmm_pyro._io")),
     ("ops", ("phmm_pyro.ops",)),
     ("distributions", ("phmm_pyro.distributions",)),
     ("infer", ("phmm_pyro.infer",)),

@@ -76,7 +76,8 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
     :func:`one_line_errors` imports nothing heavy."""
     types: list[type[BaseException]] = [UserError, FileNotFoundError, KeyError, TypeError,
                                          ValueError]
-    for module, name in (("phmm_pyro.io.errors", "ModelFileError"),
+    for module, name in (("phmm_pyro.errors", "PhmmError"),
+                         ("phmm_pyro.io.errors", "ModelFileError"),
                          ("phmm_pyro.data.format", "DemonstrationFormatError")):
         if module in sys.modules:
             types.append(getattr(sys.modules[module], name))

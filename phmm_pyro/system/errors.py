@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from ..errors import QueryError
+
 __all__ = ["AmbiguousQueryError", "GenerationError"]
 
 
-class GenerationError(ValueError):
+class GenerationError(QueryError):
     """A query the system refuses to turn into a motion (it cannot be honoured safely)."""
 
 
