@@ -18,11 +18,10 @@ PKG = Path(__file__).resolve().parents[1] / "phmm_pyro"
 LAYERS = (
     ("base", ("phmm_pyro", "phmm_pyro.errors", "phmm_pyro.io.files", "phmm_pyro._io")),
     ("ops", ("phmm_pyro.ops",)),
+    ("parametrisation", ("phmm_pyro.parametrisation",)),  # theta -> lambda(theta) on ops
     ("distributions", ("phmm_pyro.distributions",)),
     ("infer", ("phmm_pyro.infer",)),
-    ("models", ("phmm_pyro.models",)),
-    ("parametrisation", ("phmm_pyro.parametrisation", "phmm_pyro.phmm",
-                         "phmm_pyro.dependency")),
+    ("models", ("phmm_pyro.models", "phmm_pyro.phmm", "phmm_pyro.dependency")),
     ("language and data", ("phmm_pyro.language", "phmm_pyro.data", "phmm_pyro.invariants",
                            "phmm_pyro.evaluation", "phmm_pyro.plotting")),
     ("io", ("phmm_pyro.io", "phmm_pyro.serialization")),
@@ -40,7 +39,10 @@ MAX_CLASS_LINES = 300
 ALLOWED_UNTIL_MERGE = {
     "module lines": {"phmm_pyro.online", "phmm_pyro.phmm", "phmm_pyro.models.thmm"},
     "class lines": {"phmm_pyro.online.OnlineRecognizer", "phmm_pyro.phmm.ParametricHMM",
-                    "phmm_pyro.models.thmm.TimeBasedHMM"},
+                    "phmm_pyro.models.thmm.TimeBasedHMM",
+                    # the same classes where the other branches move them
+                    "phmm_pyro.online.recognizer.OnlineRecognizer",
+                    "phmm_pyro.models.phmm.ParametricHMM"},
     "upward imports": set(),
 }
 
@@ -131,9 +133,6 @@ def test_no_import_from_a_higher_layer():
 
 def test_the_resolver_sees_late_and_lazy_imports():
     mods = modules()
-    # a function-level import, and a name the root package exports on first use
-    late = {t for _, t in imports("phmm_pyro.describe", mods["phmm_pyro.describe"], mods)}
-    assert "phmm_pyro.models.pyro_models" in late
     cli = {t for _, t in imports("phmm_pyro.cli.generate", mods["phmm_pyro.cli.generate"],
                                  mods)}
     assert {"phmm_pyro.system", "phmm_pyro.io.files", "phmm_pyro.scenarios"} <= cli, cli
@@ -162,13 +161,16 @@ def test_module_and_class_sizes():
 
 def test_an_upward_import_is_caught(tmp_path):
     """The check on a module that imports the layer above, late (as system.py once imported
-    the scenarios)."""
+    the scenarios), and through a lazy package name."""
     mods = modules()
     fake = tmp_path / "facade.py"
-    fake.write_text("def f():\n    from ..scenarios import scenario_from_config\n")
-    found = imports("phmm_pyro.system.facade", fake, mods)
-    assert found == [(2, "phmm_pyro.scenarios")]
-    assert layer_of(found[0][1]) > layer_of("phmm_pyro.system.facade")
+    fake.write_text("def f():\n    from ..scenarios import scenario_from_config\n"
+                    "    from phmm_pyro import MotionLanguageSystem\n"
+                    "    import phmm_pyro.cli.train\n")
+    found = imports("phmm_pyro.io.model_file", fake, mods)
+    assert found == [(2, "phmm_pyro.scenarios"), (3, "phmm_pyro.system"),
+                     (4, "phmm_pyro.cli.train")]
+    assert all(layer_of(t) > layer_of("phmm_pyro.io.model_file") for _, t in found)
 
 
 def test_allow_list_names_only_real_offenders():
