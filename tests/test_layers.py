@@ -133,9 +133,8 @@ def test_no_import_from_a_higher_layer():
 
 def test_the_resolver_sees_late_and_lazy_imports():
     mods = modules()
-    cli = {t for _, t in imports("phmm_pyro.cli.generate", mods["phmm_pyro.cli.generate"],
-                                 mods)}
-    assert {"phmm_pyro.system", "phmm_pyro.io.files", "phmm_pyro.scenarios"} <= cli, cli
+    cli = {t for _, t in imports("phmm_pyro.cli.common", mods["phmm_pyro.cli.common"], mods)}
+    assert {"phmm_pyro.system", "phmm_pyro.scenarios"} <= cli, cli  # late, through _LAZY
     assert lazy_table("phmm_pyro.io", mods)["load_system"] == "phmm_pyro.io.model_file"
     assert layer_of("phmm_pyro.cli.generate") > layer_of("phmm_pyro.scenarios") > \
         layer_of("phmm_pyro.system.facade") > layer_of("phmm_pyro.io.model_file") > \

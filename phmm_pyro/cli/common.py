@@ -10,7 +10,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 __all__ = ["CONFIG_DIR", "UserError", "check_output_path", "compose_config", "config_dir",
-           "env_from", "normalise_overrides", "one_line_errors", "required", "run_command"]
+           "env_from", "load_system", "normalise_overrides", "one_line_errors", "required",
+           "run_command"]
 
 
 
@@ -133,6 +134,20 @@ def check_output_path(path, what: str, suffixes: Sequence[str]):
         raise UserError(f"{what}={path}: unsupported file type {p.suffix or '(none)'!r}; "
                         f"use {' or '.join(suffixes)}")
     return p
+
+
+def load_system(model_path, device="cpu"):
+    """The model file at ``model_path`` on ``device``, with the obstacles of the scenario it
+    was trained on (its config's ``data``; none for a scenario that has none): what every
+    command generates with. Returns ``(system, scenario or None)``."""
+    from phmm_pyro import MotionLanguageSystem
+    from phmm_pyro.scenarios import scenario_from_config
+
+    system = MotionLanguageSystem.load(model_path, device=device or "cpu")
+    scenario = scenario_from_config(system.config)
+    if scenario is not None:
+        system.obstacles = scenario.obstacles
+    return system, scenario
 
 
 def run_command(config_name: str, command: Callable, errors: bool = True) -> None:

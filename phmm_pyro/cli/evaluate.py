@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 
-from .common import UserError, check_output_path, required, run_command
+from .common import UserError, check_output_path, load_system, required, run_command
 
 __all__ = ["evaluate", "main"]
 
@@ -20,15 +20,12 @@ log = logging.getLogger(__name__)
 
 def evaluate(cfg):
     """Ground-truth metrics of the model ``cfg.model_path``; the table is written to ``cfg.out``."""
-    from phmm_pyro import MotionLanguageSystem
     from phmm_pyro.evaluation import markdown_table
     from phmm_pyro.io.files import atomic_write
-    from phmm_pyro.scenarios import scenario_from_config
 
     out = check_output_path(cfg.get("out"), "out", (".csv",))
-    system = MotionLanguageSystem.load(required(cfg, "model_path", "PATH/model.safetensors"),
-                                       device=cfg.get("device") or "cpu")
-    scenario = scenario_from_config(system.config)
+    system, scenario = load_system(required(cfg, "model_path", "PATH/model.safetensors"),
+                                   cfg.get("device"))
     truth = None if scenario is None else scenario.ground_truth(system, system.library.holdout)
     if truth is None:
         raise UserError(f"{cfg.model_path}: its data ({getattr(scenario, 'name', 'unknown')}) "

@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import sys
 
-from .common import check_output_path, env_from, required, run_command
+from .common import check_output_path, env_from, load_system, required, run_command
 
 __all__ = ["POLICY_KEYS", "generate", "main"]
 
@@ -30,9 +30,7 @@ def generate(cfg):
     A query the policy refuses exits 2 with one ``error:`` line; one it bounds or flags
     writes its outputs and prints one ``warning:`` line per flag (``strict=true``: exit 2).
     """
-    from phmm_pyro import MotionLanguageSystem
     from phmm_pyro.io.files import atomic_write
-    from phmm_pyro.scenarios import scenario_from_config
     from phmm_pyro.system import GenerationPolicy
 
     model_path = required(cfg, "model_path", "PATH/model.safetensors")
@@ -40,9 +38,7 @@ def generate(cfg):
     out = check_output_path(cfg.get("out"), "out", (".csv",))
     plot = check_output_path(cfg.get("plot"), "plot", (".png", ".pdf", ".svg"))
     policy = GenerationPolicy(**{k: cfg[k] for k in POLICY_KEYS if cfg.get(k) is not None})
-    system = MotionLanguageSystem.load(model_path, device=cfg.get("device") or "cpu")
-    scenario = scenario_from_config(system.config)
-    system.obstacles = None if scenario is None else scenario.obstacles
+    system, scenario = load_system(model_path, cfg.get("device"))
     system.policy = policy
     env = env_from(cfg)
     res = system.generate(query, env)

@@ -59,9 +59,10 @@ class GenerationResult:
     trajectory : DataFrame
         Columns t, x, y, speed (m/s, >= 0), curvature (1/m) (3-D models: t, x, y, z,
         speed), built on first access from ``columns`` (the same arrays, name -> (T,)),
-        so generation builds no DataFrame unless one is asked for. Speed and curvature are the generated invariants (curvature = d heading /
-        d arc length while moving, 0 at rest), not derivatives of the decoded path (except
-        for a path moved clear of an obstacle, or position features: first differences).
+        so generation builds no DataFrame unless one is asked for. Speed and curvature are
+        the generated invariants (curvature = d heading / d arc length while moving, 0 at
+        rest), not derivatives of the decoded path (except for a path moved clear of an
+        obstacle, or position features: first differences).
     theta : ndarray
         The parameter vector used (word vector, environment features after clamping).
     extrapolated : list of str
@@ -95,6 +96,7 @@ class GenerationResult:
 
     @property
     def trajectory(self) -> pd.DataFrame:
+        """The columns as a DataFrame (built once, on first access)."""
         frame = self.__dict__.get("_frame")
         if frame is None:
             frame = self.__dict__["_frame"] = columns_frame(self.columns)
@@ -180,7 +182,9 @@ class MotionLanguageSystem:
 
     @property
     def query_parser(self) -> QueryParser:
-        """The tables queries are prepared from (built on first use, from the fit)."""
+        """The tables queries are prepared from, built on first use from the fit (the
+        vocabulary, the environment ranges and the training sentences, which a trained
+        system does not change)."""
         if self._parser is None:
             self._parser = QueryParser(self.library.vocabulary, self.env_names,
                                        self.env_ranges, self.training_sentences)

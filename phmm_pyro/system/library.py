@@ -25,8 +25,8 @@ from ..ops.kinematics import step_speed
 from ..phmm import ADAPTABLE, Parameterisation, ParametricHMM, fit_dependency
 from .query import check_env_values
 
-__all__ = ["GeneratedMotion", "PrimitiveLibrary", "check_fit_inputs", "few_demo_dataset",
-           "fit_library", "mean_start_pose"]
+__all__ = ["GeneratedMotion", "PrimitiveLibrary", "check_fit_inputs", "columns_frame",
+           "few_demo_dataset", "fit_library", "mean_start_pose"]
 
 
 def columns_frame(columns: Mapping[str, np.ndarray]) -> pd.DataFrame:
