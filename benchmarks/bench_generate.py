@@ -19,7 +19,8 @@ tHMM's GMR over time, the decoding to task space and its columns (the library's
 ``generate`` less the two before), the result (kinematic columns, bounds, obstacles) and
 the trajectory DataFrame (built on access; included in the result before the change). A
 loaded model's obstacles are those of the scenario it was trained on (as ``phmm-generate``
-does). The stage table is written beside ``out`` as ``*_stages.csv``.
+does). The stage table is written beside ``out`` as ``*_stages.csv``. With the same model
+file for both codes, the trajectories of the first 20 queries are compared.
 """
 
 from __future__ import annotations
@@ -42,9 +43,9 @@ DEFAULTS = {"out": "generate.csv", "n_queries": 1000, "model_path": None, "batch
             "seed": 0, "baseline": None, "baseline_model_path": None, "worker": False}
 
 
-def measure(cfg) -> tuple[list[dict], dict]:
-    """Time the queries with whatever ``phmm_pyro`` is importable: rows without labels, and
-    the stage profile."""
+def measure(cfg) -> tuple[list[dict], dict, list]:
+    """Time the queries with whatever ``phmm_pyro`` is importable: rows without labels, the
+    stage profile, and the trajectories of the first 20 queries (to compare codes)."""
     from phmm_pyro import MotionLanguageSystem
 
     warnings.simplefilter("ignore")
@@ -92,7 +93,8 @@ def measure(cfg) -> tuple[list[dict], dict]:
         rows.append({"mode": mode, "n_queries": len(w), "median_ms": float(np.median(w)),
                      "p95_ms": float(np.percentile(w, 95)),
                      "median_cpu_ms": float(np.median(c))})
-    return rows, stage_profile(system, queries)
+    sample = [system.generate(*q).trajectory.to_numpy().tolist() for q in queries[:20]]
+    return rows, stage_profile(system, queries), sample
 
 
 def stage_profile(system, queries) -> dict:
@@ -160,11 +162,17 @@ def main():
                               text=True, timeout=3600)
         if proc.returncode != 0:
             raise SystemExit(f"error: the baseline run failed: {proc.stderr.strip()[-500:]}")
-        before, stages[f"before ({cfg.baseline})"] = json.loads(
+        before, stages[f"before ({cfg.baseline})"], sample_before = json.loads(
             proc.stdout.strip().splitlines()[-1])
         rows += [{"code": f"before ({cfg.baseline})", **r} for r in before]
-    after, stages[f"after ({here})"] = measure(cfg)
+    after, stages[f"after ({here})"], sample = measure(cfg)
     rows += [{"code": f"after ({here})", **r} for r in after]
+    same_model = cfg.model_path and cfg.model_path == cfg.baseline_model_path
+    if cfg.baseline and same_model:  # the same model file: the motions should not move
+        diff = [np.inf if np.shape(a) != np.shape(b) else float(np.abs(np.subtract(a, b)).max())
+                for a, b in zip(sample_before, sample, strict=True)]
+        print(f"same model file, first {len(diff)} queries: max |after - before| = "
+              f"{max(diff):.3g} ({'identical' if max(diff) == 0 else 'differ'})")
     machine = (f"{platform.system()} {platform.machine()}, {os.cpu_count()} cores, torch "
                f"{torch.__version__}, load {os.getloadavg()[0]:.1f}")
     table = pd.DataFrame(rows).assign(machine=machine)
