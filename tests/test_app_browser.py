@@ -1,0 +1,291 @@
+"""``phmm-app`` in a real browser: headless Chromium from the operating system's packages,
+driven by Playwright (no browser download), against ``phmm-app`` started on a free port.
+
+The page exposes the numbers it plots (``window.phmmApp.state``), so every check compares
+numbers with the library's own answer for the same input, not pixels.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_app import start_app, stop  # one way to start phmm-app (tests/ is on sys.path)
+
+CHROMIUM = next((p for p in ("/usr/bin/chromium", "/usr/bin/chromium-browser",
+                             shutil.which("chromium") or "") if p and Path(p).is_file()), None)
+playwright_api = pytest.importorskip("playwright.sync_api",
+                                     reason="playwright is not installed (pip install -e .[dev])")
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no Chromium at /usr/bin/chromium: "
+                                "install the Debian packages chromium and chromium-driver")
+# The machine's closed network refuses background connections: keep Chromium from trying.
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                 "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync"]
+SMALL = ["data.n_per_primitive=6", "n_states=5", "thmm.max_iter=15"]
+
+
+def train_small(out_dir, overrides=()):
+    """A small navigation model through ``phmm-train``'s own function (its config saved, so
+    the scene's obstacles are known); a few seconds."""
+    from phmm_pyro.cli.common import compose_config
+    from phmm_pyro.cli.train import train
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return train(compose_config("train", ["evaluate=false", *SMALL, *overrides]),
+                     out_dir=out_dir)["model_path"]
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory):
+    return train_small(tmp_path_factory.mktemp("app_model"))
+
+
+@pytest.fixture(scope="module")
+def system(model_file):
+    from phmm_pyro import MotionLanguageSystem
+
+    return MotionLanguageSystem.load(model_file)
+
+
+@pytest.fixture(scope="module")
+def server(model_file, tmp_path_factory):
+    proc, url, _ = start_app(f"model_path={model_file}", cache=tmp_path_factory.mktemp("cache"))
+    yield url
+    stop(proc)
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    with playwright_api.sync_playwright() as pw:
+        profile = tmp_path_factory.mktemp("chromium_profile")
+        context = pw.chromium.launch_persistent_context(
+            str(profile), executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
+            viewport={"width": 1400, "height": 900}, accept_downloads=True)
+        yield context
+        context.close()
+
+
+@pytest.fixture(scope="module")
+def shots(tmp_path_factory):
+    """Where the screenshots go (a test artefact: pytest's tmp directory)."""
+    return tmp_path_factory.mktemp("app_screenshots")
+
+
+@pytest.fixture
+def page(browser, server):
+    pg = browser.new_page()
+    errors = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.goto(server)
+    pg.wait_for_selector("#status[data-state=ready]", timeout=60_000)
+    yield pg
+    pg.close()
+    assert not errors, errors
+
+
+def cli_error(*overrides, capsys, command="generate") -> str:
+    """The ``error:`` line the command line prints for ``overrides`` (its own code path)."""
+    import importlib
+
+    from phmm_pyro.cli.common import compose_config, one_line_errors
+
+    fn = getattr(importlib.import_module(f"phmm_pyro.cli.{command}"), command)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info, one_line_errors():
+        fn(compose_config(command, list(overrides)))
+    assert exit_info.value.code == 2
+    return capsys.readouterr().err.strip()
+
+
+def wait_query(page, after: int) -> int:
+    """Wait until the page has shown a query answered after number ``after``."""
+    page.wait_for_function(f"Number(document.getElementById('scene').dataset.queryId) > {after}"
+                           " && !document.querySelector('#scene').dataset.pending",
+                           timeout=30_000)
+    page.wait_for_timeout(300)  # a later keystroke's answer, if any, lands too
+    return int(page.eval_on_selector("#scene", "e => e.dataset.queryId"))
+
+
+def query_id(page) -> int:
+    return int(page.eval_on_selector("#scene", "e => e.dataset.queryId"))
+
+
+def test_typed_sentence_and_box_slider_draw_what_generate_gives(page, system, shots):
+    before = query_id(page)
+    page.fill("#sentence", "go behind the box left")
+    wait_query(page, before)
+    # Move the box slider as a person would: click on its track, then two arrow keys.
+    slider = page.locator("#slider-box_size")
+    box = slider.bounding_box()
+    before = query_id(page)
+    page.mouse.click(box["x"] + 0.72 * box["width"], box["y"] + box["height"] / 2)
+    page.keyboard.press("ArrowRight")
+    page.keyboard.press("ArrowRight")
+    wait_query(page, before)
+    value = page.input_value("#num-box_size")
+    assert value == slider.input_value() and abs(float(value) - 2.0) > 0.5  # it moved
+    shown = page.evaluate("phmmApp.state.generated")
+    assert shown["sentence"] == "go behind the box left"
+    assert shown["env"] == {"box_size": float(value)}
+    ref = system.generate("go behind the box left", {"box_size": float(value)})
+    for col in ref.trajectory.columns:
+        np.testing.assert_allclose(shown["trajectory"][col], ref.trajectory[col].to_numpy(),
+                                   rtol=1e-12, atol=1e-12)
+    assert shown["primitive"] == ref.primitive
+    assert shown["duration"] == pytest.approx(ref.duration, rel=1e-12)
+    assert shown["obstacles"] == [list(b) for b in system.scene_obstacles(
+        {"box_size": float(value)})]
+    assert len(shown["demos"]) == len(system.nearest_demos(ref.primitive, ref.theta)) > 0
+    assert shown["warnings"] == [f"warning: {w}" for w in ref.warnings]
+    assert page.inner_text("#primitive").startswith(ref.primitive)
+    # extrapolation beyond the training range (1-3) is marked on the control
+    assert (page.inner_text("#badge-box_size") == "extrapolating") == (float(value) > 3.0)
+    page.screenshot(path=str(shots / "generate.png"))
+
+
+def test_download_is_the_csv_phmm_generate_writes(page, model_file, tmp_path):
+    from phmm_pyro.cli.common import compose_config
+    from phmm_pyro.cli.generate import generate
+
+    before = query_id(page)
+    page.fill("#sentence", "turn left fast")
+    page.fill("#num-box_size", "2.5")
+    wait_query(page, before)
+    with page.expect_download() as info:
+        page.click("#download")
+    got = Path(info.value.path()).read_text()
+    out = tmp_path / "traj.csv"
+    generate(compose_config("generate", [f"model_path={model_file}", "query=turn left fast",
+                                         "env.box_size=2.5", f"out={out}"]))
+    assert got == out.read_text()
+
+
+@pytest.mark.parametrize("field, text, overrides", [
+    ("#num-box_size", "0", ["query=go to the left of the box", "env.box_size=0"]),
+    ("#sentence", "fly to the moon", ["query=fly to the moon", "env.box_size=2"]),
+    ("#num-box_size", "abc", ["query=go to the left of the box", "env.box_size=abc"]),
+    ("#sentence", "", ["query=", "env.box_size=2"]),
+])
+def test_bad_input_shows_the_command_lines_message_and_the_page_recovers(
+        page, model_file, capsys, field, text, overrides):
+    before = query_id(page)
+    page.fill("#sentence", "go to the left of the box")
+    page.fill("#num-box_size", "2")
+    wait_query(page, before)
+    assert page.evaluate("phmmApp.state.generated") is not None
+    expected = cli_error(f"model_path={model_file}", *overrides, capsys=capsys)
+    assert expected.startswith("error: ") and "\n" not in expected
+    before = query_id(page)
+    page.fill(field, text)
+    wait_query(page, before)
+    assert page.inner_text("#message") == expected
+    assert page.evaluate("phmmApp.state.generated") is None
+    # the page keeps working: a good query after the refusal draws again
+    before = query_id(page)
+    page.fill("#sentence", "go to the left of the box")
+    page.fill("#num-box_size", "1.5")
+    wait_query(page, before)
+    assert page.inner_text("#message") == ""
+    shown = page.evaluate("phmmApp.state.generated")
+    assert shown["primitive"] == "go to the left of the box"
+    assert shown["env"] == {"box_size": 1.5}
+
+
+def replay_as_pointer(page, t, xy, shot=None):
+    """The samples as real mouse input on the scene, each at its own time since the first
+    (``shot``: a screenshot half-way, the pointer still down)."""
+    to_client = [page.evaluate(f"phmmApp.toClient({float(x)!r}, {float(y)!r})") for x, y in xy]
+    page.mouse.move(*to_client[0])
+    start = time.perf_counter()
+    page.mouse.down()
+    for k, (tk, (cx, cy)) in enumerate(zip(t[1:], to_client[1:], strict=True)):
+        if shot is not None and k == len(t) // 2:
+            page.screenshot(path=str(shot))
+        wait = start + (tk - t[0]) - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
+        page.mouse.move(cx, cy)
+    page.mouse.up()
+    page.wait_for_function("phmmApp.state.estimates.length === phmmApp.state.samples.length"
+                           " && document.getElementById('described').dataset.done",
+                           timeout=30_000)
+
+
+def offline(system, samples, sentence, env):
+    """The same samples through an OnlineRecognizer in this process."""
+    from phmm_pyro.online import OnlineRecognizer
+
+    rec = OnlineRecognizer(system, env=env, sentence=sentence)
+    return [rec.update(t, x, y) for t, x, y in samples]
+
+
+def first_settled(best: list) -> int:
+    """The sample from which the best primitive stays the final one."""
+    k = len(best) - 1
+    while k > 0 and best[k - 1] == best[-1]:
+        k -= 1
+    return k
+
+
+@pytest.fixture(scope="module")
+def held_out():
+    from phmm_pyro.data import make_navigation_dataset
+
+    ds = make_navigation_dataset(seed=11, n_per_primitive=1, primitives=("turn left",))
+    return ds[0]
+
+
+@pytest.mark.parametrize("sentence, flagged", [("turn left", False), ("turn right", True)])
+def test_drawn_demo_is_recognised_live_as_offline(page, system, held_out, shots, sentence,
+                                                  flagged):
+    page.check("#mode-draw")
+    page.fill("#sentence", sentence)
+    page.fill("#num-box_size", str(held_out.env["box_size"]))
+    page.wait_for_timeout(200)
+    name = f"draw_{'flag' if flagged else 'agree'}"
+    replay_as_pointer(page, held_out.t, held_out.xy, shot=shots / f"{name}_halfway.png")
+    state = page.evaluate("phmmApp.state")
+    samples = state["samples"]
+    assert len(samples) >= 0.9 * len(held_out.t)  # real input: a few may share a time stamp
+    ref = offline(system, samples, sentence, dict(held_out.env))
+    live = state["estimates"]
+    assert [e["i"] for e in live] == list(range(len(samples)))
+    assert [e["best"] for e in live] == [r.best for r in ref]
+    for e, r in zip(live, ref, strict=True):
+        assert e["probabilities"] == pytest.approx(r.probabilities, rel=1e-9, abs=1e-12)
+    settled = first_settled([e["best"] for e in live])
+    assert settled == first_settled([r.best for r in ref])
+    assert live[-1]["best"] == held_out.primitive
+    bars = page.eval_on_selector_all("#live-bars .bar", "bs => bs.map(b => [b.dataset.primitive,"
+                                     " Number(b.dataset.p)])")
+    assert dict(bars) == pytest.approx(ref[-1].probabilities, rel=1e-9, abs=1e-12)
+    flags = [r.disagreement for r in ref]
+    first_ref = flags.index(True) if any(flags) else None
+    assert state["firstFlag"] == first_ref
+    assert (first_ref is not None) == flagged
+    assert page.get_attribute("#flag", "data-raised") == ("true" if flagged else "false")
+    assert state["remainder"] is not None and len(state["remainder"]["x"]) >= 1
+    described = state["described"]
+    assert described["primitive"] in system.primitives and described["sentence"]
+    assert set(described["env"]) == {"box_size"}
+    page.screenshot(path=str(shots / f"{name}.png"))
+    (shots / f"{name}.json").write_text(json.dumps(
+        {"samples": samples, "first_flag": state["firstFlag"], "settled": settled}))
+
+
+def test_bad_upload_shows_the_recognize_commands_message(page, model_file, tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x,y\n0,0,0\n0.02,0,0.01\n0.02,0,0.02\n")
+    expected = cli_error(f"model_path={model_file}", f"trajectory={bad}", "env.box_size=2",
+                         f"out={tmp_path / 'r.csv'}", capsys=capsys, command="recognize")
+    page.check("#mode-draw")
+    page.set_input_files("#upload", str(bad))
+    page.wait_for_function("document.getElementById('message').textContent !== ''")
+    assert page.inner_text("#message") == expected.replace(str(bad), "bad.csv")
