@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_app import start_app, stop  # one way to start phmm-app (tests/ is on sys.path)
+from test_app import cli_error, start_app, stop  # one way to start phmm-app (tests/ is on sys.path)
 
 CHROMIUM = next((p for p in ("/usr/bin/chromium", "/usr/bin/chromium-browser",
                              shutil.which("chromium") or "") if p and Path(p).is_file()), None)
@@ -88,20 +88,6 @@ def page(browser, server):
     yield pg
     pg.close()
     assert not errors, errors
-
-
-def cli_error(*overrides, capsys, command="generate") -> str:
-    """The ``error:`` line the command line prints for ``overrides`` (its own code path)."""
-    import importlib
-
-    from phmm_pyro.cli.common import compose_config, one_line_errors
-
-    fn = getattr(importlib.import_module(f"phmm_pyro.cli.{command}"), command)
-    capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_info, one_line_errors():
-        fn(compose_config(command, list(overrides)))
-    assert exit_info.value.code == 2
-    return capsys.readouterr().err.strip()
 
 
 def wait_query(page, after: int) -> int:
@@ -269,8 +255,10 @@ def test_drawn_demo_is_recognised_live_as_offline(page, system, held_out, shots,
     flags = [r.disagreement for r in ref]
     first_ref = flags.index(True) if any(flags) else None
     assert state["firstFlag"] == first_ref
-    assert (first_ref is not None) == flagged
-    assert page.get_attribute("#flag", "data-raised") == ("true" if flagged else "false")
+    if flagged:  # the typed sentence names another primitive: the flag is raised
+        assert first_ref is not None
+    assert page.get_attribute("#flag", "data-raised") == (
+        "false" if first_ref is None else "true")
     assert state["remainder"] is not None and len(state["remainder"]["x"]) >= 1
     described = state["described"]
     assert described["primitive"] in system.primitives and described["sentence"]

@@ -213,11 +213,11 @@ class DrawSession:
         The typed command (empty: none); enables the disagreement flag.
     env_texts : mapping of name -> text
     remainder_every : float
-        Seconds of wall time between two predicted remainders (each costs ~1 ms).
+        Seconds of wall time between two predicted remainders (each costs milliseconds).
     """
 
     def __init__(self, model: AppModel, sentence=None, env_texts: Mapping | None = None,
-                 remainder_every: float = 0.05):
+                 remainder_every: float = 0.1):
         from phmm_pyro.online import OnlineRecognizer
 
         self.model = model
@@ -252,14 +252,16 @@ class DrawSession:
                 "server_ms": 1e3 * (time.perf_counter() - t0)}
 
     def remainder(self, force: bool = False) -> dict | None:
-        """The predicted rest of the motion, at most once per ``remainder_every`` seconds."""
+        """The predicted rest of the motion from the current sample, or ``None`` when one
+        was computed less than ``remainder_every`` seconds ago (each costs ~1-10 ms: GMR
+        over the rest of the motion, more than every sample's period should carry)."""
         now = time.perf_counter()
         if not self.t or (not force and now - self._last_remainder < self.remainder_every):
             return None
         self._last_remainder = now
         r = self.recognizer.predict_remainder()
         return {"type": "remainder", "i": len(self.t) - 1, "x": _finite_list(r["x"]),
-                "y": _finite_list(r["y"])}
+                "y": _finite_list(r["y"]), "server_ms": 1e3 * (time.perf_counter() - now)}
 
     def describe(self) -> dict:
         """``describe`` of the whole drawn motion (the typed environment is not given, so

@@ -128,10 +128,15 @@ def create_app(model: AppModel):
     async def draw(ws):
         await ws.accept()
         session = None
-        describing = set()
+        tasks = set()  # descriptions under way (kept referenced)
 
         async def send(msg):
             await ws.send_text(json.dumps(msg))
+
+        def background(coro):
+            task = asyncio.ensure_future(coro)
+            tasks.add(task)
+            task.add_done_callback(tasks.discard)
 
         async def describe(s):
             try:
@@ -168,14 +173,13 @@ def create_app(model: AppModel):
                         out = session.sample(msg.get("t"), msg.get("x"), msg.get("y"))
                         out["seq"] = msg.get("seq")
                         await send(out)
+                        # after the estimate is out: the next sample is ~16 ms away
                         rem = session.remainder()
                         if rem is not None:
                             await send(rem)
                     elif kind == "end":
                         if session is not None and len(session.t) > 1:
-                            task = asyncio.ensure_future(describe(session))
-                            describing.add(task)
-                            task.add_done_callback(describing.discard)
+                            background(describe(session))
                         session = None
                     elif kind == "ping":
                         await send({"type": "pong", "seq": msg.get("seq")})

@@ -20,11 +20,15 @@
     const h = Math.min(Math.max(w * yr / xr, 200), window.innerHeight * 0.72);
     c.style.height = h + "px";
     const dpr = window.devicePixelRatio || 1;
-    c.width = Math.round(w * dpr); c.height = Math.round(h * dpr);
+    resize(c, Math.round(w * dpr), Math.round(h * dpr));
     const scale = Math.min(w / xr, h / yr);
     view = { scale, w, h, dpr, ox: (w - scale * xr) / 2 - scale * ext[0],
              oy: (h - scale * yr) / 2 + scale * ext[3] };
     draw();
+  }
+  function resize(c, w, h) {  // a new backing store only when the size changes
+    if (c.width !== w) c.width = w;
+    if (c.height !== h) c.height = h;
   }
   const toScreen = (x, y) => [view.ox + view.scale * x, view.oy - view.scale * y];
   const toWorld = (px, py) => [(px - view.ox) / view.scale, (view.oy - py) / view.scale];
@@ -43,7 +47,8 @@
   }
   let frame = 0;
   function requestDraw() {  // many samples per frame while drawing: one redraw per frame
-    if (!frame) frame = requestAnimationFrame(() => { frame = 0; draw(); });
+    if (!frame) frame = requestAnimationFrame(() => {
+      frame = 0; draw(); });
   }
   function draw() {
     const c = $("scene"), g = c.getContext("2d");
@@ -90,7 +95,7 @@
   function drawSpeed() {
     const c = $("speed"), g = c.getContext("2d"), w = c.clientWidth || 600, h = 140;
     const dpr = window.devicePixelRatio || 1;
-    c.width = Math.round(w * dpr); c.height = Math.round(h * dpr);
+    resize(c, Math.round(w * dpr), Math.round(h * dpr));
     g.setTransform(dpr, 0, 0, dpr, 0, 0); g.clearRect(0, 0, w, h);
     const res = state.generated, drawn = state.mode === "draw";
     g.fillStyle = "#6b7280"; g.font = "11px system-ui";
@@ -124,17 +129,23 @@
   function tick() { if (animation.on) { draw(); requestAnimationFrame(tick); } }
 
   // ---- readouts ----
-  function bars(el, probs, best) {
-    el.innerHTML = "";
-    Object.entries(probs).forEach(([name, p], i) => {
-      const d = document.createElement("div");
-      d.className = "bar" + (name === best ? " best" : "");
-      d.dataset.primitive = name; d.dataset.p = String(p);
-      d.innerHTML = `<div>${escapeHtml(name)} <span class="muted">${p.toFixed(3)}</span></div>` +
-        `<div class="track"><div class="fill" style="width:${(100 * p).toFixed(2)}%;` +
-        `background:${name === best ? "" : COLORS[i % COLORS.length]}"></div></div>`;
-      el.appendChild(d);
-    });
+  function bars(el, probs, best) {  // built once per set of names, then only updated
+    const names = Object.keys(probs);
+    if (el.dataset.names !== names.join("|")) {
+      el.innerHTML = ""; el.dataset.names = names.join("|");
+      names.forEach((name, i) => {
+        const d = document.createElement("div"); d.className = "bar"; d.dataset.primitive = name;
+        d.innerHTML = `<div>${escapeHtml(name)} <span class="muted"></span></div>` +
+          `<div class="track"><div class="fill" style="background:${COLORS[i % COLORS.length]}"></div></div>`;
+        el.appendChild(d);
+      });
+    }
+    for (const d of el.children) {
+      const p = probs[d.dataset.primitive];
+      d.dataset.p = String(p); d.classList.toggle("best", d.dataset.primitive === best);
+      d.querySelector(".muted").textContent = p.toFixed(3);
+      d.querySelector(".fill").style.width = `${(100 * p).toFixed(2)}%`;
+    }
   }
   const escapeHtml = (s) => String(s).replace(/[&<>"']/g,
     (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
@@ -248,15 +259,26 @@
     ws.addEventListener("message", (ev) => onMessage(JSON.parse(ev.data)));
     ws.addEventListener("close", () => { setTimeout(connect, 500); });
   }
+  let liveQueued = false;
+  function liveFrame() {  // the bars follow the newest estimate, one update per frame
+    if (liveQueued) return;
+    liveQueued = true;
+    requestAnimationFrame(() => {
+      liveQueued = false;
+      const m = state.estimates[state.estimates.length - 1];
+      if (!m) return;
+      bars($("live-bars"), m.probabilities, m.best);
+      $("best").textContent = m.best; $("phase").textContent = m.phase.toFixed(2);
+      if (state.rtts.length) $("rtt").textContent = `${state.rtts[state.rtts.length - 1].toFixed(1)} ms`;
+    });
+  }
   function onMessage(m) {
     if (m.type === "estimate") {
       const t0 = sent.get(m.seq); sent.delete(m.seq);
-      if (t0 !== undefined) { state.rtts.push(performance.now() - t0); $("rtt").textContent =
-        `${state.rtts[state.rtts.length - 1].toFixed(1)} ms`; }
+      if (t0 !== undefined) state.rtts.push(performance.now() - t0);
       state.estimates.push({ i: m.i, t: m.t, best: m.best, probabilities: m.probabilities,
                              phase: m.phase, disagreement: m.disagreement, server_ms: m.server_ms });
-      bars($("live-bars"), m.probabilities, m.best);
-      $("best").textContent = m.best; $("phase").textContent = m.phase.toFixed(2);
+      liveFrame();
       if (m.first_flag !== null && state.firstFlag === null) {
         state.firstFlag = m.first_flag;
         $("flag").dataset.raised = "true"; $("flag").dataset.firstSample = String(m.first_flag);
@@ -286,6 +308,7 @@
     $("flag").dataset.raised = "false"; delete $("flag").dataset.firstSample;
     $("flag").textContent = "no disagreement"; $("described").textContent = "-";
     delete $("described").dataset.done; $("live-bars").innerHTML = "";
+    delete $("live-bars").dataset.names;
   }
   function beginStroke() {
     resetStroke();
@@ -356,6 +379,7 @@
     state.mode = mode;
     $("generate-tools").hidden = $("generate-readout").hidden = mode !== "generate";
     $("draw-tools").hidden = $("draw-readout").hidden = mode !== "draw";
+    $("warnings").hidden = mode !== "generate"; showError(null);
     $("hint").textContent = mode === "draw" ?
       "Draw a motion on the scene with the mouse, a pen or a finger; it is recognised as you go." :
       "The generated path (blue) with the nearest demonstrations (faint); grey: obstacles.";
@@ -387,7 +411,9 @@
     $("clear").addEventListener("click", () => { resetStroke(); draw(); drawSpeed(); });
     const c = $("scene");
     c.addEventListener("pointerdown", onDown);
-    c.addEventListener("pointermove", onMove);
+    // Raw pointer updates come as soon as the device reports them, not aligned to the next
+    // frame as pointermove is; where the browser has them, they carry the samples.
+    c.addEventListener("onpointerrawupdate" in window ? "pointerrawupdate" : "pointermove", onMove);
     c.addEventListener("pointerup", onUp);
     c.addEventListener("pointercancel", onUp);
     window.addEventListener("resize", layout);
