@@ -14,6 +14,8 @@ same machine:
 - **drawn sample**: held-out navigation demonstrations resampled to ``rate`` Hz and streamed
   over the drawing WebSocket at that rate (one sample per tick, as a pointer would); the
   round trip from sending a sample to receiving its estimate, and the server's update time.
+  The server predicts the remainder at most every 100 ms, after sending an estimate; the
+  round trips of the samples whose estimate came behind such a remainder are shown apart.
 
 Targets (issue 22): changed query <= 50 ms server-side (median), drawn sample round trip
 <= 10 ms at 60 Hz. Prints one table (median, p95, max, with the load average) and writes it as
@@ -85,7 +87,7 @@ def drawn_samples(url, n_demos, rate, seed):
     from phmm_pyro.data import make_navigation_dataset
 
     demos = list(make_navigation_dataset(seed=seed + 100, n_per_primitive=1))[:int(n_demos)]
-    rtt, server = [], []
+    rtt, server, after = [], [], []
     with connect(url.replace("http", "ws") + "ws/draw") as ws:
         for d in demos:
             ws.send(json.dumps({"type": "start", "sentence": d.sentence,
@@ -99,17 +101,20 @@ def drawn_samples(url, n_demos, rate, seed):
                 t0 = time.perf_counter()
                 ws.send(json.dumps({"type": "sample", "seq": k, "t": float(t[k]),
                                     "x": float(x[k]), "y": float(y[k])}))
+                waited_for_remainder = False
                 while True:
                     msg = json.loads(ws.recv())
                     if msg["type"] == "estimate":
                         break
+                    waited_for_remainder |= msg["type"] == "remainder"
                 rtt.append(1e3 * (time.perf_counter() - t0))
+                after.append(waited_for_remainder)
                 server.append(msg["server_ms"])
                 time.sleep(max(tick - time.perf_counter(), 0.0))
             ws.send(json.dumps({"type": "end"}))
             while json.loads(ws.recv())["type"] != "described":
                 pass
-    return server, rtt
+    return server, rtt, np.array(after)
 
 
 def row(what, values, target=None):
@@ -135,7 +140,8 @@ def main():
     proc, url = start(cfg.model_path)
     try:
         q_server, q_client = changed_queries(url, int(cfg.n_queries), rng)
-        s_server, s_rtt = drawn_samples(url, int(cfg.n_demos), float(cfg.rate), int(cfg.seed))
+        s_server, s_rtt, after = drawn_samples(url, int(cfg.n_demos), float(cfg.rate),
+                                               int(cfg.seed))
     finally:
         proc.terminate()
         proc.wait(timeout=10)
@@ -144,6 +150,8 @@ def main():
         row("changed query, server-side", q_server, 50.0),
         row("changed query, client round trip", q_client),
         row(f"drawn sample at {rate}, round trip", s_rtt, 10.0),
+        row("  of which behind a predicted remainder", np.asarray(s_rtt)[after]),
+        row("  of which not", np.asarray(s_rtt)[~after]),
         row(f"drawn sample at {rate}, server update", s_server),
     ])
     print(markdown(table))

@@ -265,7 +265,8 @@ def test_drawn_demo_is_recognised_live_as_offline(page, system, held_out, shots,
     assert set(described["env"]) == {"box_size"}
     page.screenshot(path=str(shots / f"{name}.png"))
     (shots / f"{name}.json").write_text(json.dumps(
-        {"samples": samples, "first_flag": state["firstFlag"], "settled": settled}))
+        {"samples": samples, "first_flag": state["firstFlag"], "settled": settled,
+         "page_round_trip_ms": state["rtts"]}))
 
 
 def test_bad_upload_shows_the_recognize_commands_message(page, model_file, tmp_path, capsys):

@@ -56,7 +56,8 @@ def test_console_scripts_declared():
 
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
     assert scripts == {f"phmm-{c.replace('_', '-')}": f"phmm_pyro.cli.{c}:main" for c in
-                       ("train", "generate", "describe", "evaluate", "make_dataset", "recognize")}
+                       ("train", "generate", "describe", "evaluate", "make_dataset", "recognize",
+                        "app")}
 
 
 def test_commands_import_without_torch():

@@ -23,8 +23,6 @@ log = logging.getLogger(__name__)
 def load_model(cfg):
     """The :class:`~phmm_pyro.app.AppModel` of ``cfg``: its model file (or the default
     model, trained on first use) with ``phmm-generate``'s policy keys applied."""
-    from omegaconf import OmegaConf
-
     from phmm_pyro import MotionLanguageSystem
     from phmm_pyro.app import AppModel, ensure_default_model
     from phmm_pyro.system import GenerationPolicy
@@ -34,7 +32,7 @@ def load_model(cfg):
     policy = GenerationPolicy(**{k: cfg[k] for k in POLICY_KEYS if cfg.get(k) is not None})
     path = cfg.get("model_path")
     if path is None or str(path) == "":
-        overrides = [str(o) for o in OmegaConf.to_container(cfg.get("default_train") or [])]
+        overrides = [str(o) for o in (cfg.get("default_train") or ())]
         path = ensure_default_model(overrides)
     system = MotionLanguageSystem.load(path)
     system.policy = policy
@@ -51,6 +49,10 @@ def serve(asgi, host: str, port: int, open_browser: bool = False) -> None:
     try:
         sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        # No Nagle on the connections (accepted sockets inherit it): a small estimate sent
+        # behind a large predicted remainder would otherwise wait for the client's delayed
+        # ACK (~40 ms on Linux).
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.bind((host, int(port)))
         sock.listen(128)  # connections wait in the backlog until uvicorn accepts them
     except (OSError, OverflowError, ValueError) as e:

@@ -135,8 +135,9 @@
       el.innerHTML = ""; el.dataset.names = names.join("|");
       names.forEach((name, i) => {
         const d = document.createElement("div"); d.className = "bar"; d.dataset.primitive = name;
+        d.dataset.color = COLORS[i % COLORS.length];
         d.innerHTML = `<div>${escapeHtml(name)} <span class="muted"></span></div>` +
-          `<div class="track"><div class="fill" style="background:${COLORS[i % COLORS.length]}"></div></div>`;
+          `<div class="track"><div class="fill"></div></div>`;
         el.appendChild(d);
       });
     }
@@ -144,7 +145,9 @@
       const p = probs[d.dataset.primitive];
       d.dataset.p = String(p); d.classList.toggle("best", d.dataset.primitive === best);
       d.querySelector(".muted").textContent = p.toFixed(3);
-      d.querySelector(".fill").style.width = `${(100 * p).toFixed(2)}%`;
+      const fill = d.querySelector(".fill");
+      fill.style.width = `${(100 * p).toFixed(2)}%`;
+      fill.style.background = d.dataset.primitive === best ? "#16a34a" : d.dataset.color;
     }
   }
   const escapeHtml = (s) => String(s).replace(/[&<>"']/g,
