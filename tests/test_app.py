@@ -250,3 +250,27 @@ def test_serves_a_lasa_model(tmp_path):
     demo = load_lasa(["CShape"], rate=50.0)[0]
     info, shown = _serve_and_check(model, tmp_path, {}, "CShape", demo)
     assert info["env"] == [] and shown["primitive"] == "CShape"
+
+
+def test_command_imports_nothing_heavy():
+    """``phmm-app --help`` answers before torch, Pyro or the web server are loaded."""
+    code = ("import sys\nimport phmm_pyro.cli.app\n"
+            "print(sorted(m for m in ('torch', 'pyro', 'starlette', 'uvicorn') "
+            "if m in sys.modules))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "[]", proc.stderr
+
+
+def test_three_d_model_gives_z_for_the_colour(tmp_path):
+    from phmm_pyro import MotionLanguageSystem
+    from phmm_pyro.app import AppModel
+
+    path = _train(tmp_path, ["data=reach3d", "features=direction3d", "data.n_per_primitive=4"])
+    system = MotionLanguageSystem.load(path)
+    info = AppModel(system).info()
+    assert info["dim"] == 3 and [f["name"] for f in info["env"]] == ["height"]
+    shown = AppModel(system).generate("reach up", {"height": "0.25"})
+    ref = system.generate("reach up", {"height": 0.25})
+    assert list(shown["trajectory"]) == list(ref.trajectory.columns) and "z" in shown["trajectory"]
+    np.testing.assert_allclose(shown["trajectory"]["z"], ref.trajectory["z"], rtol=1e-12)
