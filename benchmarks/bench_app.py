@@ -1,7 +1,7 @@
 """Latency of ``phmm-app`` against the running server: a changed query and a drawn sample.
 
     python benchmarks/bench_app.py out=app.csv [model_path=PATH] [n_queries=200]
-        [n_demos=3] [rate=60]
+        [n_demos=3] [rate=60] [browser=true]
 
 Starts ``phmm-app model_path=PATH port=0`` (without ``model_path``: the default model, trained
 once into the cache directory as ``phmm-app`` alone does) and measures, as a client on the
@@ -16,6 +16,11 @@ same machine:
   round trip from sending a sample to receiving its estimate, and the server's update time.
   The server predicts the remainder at most every 100 ms, after sending an estimate; the
   round trips of the samples whose estimate came behind such a remainder are shown apart.
+
+With ``browser=true`` (needs playwright and /usr/bin/chromium) the same demonstrations are
+also drawn on the page in headless Chromium as real mouse input at ``rate`` Hz, and the
+page's own round trip (from the pointer event's handler sending a sample to its estimate's
+arrival in the page) is a row too.
 
 Targets (issue 22): changed query <= 50 ms server-side (median), drawn sample round trip
 <= 10 ms at 60 Hz. Prints one table (median, p95, max, with the load average) and writes it as
@@ -37,7 +42,10 @@ import pandas as pd
 from omegaconf import OmegaConf
 
 DEFAULTS = {"out": "app.csv", "model_path": None, "n_queries": 200, "n_demos": 3,
-            "rate": 60.0, "seed": 0}
+            "rate": 60.0, "seed": 0, "browser": False}
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                 "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync"]
 
 
 def start(model_path):
@@ -117,6 +125,47 @@ def drawn_samples(url, n_demos, rate, seed):
     return server, rtt, np.array(after)
 
 
+def page_round_trips(url, n_demos, rate, seed):
+    """The demonstrations drawn on the page as mouse input at ``rate`` Hz; the page's own
+    round trips (``phmmApp.state.rtts``)."""
+    import tempfile
+
+    from playwright.sync_api import sync_playwright
+
+    from phmm_pyro.data import make_navigation_dataset
+
+    demos = list(make_navigation_dataset(seed=seed + 100, n_per_primitive=1))[:int(n_demos)]
+    out = []
+    with sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
+        ctx = pw.chromium.launch_persistent_context(
+            profile, executable_path="/usr/bin/chromium", headless=True, args=CHROMIUM_ARGS,
+            viewport={"width": 1280, "height": 800})
+        page = ctx.new_page()
+        page.goto(url)
+        page.wait_for_selector("#status[data-state=ready]", timeout=120_000)
+        page.check("#mode-draw")
+        for d in demos:
+            page.fill("#sentence", d.sentence)
+            for k, v in d.env.items():
+                page.fill(f"#num-{k}", str(v))
+            t = np.arange(0.0, d.t[-1], 1.0 / rate)
+            pts = [page.evaluate(f"phmmApp.toClient({float(x)!r}, {float(y)!r})")
+                   for x, y in zip(np.interp(t, d.t, d.xy[:, 0]), np.interp(t, d.t, d.xy[:, 1]),
+                                   strict=True)]
+            page.mouse.move(*pts[0])
+            page.mouse.down()
+            start = time.perf_counter()
+            for k in range(1, len(pts)):
+                time.sleep(max(start + t[k] - time.perf_counter(), 0.0))
+                page.mouse.move(*pts[k])
+            page.mouse.up()
+            page.wait_for_function("document.getElementById('described').dataset.done",
+                                   timeout=60_000)
+            out += page.evaluate("phmmApp.state.rtts")
+        ctx.close()
+    return out
+
+
 def row(what, values, target=None):
     v = np.asarray(values)
     return {"measure": what, "n": len(v), "median_ms": float(np.median(v)),
@@ -142,6 +191,8 @@ def main():
         q_server, q_client = changed_queries(url, int(cfg.n_queries), rng)
         s_server, s_rtt, after = drawn_samples(url, int(cfg.n_demos), float(cfg.rate),
                                                int(cfg.seed))
+        page = page_round_trips(url, int(cfg.n_demos), float(cfg.rate), int(cfg.seed)) \
+            if cfg.browser else None
     finally:
         proc.terminate()
         proc.wait(timeout=10)
@@ -153,7 +204,8 @@ def main():
         row("  of which behind a predicted remainder", np.asarray(s_rtt)[after]),
         row("  of which not", np.asarray(s_rtt)[~after]),
         row(f"drawn sample at {rate}, server update", s_server),
-    ])
+    ] + ([row(f"drawn on the page at {rate} (headless Chromium), round trip", page, 10.0)]
+         if page else []))
     print(markdown(table))
     out = Path(cfg.out)
     table.to_csv(out, index=False)

@@ -420,8 +420,7 @@
     c.addEventListener("pointerup", onUp);
     c.addEventListener("pointercancel", onUp);
     window.addEventListener("resize", layout);
-    await wsReady;
-    await generate();
+    await generate();  // the stream's socket opens meanwhile; generation does not need it
     $("status").textContent = "ready"; $("status").dataset.state = "ready";
   }
   window.phmmApp = { state, toScreen, toWorld, toClient, generate, replay, setMode,
