@@ -278,3 +278,25 @@ def test_bad_upload_shows_the_recognize_commands_message(page, model_file, tmp_p
     page.set_input_files("#upload", str(bad))
     page.wait_for_function("document.getElementById('message').textContent !== ''")
     assert page.inner_text("#message") == expected.replace(str(bad), "bad.csv")
+
+
+def test_uploaded_trajectory_is_recognised_as_offline(page, system, held_out, tmp_path):
+    import pandas as pd
+
+    path = tmp_path / "demo.csv"
+    pd.DataFrame({"t": held_out.t, "x": held_out.xy[:, 0], "y": held_out.xy[:, 1]}).to_csv(
+        path, index=False)
+    page.check("#mode-draw")
+    page.fill("#sentence", "")
+    page.fill("#num-box_size", str(held_out.env["box_size"]))
+    page.wait_for_timeout(200)
+    page.set_input_files("#upload", str(path))
+    page.wait_for_function("document.getElementById('described').dataset.done"
+                           " && phmmApp.state.estimates.length === phmmApp.state.samples.length",
+                           timeout=60_000)
+    state = page.evaluate("phmmApp.state")
+    assert [s[0] for s in state["samples"]] == held_out.t.tolist()  # the file's own times
+    ref = offline(system, state["samples"], None, dict(held_out.env))
+    assert [e["best"] for e in state["estimates"]] == [r.best for r in ref]
+    assert state["estimates"][-1]["best"] == held_out.primitive
+    assert page.inner_text("#message") == ""
