@@ -103,7 +103,7 @@ class AppModel:
             try:
                 boxes += [np.array([[b[0], b[1]], [b[2], b[3]]])
                           for b in self.system.scene_obstacles(lo_hi)]
-            except Exception:  # noqa: BLE001 - a scene without obstacles for that corner
+            except (KeyError, TypeError, ValueError):  # no scene for that corner: none drawn
                 pass
         allp = np.concatenate(pts + boxes) if pts or boxes else np.array([[-1.0, -1.0],
                                                                           [1.0, 1.0]])
