@@ -161,6 +161,7 @@ def create_app(model: AppModel):
                     continue
                 try:
                     if kind == "start":
+                        session = None  # a refused start leaves no stroke behind
                         session = await run_in_threadpool(
                             locked, DrawSession, model, msg.get("sentence"),
                             msg.get("env") or {})
