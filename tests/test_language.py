@@ -97,7 +97,9 @@ def test_motion_language_em_monotone_and_seeded(pairs):
 
 
 def test_naive_bayes_closed_form(pairs):
-    model = NaiveBayesLanguageModel(alpha=0.5).fit(*pairs)
+    # Without modifiers: add-alpha word frequencies per symbol.
+    model = NaiveBayesLanguageModel(alpha=0.5, modifier_level=None).fit(*pairs)
+    assert model.modifiers_ == ()
     j = model.symbols_.index("turn left")
     n_turn_left = sum(1 for s in pairs[0] if s == "turn left")
     # 'turn' appears once in each of the 25 'turn left' sentences
@@ -106,6 +108,26 @@ def test_naive_bayes_closed_form(pairs):
     expected = (n_turn_left + 0.5) / (words_total + 0.5 * len(model.vocabulary_))
     assert np.exp(model.word_log_prob()[j, model.vocabulary_.index["turn"]]) == \
         pytest.approx(expected)
+
+
+def test_naive_bayes_closed_form_with_modifiers(pairs):
+    """The adverbs are modifiers: one probability M q(w) for every symbol, the ordinary
+    words add-alpha frequencies among ordinary words, times 1 - M (counted here by hand)."""
+    model = NaiveBayesLanguageModel(alpha=0.5).fit(*pairs)
+    assert model.modifiers_ == ("fast", "slow")
+    tokens = [(sym, w) for sym, sen in zip(*pairs, strict=True) for w in tokenize(sen)]
+    n_mod = {m: sum(w == m for _, w in tokens) for m in ("fast", "slow")}
+    share = sum(n_mod.values()) / len(tokens)
+    ordinary = [(sym, w) for sym, w in tokens if w not in n_mod]
+    n_turn = sum(1 for sym, w in ordinary if sym == "turn left" and w == "turn")
+    n_total = sum(1 for sym, _ in ordinary if sym == "turn left")
+    V = len(model.vocabulary_)
+    j, pw = model.symbols_.index("turn left"), np.exp(model.word_log_prob())
+    assert pw[j, model.vocabulary_.index["turn"]] == pytest.approx(
+        (1 - share) * (n_turn + 0.5) / (n_total + 0.5 * (V - 2)), rel=1e-12)
+    q_fast = (n_mod["fast"] + 0.5) / (sum(n_mod.values()) + 2 * 0.5)
+    np.testing.assert_allclose(pw[:, model.vocabulary_.index["fast"]], share * q_fast,
+                               rtol=1e-12)
 
 
 def test_bigram_prefers_training_sentences_over_shuffles(pairs, rng):

@@ -13,6 +13,14 @@ smoothing. Both share one interface:
 
 Unknown words are reported in the result, never silently dropped; a sentence with no
 known word raises ``ValueError``.
+
+Modifier words (:mod:`~phmm_pyro.language.modifiers`: words such as the adverbs, found in the
+data as those that occur with many symbols at one rate) get one probability shared by every
+symbol, ``P(w | lambda) = M q(w)``, with ``M`` the modifiers' share of the training tokens
+and ``q`` their pooled frequencies; the other words share the rest, ``(1 - M) P'(w |
+lambda)``, ``P'`` fitted on them alone. A modifier therefore cancels in the posterior: a
+known modifier never seen with a symbol is no evidence against it. ``modifier_level=None``
+switches this off (every word an ordinary word, the models of before).
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
+from .modifiers import MODIFIER_LEVEL, find_modifiers
 from .tokenize import Vocabulary, tokenize
 
 __all__ = ["LANGUAGE_MODELS", "MotionLanguageModel", "NaiveBayesLanguageModel", "Recognition",
@@ -82,6 +91,13 @@ def _numbers(meta, key):
     return [float(x) for x in v]
 
 
+def _check_level(level):
+    if level is not None and (isinstance(level, bool) or not isinstance(level, int | float)
+                              or not 0 < level < 1):
+        raise ValueError(f"modifier_level must be None or in (0, 1), got {level!r}")
+    return None if level is None else float(level)
+
+
 class _LanguageModelBase:
     def _check_pairs(self, symbols, sentences):
         symbols, sentences = list(symbols), list(sentences)
@@ -97,7 +113,21 @@ class _LanguageModelBase:
                 counts[sym_idx[sym], self.vocabulary_.index[w]] += 1
         prior = np.bincount([sym_idx[s] for s in symbols], minlength=len(self.symbols_))
         self.log_prior_ = np.log(prior / prior.sum())
+        self.modifiers_ = (() if self.modifier_level is None else find_modifiers(
+            symbols, sentences, self.symbols_, self.vocabulary_, self.modifier_level))
         return counts
+
+    def _modifier_part(self, counts):
+        """``(mask (V,), M, q (V,))``: the modifier words, their share of the tokens and
+        their pooled frequencies (``q`` zero on ordinary words); ``M = 0`` without any."""
+        mask = np.zeros(counts.shape[1], dtype=bool)
+        mask[[self.vocabulary_.index[w] for w in self.modifiers_]] = True
+        n_mod = counts[:, mask].sum(0)
+        share = float(n_mod.sum() / counts.sum()) if mask.any() else 0.0
+        q = np.zeros(counts.shape[1])
+        if mask.any():
+            q[mask] = n_mod / n_mod.sum()
+        return mask, share, q
 
     def _check_fitted(self):
         if not hasattr(self, "log_pw_"):
@@ -105,7 +135,7 @@ class _LanguageModelBase:
 
     # State ------------------------------------------------------------------------------
     #: Fitted attributes :meth:`state_dict` stores (subclasses extend it).
-    FITTED = ("symbols_", "vocabulary_", "log_prior_", "log_pw_")
+    FITTED = ("symbols_", "vocabulary_", "log_prior_", "log_pw_", "modifiers_")
 
     def hyperparameters(self) -> dict:
         """The ``__init__`` arguments, JSON-able."""
@@ -126,7 +156,8 @@ class _LanguageModelBase:
         arrays = {"log_prior": np.asarray(self.log_prior_, dtype=np.float64),
                   "log_pw": np.asarray(self.log_pw_, dtype=np.float64)}
         meta = {"kind": self.kind, "hyper": self.hyperparameters(),
-                "symbols": list(self.symbols_), "vocabulary": list(self.vocabulary_.words)}
+                "symbols": list(self.symbols_), "vocabulary": list(self.vocabulary_.words),
+                "modifiers": list(self.modifiers_)}
         self._store_extra(arrays, meta)
         return arrays, meta
 
@@ -155,6 +186,11 @@ class _LanguageModelBase:
         lm.log_prior_ = _array(arrays, "log_prior", (S,))
         # log P(w | symbol) may be -inf (a word never seen with a symbol, no smoothing).
         lm.log_pw_ = _array(arrays, "log_pw", (S, V), neg_inf=True)
+        mods = meta.get("modifiers", [])  # files written before modifiers have none
+        if (not isinstance(mods, list) or len(set(map(repr, mods))) != len(mods)
+                or not all(isinstance(w, str) and w in lm.vocabulary_ for w in mods)):
+            raise ValueError(f"modifiers: expected distinct vocabulary words, got {mods!r}")
+        lm.modifiers_ = tuple(mods)
         lm._load_extra(arrays, meta)
         return lm
 
@@ -193,23 +229,34 @@ class NaiveBayesLanguageModel(_LanguageModelBase):
     Parameters
     ----------
     alpha : float
-        Pseudo-count per (symbol, word).
+        Pseudo-count per (symbol, word); with modifiers, per (symbol, ordinary word) and per
+        modifier in the pooled ``q``.
+    modifier_level : float or None
+        Level of the test that finds modifier words (module docstring); ``None``: none.
     """
 
     kind = "naive"
 
-    def __init__(self, alpha: float = 0.1):
+    def __init__(self, alpha: float = 0.1, modifier_level: float | None = MODIFIER_LEVEL):
         if not alpha > 0:
             raise ValueError(f"alpha must be > 0, got {alpha!r}")
         self.alpha = alpha
+        self.modifier_level = _check_level(modifier_level)
 
     def hyperparameters(self) -> dict:
-        return {"alpha": float(self.alpha)}
+        return {"alpha": float(self.alpha), "modifier_level": self.modifier_level}
 
     def fit(self, symbols, sentences):
+        """``P(w | lambda) = (n + alpha) / (N + alpha V)`` over ordinary words, times
+        ``1 - M``; ``M q(w)`` with ``q`` add-alpha pooled frequencies over modifiers."""
         counts = self._check_pairs(symbols, sentences)
-        num = counts + self.alpha
-        self.log_pw_ = np.log(num / num.sum(1, keepdims=True))
+        mask, share, _ = self._modifier_part(counts)
+        num = (counts + self.alpha) * ~mask
+        pw = (1 - share) * num / num.sum(1, keepdims=True)
+        if mask.any():
+            pooled = (counts.sum(0) + self.alpha) * mask
+            pw = pw + share * pooled / pooled.sum()
+        self.log_pw_ = np.log(pw)
         return self
 
 
@@ -236,15 +283,24 @@ class MotionLanguageModel(_LanguageModelBase):
         Floor mixed into ``P(w | s)`` after training (``(1 - e) P + e / V``), so that a word
         never seen with a symbol is improbable rather than impossible.
     seed : int
+    modifier_level : float or None
+        Level of the test that finds modifier words (module docstring); ``None``: none.
+        With modifiers, one more latent state, the *modifier state*, holds them: ``P(w |
+        s_mod) = q(w)`` and ``P(s_mod | lambda) = M`` for every symbol; the other states
+        are fitted by EM on the ordinary words alone (the maximum-likelihood fit under that
+        structure, since the likelihood then factorises).
 
     Attributes
     ----------
     p_word_given_latent_ : (n_latent, V)
     p_latent_given_symbol_ : (n_symbols, n_latent)
     n_latent_ : int
-        The number of latent states used.
+        The number of latent states of the ordinary words (the modifier state, when there
+        are modifiers, is one more: the tables have ``n_latent_ + 1`` states then).
+    modifiers_ : tuple of str
+        The modifier words found in the training pairs.
     history_ : list of float
-        Log-likelihood per iteration of the kept restart (non-decreasing).
+        Log-likelihood of all the tokens per iteration of the kept restart (non-decreasing).
     log_likelihoods_ : list of float
         Final log-likelihood of every restart.
     training_recognition_ : float
@@ -257,7 +313,8 @@ class MotionLanguageModel(_LanguageModelBase):
         "p_word_given_latent_", "p_latent_given_symbol_")
 
     def __init__(self, n_latent: int | None = None, n_restarts: int = 5, max_iter: int = 500,
-                 tol: float = 1e-10, smoothing: float = 1e-3, seed: int = 0):
+                 tol: float = 1e-10, smoothing: float = 1e-3, seed: int = 0,
+                 modifier_level: float | None = MODIFIER_LEVEL):
         if (n_latent is not None and n_latent < 1) or n_restarts < 1:
             raise ValueError("n_latent (or None) and n_restarts must be >= 1")
         self.n_latent = n_latent
@@ -266,12 +323,13 @@ class MotionLanguageModel(_LanguageModelBase):
         self.tol = tol
         self.smoothing = smoothing
         self.seed = seed
+        self.modifier_level = _check_level(modifier_level)
 
     def hyperparameters(self) -> dict:
         return {"n_latent": None if self.n_latent is None else int(self.n_latent),
                 "n_restarts": int(self.n_restarts), "max_iter": int(self.max_iter),
                 "tol": float(self.tol), "smoothing": float(self.smoothing),
-                "seed": int(self.seed)}
+                "seed": int(self.seed), "modifier_level": self.modifier_level}
 
     def _store_extra(self, arrays, meta):
         arrays["p_word_given_latent"] = np.asarray(self.p_word_given_latent_, dtype=np.float64)
@@ -288,6 +346,7 @@ class MotionLanguageModel(_LanguageModelBase):
             raise ValueError(f"n_latent: expected an int >= 1, got {L!r}")
         S, V = len(self.symbols_), len(self.vocabulary_)
         self.n_latent_ = L
+        L += bool(self.modifiers_)  # the modifier state
         self.p_word_given_latent_ = _array(arrays, "p_word_given_latent", (L, V))
         self.p_latent_given_symbol_ = _array(arrays, "p_latent_given_symbol", (S, L))
         self.history_ = _numbers(meta, "history")
@@ -334,9 +393,24 @@ class MotionLanguageModel(_LanguageModelBase):
             psl = n_ls / np.maximum(n_ls.sum(1, keepdims=True), tiny)
         return pws, psl, history
 
+    @staticmethod
+    def _with_modifier_state(pws, psl, share, q):
+        """Append the modifier state: row ``q`` to P(w | s), column ``share`` to P(s |
+        lambda) (the other states scaled by ``1 - share``); unchanged when ``share = 0``."""
+        if share == 0:
+            return pws, psl
+        return (np.vstack([pws, q[None]]),
+                np.hstack([(1 - share) * psl, np.full((psl.shape[0], 1), share)]))
+
     def fit(self, symbols, sentences):
         symbols, sentences = list(symbols), list(sentences)
         counts = self._check_pairs(symbols, sentences)
+        mask, share, q = self._modifier_part(counts)
+        core = counts * ~mask  # the ordinary words' counts: what EM fits
+        # The modifier tokens' part of the log-likelihood, the same at every iteration.
+        const = (float(core.sum() * np.log1p(-share)
+                       + (counts[:, mask].sum(0) * np.log(share * q[mask])).sum())
+                 if share > 0 else 0.0)
         n_latent = len(self.symbols_) if self.n_latent is None else int(self.n_latent)
         pairs = sorted(set(zip(symbols, sentences, strict=True)))
         V = counts.shape[1]
@@ -344,8 +418,10 @@ class MotionLanguageModel(_LanguageModelBase):
         self.log_likelihoods_ = []
         for r in range(self.n_restarts):
             rng = np.random.default_rng([self.seed, r])
-            start = self._informed_start(counts, n_latent) if r == 0 else None
-            pws, psl, hist = self._em(counts, n_latent, rng, self.max_iter, self.tol, start)
+            start = self._informed_start(core, n_latent) if r == 0 else None
+            pws, psl, hist = self._em(core, n_latent, rng, self.max_iter, self.tol, start)
+            pws, psl = self._with_modifier_state(pws, psl, share, q)
+            hist = [h + const for h in hist]
             self.log_likelihoods_.append(hist[-1])
             self.log_pw_ = np.log(psl @ ((1 - self.smoothing) * pws + self.smoothing / V))
             recognised = np.mean([self.recognize(sen).best == sym for sym, sen in pairs])
