@@ -19,6 +19,8 @@ from .format import (
     save_demonstrations,
 )
 from .lasa import LASA_SHAPES, load_lasa
+from .text import MAX_SENTENCE_CHARS, MAX_SENTENCE_WORDS
+from .trainable import TeachingGap, check_trainable, teaching_gaps
 
 _NAVIGATION = ("ADVERBS", "BOX_SIZES", "PRIMITIVES", "ScenarioConfig", "box_obstacles",
                "box_rectangle", "ground_truth", "ground_truth_path", "make_navigation_dataset",
@@ -27,7 +29,8 @@ _NAVIGATION = ("ADVERBS", "BOX_SIZES", "PRIMITIVES", "ScenarioConfig", "box_obst
 __all__ = [
     "ENV_PREFIX", "POSITION_COLUMNS", "REQUIRED_COLUMNS", "Demonstration",
     "DemonstrationFormatError", "DemonstrationSet", "load_demonstrations",
-    "save_demonstrations", "LASA_SHAPES", "load_lasa", *_NAVIGATION,
+    "save_demonstrations", "LASA_SHAPES", "load_lasa", "MAX_SENTENCE_CHARS",
+    "MAX_SENTENCE_WORDS", "TeachingGap", "check_trainable", "teaching_gaps", *_NAVIGATION,
 ]
 
 

@@ -14,24 +14,16 @@ column        meaning
 ``env_*``     environment features, finite floats, constant per demo
 ============  ===============================================================
 
-Every problem found while validating raises :class:`DemonstrationFormatError`, whose
-``demo_id`` names the demonstration (``None`` for file-level problems) and whose ``problem``
-is one of the codes below, so callers and tests can tell the cases apart:
+Extra columns that are neither documented nor look like a documented column are ignored.
+Every problem found while validating raises :class:`DemonstrationFormatError` (a
+:class:`~phmm_pyro.errors.DataError`, hence a ``ValueError``) with a ``problem`` code and the
+demonstration at fault; the codes and the exact rules (column names matched exactly, types,
+sentence limits) are in :mod:`phmm_pyro.data.validate`.
 
-======================  ==================================================================
-``problem``             raised when
-======================  ==================================================================
-``unreadable``          the file does not exist, has an unknown suffix, or cannot be parsed
-``empty``               the table has no rows
-``missing_columns``     a required column is absent
-``bad_value``           a value is missing (NaN/None), infinite, or not a number/text
-``time_not_zero``       a demo's first ``t`` is not 0
-``time_not_increasing`` ``t`` does not strictly increase within a demo
-``not_constant``        ``sentence``, ``primitive`` or an ``env_*`` column changes within a demo
-``too_short``           a demo has fewer samples than ``min_samples``
-``duplicate_rows``      two rows are identical
-``split_demo``          a demo's rows are not contiguous in the file
-======================  ==================================================================
+Writing and reading back are exact: every set that validates is written by
+:func:`save_demonstrations` so that :func:`load_demonstrations` gives the same set back (text
+such as ``NA``, ``null``, ``None`` or ``nan`` stays text; in a CSV, integer demo ids come back
+as their text, since a CSV has no types).
 """
 
 from __future__ import annotations
@@ -45,6 +37,14 @@ import numpy as np
 import pandas as pd
 
 from .._io import atomic_write
+from .validate import (
+    ENV_PREFIX,
+    POSITION_COLUMNS,
+    REQUIRED_COLUMNS,
+    DemonstrationFormatError,
+    check_column_names,
+    validate_frame,
+)
 
 __all__ = [
     "REQUIRED_COLUMNS",
@@ -56,32 +56,6 @@ __all__ = [
     "load_demonstrations",
     "save_demonstrations",
 ]
-
-REQUIRED_COLUMNS = ("demo_id", "sentence", "primitive", "t", "x", "y")
-POSITION_COLUMNS = ("x", "y", "z")
-ENV_PREFIX = "env_"
-_TIME_ATOL = 1e-9
-
-
-class DemonstrationFormatError(ValueError):
-    """A demonstration table violates the file format.
-
-    Attributes
-    ----------
-    problem : str
-        One of the codes in the module docstring.
-    demo_id : object or None
-        The demonstration at fault, ``None`` for file-level problems.
-    """
-
-    def __init__(self, problem: str, message: str, demo_id=None, source: str | None = None):
-        self.problem = problem
-        self.demo_id = demo_id
-        self.source = source
-        where = f"{source}: " if source else ""
-        who = f"demo {demo_id!r}: " if demo_id is not None else ""
-        super().__init__(f"{where}{who}{message} [{problem}]")
-
 
 @dataclass(frozen=True, eq=False)
 class Demonstration:
@@ -108,20 +82,29 @@ class Demonstration:
     env: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        t = np.asarray(self.t, dtype=np.float64)
-        xy = np.asarray(self.xy, dtype=np.float64)
+        def err(message):
+            return DemonstrationFormatError("bad_value", message, self.demo_id)
+
+        try:
+            t = np.asarray(self.t, dtype=np.float64)
+            xy = np.asarray(self.xy, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise err(f"t and positions must be numbers: {e}") from None
         if t.ndim != 1:
-            raise ValueError(f"demo {self.demo_id!r}: expected t of shape (T,), got {t.shape}")
+            raise err(f"expected t of shape (T,), got {t.shape}")
         if xy.ndim != 2 or xy.shape[0] != t.shape[0] or xy.shape[1] not in (2, 3):
-            raise ValueError(
-                f"demo {self.demo_id!r}: expected positions of shape ({t.shape[0]}, 2) or "
-                f"({t.shape[0]}, 3), got {xy.shape}"
-            )
+            raise err(f"expected positions of shape ({t.shape[0]}, 2) or ({t.shape[0]}, 3), "
+                      f"got {xy.shape}")
+        env = {}
+        for k, v in dict(self.env).items():
+            if isinstance(v, bool | np.bool_) or not isinstance(v, int | float | np.number):
+                raise err(f"environment feature {k!r} = {v!r}: expected a number")
+            env[str(k)] = float(v)
         t.setflags(write=False)
         xy.setflags(write=False)
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "xy", xy)
-        object.__setattr__(self, "env", {str(k): float(v) for k, v in self.env.items()})
+        object.__setattr__(self, "env", env)
 
     @property
     def pos(self) -> np.ndarray:
@@ -177,7 +160,7 @@ class DemonstrationSet(Sequence):
                 )
         self._demos = demos
         # Validate through the one code path the file loader uses.
-        _validate_frame(self.to_frame(), min_samples=min_samples)
+        validate_frame(self.to_frame(), min_samples=min_samples)
         self.env_names = tuple(sorted(env_keys))
         self.primitives = tuple(dict.fromkeys(d.primitive for d in demos))
 
@@ -233,25 +216,19 @@ class DemonstrationSet(Sequence):
         cls, frame: pd.DataFrame, min_samples: int = 2, source: str | None = None
     ) -> DemonstrationSet:
         """Validate a long table (see module docstring) and build the set."""
-        _validate_frame(frame, min_samples=min_samples, source=source)
-        env_cols = [c for c in frame.columns if str(c).startswith(ENV_PREFIX)]
-        pos_cols = ["x", "y", "z"] if "z" in frame.columns else ["x", "y"]
+        table = validate_frame(frame, min_samples=min_samples, source=source)
+        num, text = table.numeric, table.text
+        pos = np.column_stack([num[c] for c in table.position_columns])
         demos = []
-        for demo_id, g in frame.groupby("demo_id", sort=False):
-            first = g.iloc[0]
-            demos.append(
-                Demonstration(
-                    demo_id=demo_id,
-                    sentence=str(first["sentence"]),
-                    primitive=str(first["primitive"]),
-                    t=g["t"].to_numpy(np.float64),
-                    xy=g[pos_cols].to_numpy(np.float64),
-                    env={c[len(ENV_PREFIX):]: float(first[c]) for c in env_cols},
-                )
-            )
+        for demo_id, s, e in zip(table.ids, table.starts, table.ends, strict=True):
+            demos.append(Demonstration(
+                demo_id=demo_id.item() if isinstance(demo_id, np.generic) else demo_id,
+                sentence=str(text["sentence"][s]), primitive=str(text["primitive"][s]),
+                t=num["t"][s:e], xy=pos[s:e],
+                env={c[len(ENV_PREFIX):]: float(num[c][s]) for c in table.env_columns}))
         out = cls.__new__(cls)
         out._demos = tuple(demos)
-        out.env_names = tuple(sorted(c[len(ENV_PREFIX):] for c in env_cols))
+        out.env_names = tuple(sorted(c[len(ENV_PREFIX):] for c in table.env_columns))
         out.primitives = tuple(dict.fromkeys(d.primitive for d in demos))
         return out
 
@@ -274,110 +251,6 @@ class DemonstrationSet(Sequence):
                 cols[ENV_PREFIX + k] = np.full(n, d.env[k])
             parts.append(pd.DataFrame(cols))
         return pd.concat(parts, ignore_index=True)
-
-
-# Validation ------------------------------------------------------------------------------------
-
-
-def _validate_frame(frame: pd.DataFrame, min_samples: int = 2, source: str | None = None) -> None:
-    def err(problem, message, demo_id=None):
-        return DemonstrationFormatError(problem, message, demo_id, source)
-
-    if not isinstance(frame, pd.DataFrame):
-        raise err("unreadable", f"expected a pandas DataFrame, got {type(frame).__name__}")
-    missing = [c for c in REQUIRED_COLUMNS if c not in frame.columns]
-    if missing:
-        raise err(
-            "missing_columns",
-            f"missing required column(s) {missing}; have {list(map(str, frame.columns))}",
-        )
-    if len(frame) == 0:
-        raise err("empty", "the table has no rows")
-    env_cols = [c for c in frame.columns if str(c).startswith(ENV_PREFIX)]
-    numeric = ["t", *[c for c in POSITION_COLUMNS if c in frame.columns], *env_cols]
-
-    # demo_id itself must be present on every row.
-    ids = frame["demo_id"]
-    if ids.isna().any():
-        row = int(np.flatnonzero(ids.isna().to_numpy())[0])
-        raise err("bad_value", f"row {row}: demo_id is missing")
-
-    # Non-contiguous demos would be silently merged by a groupby.
-    codes, uniques = pd.factorize(ids)
-    changes = np.flatnonzero(np.diff(codes) != 0)
-    starts = np.concatenate([[0], changes + 1])
-    if len(starts) != len(uniques):
-        seen, dup = set(), None
-        for s in starts:
-            c = codes[s]
-            if c in seen:
-                dup = uniques[c]
-                break
-            seen.add(c)
-        raise err("split_demo", "rows are not contiguous (the demo appears twice)", dup)
-
-    if frame.duplicated().any():
-        row = int(np.flatnonzero(frame.duplicated().to_numpy())[0])
-        raise err("duplicate_rows", f"row {row} duplicates an earlier row", ids.iloc[row])
-
-    values = {}
-    for c in numeric:
-        col = frame[c]
-        num = pd.to_numeric(col, errors="coerce")
-        bad = num.isna().to_numpy() | ~np.isfinite(num.to_numpy(np.float64, na_value=np.nan))
-        if bad.any():
-            row = int(np.flatnonzero(bad)[0])
-            raise err(
-                "bad_value",
-                f"row {row}: column {c!r} has {col.iloc[row]!r}, expected a finite number",
-                ids.iloc[row],
-            )
-        values[c] = num.to_numpy(np.float64)
-    for c in ("sentence", "primitive"):
-        col = frame[c]
-        bad = col.isna().to_numpy() | np.array(
-            [not isinstance(v, str) or not v.strip() for v in col], dtype=bool
-        )
-        if bad.any():
-            row = int(np.flatnonzero(bad)[0])
-            raise err(
-                "bad_value",
-                f"row {row}: column {c!r} has {col.iloc[row]!r}, expected non-empty text",
-                ids.iloc[row],
-            )
-
-    ends = np.concatenate([starts[1:], [len(frame)]])
-    t = values["t"]
-    const_cols = ["sentence", "primitive", *env_cols]
-    const_vals = {c: (frame[c].to_numpy() if c in ("sentence", "primitive") else values[c])
-                  for c in const_cols}
-    for s, e in zip(starts, ends, strict=True):
-        demo_id = ids.iloc[s]
-        n = e - s
-        if n < min_samples:
-            raise err("too_short", f"has {n} samples, fewer than the {min_samples} required",
-                      demo_id)
-        ts = t[s:e]
-        if abs(ts[0]) > _TIME_ATOL:
-            raise err("time_not_zero", f"t starts at {ts[0]!r}, expected 0", demo_id)
-        dts = np.diff(ts)
-        if (dts <= 0).any():
-            k = int(np.flatnonzero(dts <= 0)[0])
-            raise err(
-                "time_not_increasing",
-                f"t is not strictly increasing at sample {k + 1} ({ts[k]!r} -> {ts[k + 1]!r})",
-                demo_id,
-            )
-        for c in const_cols:
-            v = const_vals[c][s:e]
-            if (v != v[0]).any():
-                k = int(np.flatnonzero(v != v[0])[0])
-                raise err(
-                    "not_constant",
-                    f"column {c!r} changes within the demo at sample {k} "
-                    f"({v[0]!r} -> {v[k]!r}); it must be constant per demo",
-                    demo_id,
-                )
 
 
 # Files -----------------------------------------------------------------------------------------
@@ -411,19 +284,31 @@ def load_demonstrations(path: str | os.PathLike, min_samples: int = 2) -> Demons
     suffix = _suffix(path)
     if not path.is_file():
         raise DemonstrationFormatError("unreadable", "no such file", source=str(path))
+
+    def unreadable(e):
+        return DemonstrationFormatError("unreadable", f"cannot parse: {e}", source=str(path))
+
     try:
         if suffix == ".csv":
-            # demo_id and text stay text; numbers are checked by the validator.
+            # The header as written (pandas renames a second 'x' to 'x.1').
+            header = pd.read_csv(path, header=None, nrows=1, dtype=str, keep_default_na=False)
+            check_column_names(header.iloc[0].tolist() if len(header) else [], str(path))
+            # Text stays text, exactly ('NA', 'null', 'nan' are words, not missing values);
+            # numbers are parsed and checked by the validator.
             frame = pd.read_csv(path, dtype={"demo_id": str, "sentence": str, "primitive": str},
-                                keep_default_na=True)
+                                keep_default_na=False)
         else:
+            import pyarrow.parquet as pq
+
+            check_column_names(pq.read_schema(path).names, str(path))
             frame = pd.read_parquet(path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError) as e:
-        raise DemonstrationFormatError("unreadable", f"cannot parse: {e}", source=str(path)) from e
+    except DemonstrationFormatError:
+        raise
+    except (ValueError, UnicodeError, OSError, pd.errors.ParserError) as e:
+        raise unreadable(e) from e
     except Exception as e:  # pyarrow raises its own types for corrupt files
         if type(e).__module__.startswith("pyarrow"):
-            raise DemonstrationFormatError("unreadable", f"cannot parse: {e}",
-                                           source=str(path)) from e
+            raise unreadable(e) from e
         raise
     return DemonstrationSet.from_frame(frame, min_samples=min_samples, source=str(path))
 

@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import re
-import string
 from collections.abc import Iterable
 
 import numpy as np
 
+from ..data.text import words as _words
+
 __all__ = ["UNKNOWN", "Vocabulary", "tokenize"]
 
 UNKNOWN = "<unk>"
-_PUNCT = re.compile(f"[{re.escape(string.punctuation)}]")
 
 
 def tokenize(sentence) -> list[str]:
@@ -27,7 +26,7 @@ def tokenize(sentence) -> list[str]:
     if not isinstance(sentence, str):
         raise TypeError(f"a sentence must be text (str), got {type(sentence).__name__}: "
                         f"{sentence!r}")
-    words = _PUNCT.sub(" ", sentence.lower()).split()
+    words = _words(sentence)
     if not words:
         raise ValueError(f"empty sentence: {sentence!r} has no words")
     return words
