@@ -37,6 +37,7 @@ import numpy as np
 import pandas as pd
 
 from .._io import atomic_write
+from .text import text_problem
 from .validate import (
     ENV_PREFIX,
     POSITION_COLUMNS,
@@ -95,6 +96,17 @@ class Demonstration:
         if xy.ndim != 2 or xy.shape[0] != t.shape[0] or xy.shape[1] not in (2, 3):
             raise err(f"expected positions of shape ({t.shape[0]}, 2) or ({t.shape[0]}, 3), "
                       f"got {xy.shape}")
+        if isinstance(self.demo_id, bool | np.bool_) or not isinstance(
+                self.demo_id, str | int | np.integer):
+            raise err(f"demo_id {self.demo_id!r} is a {type(self.demo_id).__name__}; "
+                      "expected text or an integer")
+        for name in ("demo_id", "sentence", "primitive"):
+            v = getattr(self, name)
+            if name != "demo_id" and not isinstance(v, str):
+                raise err(f"{name} {v!r} is a {type(v).__name__}; expected text")
+            why = text_problem(v)
+            if why:
+                raise err(f"{name} {why}")
         env = {}
         for k, v in dict(self.env).items():
             if isinstance(v, bool | np.bool_) or not isinstance(v, int | float | np.number):

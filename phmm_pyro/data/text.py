@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import re
 import string
+import unicodedata
 
-__all__ = ["MAX_SENTENCE_CHARS", "MAX_SENTENCE_WORDS", "sentence_problem", "words"]
+__all__ = ["MAX_SENTENCE_CHARS", "MAX_SENTENCE_WORDS", "sentence_problem", "text_problem",
+           "words"]
 
 #: A sentence has at most this many words (a description of one motion, not a text:
 #: the vocabulary, and what the models store, grow with the words of all sentences).
@@ -24,6 +26,21 @@ _PUNCT = re.compile(f"[{re.escape(string.punctuation)}]")
 def words(sentence: str) -> list[str]:
     """The words of ``sentence`` (possibly none); ``sentence`` must be a ``str``."""
     return _PUNCT.sub(" ", sentence.lower()).split()
+
+
+def text_problem(value) -> str | None:
+    """Why a text field (sentence, primitive, demo_id) cannot be stored and read back
+    exactly, or ``None``: a control character (line breaks, tabs, NUL) or a lone surrogate
+    (not encodable). Non-text values give ``None`` (the caller checks types)."""
+    if not isinstance(value, str):
+        return None
+    for ch in value:
+        cat = unicodedata.category(ch)
+        if cat == "Cc":
+            return f"contains the control character {ch!r}"
+        if cat == "Cs":
+            return "contains a lone surrogate (not encodable text)"
+    return None
 
 
 def sentence_problem(sentence) -> str | None:

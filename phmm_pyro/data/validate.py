@@ -35,14 +35,13 @@ explicitly); booleans, complex numbers and dates are refused in every numeric co
 from __future__ import annotations
 
 import re
-import unicodedata
 from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
 
-from ..errors import DataError
-from .text import sentence_problem
+from ..errors import ConfigError, DataError
+from .text import sentence_problem, text_problem
 
 __all__ = ["DemonstrationFormatError", "ENV_PREFIX", "POSITION_COLUMNS", "REQUIRED_COLUMNS",
            "ValidatedTable", "check_column_names", "validate_frame"]
@@ -129,18 +128,6 @@ def check_column_names(names, source: str | None = None) -> None:
                       f"exactly (did you mean {want!r}?)")
 
 
-def _text_problem(v) -> str | None:
-    if not isinstance(v, str):
-        return None
-    for ch in v:
-        cat = unicodedata.category(ch)
-        if cat == "Cc":
-            return f"contains the control character {ch!r}"
-        if cat == "Cs":
-            return "contains a lone surrogate (not encodable text)"
-    return None
-
-
 def _numeric(col: pd.Series, name: str, err, ids) -> np.ndarray:
     """One numeric column as float64 seconds / metres / feature values, or the error."""
     dtype = col.dtype
@@ -187,8 +174,8 @@ def _check_ids(ids: pd.Series, err) -> None:
         if isinstance(v, bool | np.bool_) or not isinstance(v, str | int | np.integer):
             raise err("bad_value", f"demo_id {v!r} is a {type(v).__name__}; expected text or "
                       "an integer", None)
-        if isinstance(v, str) and (not v.strip() or _text_problem(v)):
-            raise err("bad_value", f"demo_id {v!r}: " + (_text_problem(v) or "is empty"), None)
+        if isinstance(v, str) and (not v.strip() or text_problem(v)):
+            raise err("bad_value", f"demo_id {v!r}: " + (text_problem(v) or "is empty"), None)
         kinds.add(str if isinstance(v, str) else int)
     if len(kinds) > 1:
         raise err("bad_value", "demo_id mixes text and integer identifiers; use one type "
@@ -201,6 +188,10 @@ def validate_frame(frame: pd.DataFrame, min_samples: int = 2,
     def err(problem, message, demo_id=None):
         return DemonstrationFormatError(problem, message, demo_id, source)
 
+    if isinstance(min_samples, bool) or not isinstance(min_samples, int | np.integer) \
+            or min_samples < 2:
+        raise ConfigError(f"min_samples must be an integer >= 2 (a demonstration needs a "
+                          f"duration), got {min_samples!r}")
     if not isinstance(frame, pd.DataFrame):
         raise err("unreadable", f"expected a pandas DataFrame, got {type(frame).__name__}")
     check_column_names(frame.columns, source)
@@ -245,7 +236,7 @@ def validate_frame(frame: pd.DataFrame, min_samples: int = 2,
             raise err("bad_value", f"row {row}: column {c!r} has {arr[row]!r}, expected "
                       "non-empty text", ids.iloc[row])
         for v in pd.unique(col):
-            why = _text_problem(v)
+            why = text_problem(v)
             if why:
                 row = int(np.flatnonzero(arr == v)[0])
                 raise err("bad_value", f"row {row}: column {c!r} {why}", ids.iloc[row])
