@@ -1,0 +1,165 @@
+"""Vocabulary benchmark: memory, time and state size of the language models by vocabulary size.
+
+    python benchmarks/bench_vocabulary.py out=vocabulary.csv [sizes=[100,1000,10000]]
+        [system=false] [system_out=vocabulary_system.csv] [system_limit_gb=8]
+        [system_timeout_s=600]
+
+Part 1 (always): for V words, 10 primitives and sentences of the primitive's name plus 10 of
+the V words (each word in two sentences, so 2 V / 10 sentences), fit the latent
+motion-language model, the naive one and the bigram model, each on its own: one row per (V,
+model) with fit seconds, the peak of the memory NumPy and Python allocate during the fit
+(tracemalloc) and the size of the model's state (its arrays' bytes plus its JSON metadata).
+Before the sparse bigram counts the bigram's state was a dense (V + 3)^2 table (3.2 MB at
+300 words, 33 MB at 1000, 800 MB at 10,000).
+
+Part 2 (``system=true``): the whole :meth:`MotionLanguageSystem.fit` and ``save`` on a tiny
+navigation dataset (7 primitives x 15 demonstrations, at most 4 EM iterations) whose sentences
+carry V extra words (the primitive's name, then up to 90 of the V words: every word used at
+least once), each V in a fresh process limited to ``system_limit_gb`` of address space and
+``system_timeout_s``: fit seconds, peak resident memory, model file size, or why it failed.
+The parts outside the language layer (the dependency model's theta includes one column per
+word) decide this table; the lead runs it after merging.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+import tracemalloc
+
+import numpy as np
+import pandas as pd
+from omegaconf import OmegaConf
+
+from phmm_pyro.evaluation import markdown_table
+from phmm_pyro.language import BigramModel, MotionLanguageModel, NaiveBayesLanguageModel
+
+DEFAULTS = {"out": "vocabulary.csv", "sizes": [100, 1000, 10000], "system": False,
+            "system_out": "vocabulary_system.csv", "system_limit_gb": 8,
+            "system_timeout_s": 600, "_child": None}
+
+
+def language_pairs(n_words: int, n_symbols: int = 10, per_sentence: int = 10, seed: int = 0):
+    """(symbols, sentences): every one of the ``n_words`` words in two sentences."""
+    rng = np.random.default_rng(seed)
+    words = np.concatenate([rng.permutation(n_words), rng.permutation(n_words)])
+    n_sent = max(len(words) // per_sentence, n_symbols)
+    symbols, sentences = [], []
+    for i in range(n_sent):
+        chunk = words[i * per_sentence:(i + 1) * per_sentence]
+        sym = f"primitive {i % n_symbols}"
+        symbols.append(sym)
+        sentences.append(" ".join([sym.replace(" ", "_"), *(f"w{j}" for j in chunk)]))
+    return symbols, sentences
+
+
+def state_bytes(model) -> int:
+    arrays, meta = model.state_dict()
+    return int(sum(np.asarray(a).nbytes for a in arrays.values()) + len(json.dumps(meta)))
+
+
+def measure(fit):
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    model = fit()
+    seconds = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return model, seconds, peak
+
+
+def language_table(sizes) -> pd.DataFrame:
+    rows = []
+    for v in sizes:
+        symbols, sentences = language_pairs(int(v))
+        fits = {"latent": lambda a=symbols, b=sentences: MotionLanguageModel(seed=0).fit(a, b),
+                "naive": lambda a=symbols, b=sentences: NaiveBayesLanguageModel().fit(a, b),
+                "bigram": lambda b=sentences: BigramModel().fit(b)}
+        for name, fit in fits.items():
+            model, seconds, peak = measure(fit)
+            rows.append({"vocabulary": len(model.vocabulary_), "model": name,
+                         "sentences": len(sentences), "fit_s": round(seconds, 3),
+                         "peak_mb": round(peak / 2**20, 2),
+                         "state_mb": round(state_bytes(model) / 2**20, 3)})
+            print(rows[-1], flush=True)
+    return pd.DataFrame(rows)
+
+
+def system_dataset(n_words: int, n_per_primitive: int = 15, seed: int = 0):
+    """The navigation demonstrations with up to 90 of ``n_words`` extra words per sentence."""
+    from phmm_pyro.data import Demonstration, DemonstrationSet, make_navigation_dataset
+
+    data = make_navigation_dataset(seed=seed, n_per_primitive=n_per_primitive)
+    per = min(90, -(-n_words // len(data)))
+    rng = np.random.default_rng(seed)
+    words = np.concatenate([rng.permutation(n_words),
+                            rng.integers(0, n_words, per * len(data))])[:per * len(data)]
+    out = []
+    for i, d in enumerate(data):
+        extra = " ".join(f"w{j}" for j in words[i * per:(i + 1) * per])
+        out.append(Demonstration(d.demo_id, f"{d.sentence} {extra}", d.primitive, d.t, d.pos,
+                                 d.env))
+    return DemonstrationSet(out)
+
+
+def system_child(n_words: int) -> dict:
+    """One full fit + save in this process (run by :func:`system_table`)."""
+    from phmm_pyro.system import MotionLanguageSystem
+
+    data = system_dataset(n_words)
+    t0 = time.perf_counter()
+    system = MotionLanguageSystem.fit(data, thmm_kwargs={"max_iter": 4})
+    seconds = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        path = system.save(os.path.join(tmp, "model.safetensors"))
+        size = os.path.getsize(path)
+    return {"vocabulary": len(system.library.vocabulary), "fit_s": round(seconds, 2),
+            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+            "file_mb": round(size / 2**20, 3), "status": "ok"}
+
+
+def system_table(sizes, limit_gb: float, timeout_s: float) -> pd.DataFrame:
+    rows = []
+    for v in sizes:
+        limit = int(limit_gb * 2**30)
+
+        def cap(limit=limit):
+            resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
+        try:
+            proc = subprocess.run([sys.executable, __file__, f"_child={int(v)}"],
+                                  capture_output=True, text=True, timeout=timeout_s,
+                                  preexec_fn=cap)
+            lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+            row = json.loads(lines[-1]) if proc.returncode == 0 and lines else {
+                "vocabulary": int(v), "status": f"failed (exit {proc.returncode}): "
+                + (proc.stderr.strip().splitlines() or ["?"])[-1][:120]}
+        except subprocess.TimeoutExpired:
+            row = {"vocabulary": int(v), "status": f"timeout after {timeout_s:g} s"}
+        rows.append(row)
+        print(row, flush=True)
+    return pd.DataFrame(rows)
+
+
+def main():
+    cfg = OmegaConf.merge(OmegaConf.create(DEFAULTS), OmegaConf.from_cli())
+    if cfg._child is not None:
+        print(json.dumps(system_child(int(cfg._child))))
+        return
+    table = language_table(list(cfg.sizes))
+    table.to_csv(cfg.out, index=False)
+    print(markdown_table(table))
+    if cfg.system:
+        st = system_table(list(cfg.sizes), float(cfg.system_limit_gb),
+                          float(cfg.system_timeout_s))
+        st.to_csv(cfg.system_out, index=False)
+        print(markdown_table(st))
+
+
+if __name__ == "__main__":
+    main()
