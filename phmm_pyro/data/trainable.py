@@ -5,7 +5,7 @@ not be saved and loaded with (the model-file loader requires every primitive's p
 and peak speed to be positive finite numbers): a demonstration that never moves or barely
 moves, a time step far under the others, positions whose differences overflow.
 :func:`teaching_gaps` reports, without refusing, a primitive taught from a single
-demonstration or from demonstrations of a single environment value ("the box_size was never
+demonstration or from demonstrations of a single environment value ("the mass was never
 varied for this primitive"), for training and generation to warn about.
 """
 
