@@ -1,3 +1,4 @@
+import collections
 import itertools
 
 import numpy as np
@@ -186,3 +187,36 @@ def test_latent_model_recognises_lasa_shape_names():
     assert len(LASA_SHAPES) >= 30 and lm.n_latent_ == len(LASA_SHAPES)
     for name in LASA_SHAPES:
         assert tokenize(name) and lm.recognize(name).best == name
+
+
+def test_bigram_sparse_counts_match_counting_by_hand(pairs):
+    """P(b | a) = (count(a, b) + alpha) / (count(a) + alpha |V'|), counted here directly."""
+    sentences = pairs[1]
+    bigram = BigramModel(alpha=0.3).fit(sentences)
+    seqs = [["<s>", *tokenize(s), "</s>"] for s in sentences]
+    pair = collections.Counter((a, b) for q in seqs for a, b in zip(q, q[1:], strict=False))
+    first = collections.Counter(a for q in seqs for a in q[:-1])
+    n_succ = len(bigram.vocabulary_) + 2  # the vocabulary, <unk>, </s>
+    for a, b in [("<s>", "go"), ("go", "behind"), ("left", "fast"), ("fast", "</s>"),
+                 ("turn", "box"), ("</s>", "go"), ("slow", "<unk>")]:
+        expected = (pair[(a, b)] + 0.3) / (first[a] + 0.3 * n_succ)
+        assert bigram.transition(a, b) == pytest.approx(np.log(expected), rel=1e-13)
+    assert bigram.transition("go", "<s>") == -np.inf
+    # one stored entry per distinct bigram seen, nothing quadratic
+    assert len(bigram.pair_counts_) == len(pair)
+    np.testing.assert_array_equal(bigram.counts_.sum(), sum(pair.values()))
+
+
+def test_bigram_reads_the_dense_counts_of_older_files(pairs):
+    bigram = BigramModel(alpha=0.2).fit(pairs[1])
+    _, meta = bigram.state_dict()
+    old = BigramModel.from_state({"counts": bigram.counts_}, meta)
+    for sentence in ("go behind the box left fast", "zig zag", "turn"):
+        assert old.log_prob(sentence) == bigram.log_prob(sentence)
+    with pytest.raises(ValueError, match="bigram counts: negative counts"):
+        BigramModel.from_state({"counts": -bigram.counts_}, meta)
+    arrays, _ = bigram.state_dict()
+    with pytest.raises(ValueError, match="expected int64 token indices"):
+        BigramModel.from_state(dict(arrays, pairs=arrays["pairs"].astype(float)), meta)
+    with pytest.raises(ValueError, match="outside"):
+        BigramModel.from_state(dict(arrays, pairs=arrays["pairs"] + 1000), meta)
