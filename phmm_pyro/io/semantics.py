@@ -86,5 +86,4 @@ def check_semantics(system) -> None:
     lm = system.language_model
     check_probabilities(np.exp(lm.log_prior_), "language model prior P(symbol)", axis=0)
     check_probabilities(np.exp(lm.log_pw_), "language model P(word | symbol)")
-    if (np.asarray(system.bigram.counts_) < 0).any():
-        raise ModelFileError("bigram: negative counts")
+    # the bigram's counts are checked by BigramModel.from_state (sparse: no dense V x V view)
