@@ -26,7 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from .ops import GMRConditioner, gaussian_condition, gmr
+from .ops import gaussian_condition, gmr, mvn_log_prob
 
 __all__ = ["DEPENDENCY_MODELS", "GMMDependency", "LinearDependency", "NoDependency",
            "make_dependency"]
@@ -304,7 +304,8 @@ class GMMDependency(_Base):
 
         w, mu, cov = m_step(resp)
         for _ in range(self.max_iter):
-            logp = _log_gauss(z, mu, cov) + np.log(w)  # (S, K)
+            logp = mvn_log_prob(torch.from_numpy(z)[:, None], torch.from_numpy(mu),
+                                torch.from_numpy(cov)).numpy() + np.log(w)  # (S, K)
             ll = np.logaddexp.reduce(logp, axis=1)
             history.append(float(ll.sum()))
             resp = np.exp(logp - ll[:, None])
@@ -367,19 +368,7 @@ class GMMDependency(_Base):
             return np.tile(self.mean_[: self.n_f_] + self.std_[: self.n_f_] * (
                 self.weights_ @ self.means_[:, : self.n_f_]), (theta.shape[0], 1))
         M = self.n_f_
-        cols = M + np.array(given, dtype=int)
-        zin = (theta[:, given] - self.mean_[cols]) / self.std_[cols]
-        return self.mean_[:M] + self.std_[:M] * self._conditioner(given).mean(zin)
-
-    def _conditioner(self, given):
-        """The GMR on ``given`` with its input-independent parts precomputed (cached)."""
-        key = (tuple(given), id(self.means_), id(self.covs_), id(self.weights_))
-        cache = self.__dict__.setdefault("_conditioners", {})
-        if key not in cache:
-            M = self.n_f_
-            cache[key] = GMRConditioner(self.weights_, self.means_, self.covs_,
-                                        [M + i for i in given], list(range(M)))
-        return cache[key]
+        return self.mean_[:M] + self.std_[:M] * self._gmr(theta, given, False).mean.numpy()
 
     def responsibilities(self, theta, given=None):
         """GMR responsibilities h_k(theta), shape (Q, K)."""
@@ -407,17 +396,6 @@ class GMMDependency(_Base):
             order = np.argsort(-wts)
             out.append({labels[i]: float(wts[i]) for i in order})
         return out
-
-
-def _log_gauss(z, mu, cov):
-    L = np.linalg.cholesky(cov)  # (K, D, D)
-    diff = z[None] - mu[:, None]  # (K, S, D)
-    sol = np.linalg.solve(L, diff.transpose(0, 2, 1))  # (K, D, S)
-    maha = (sol ** 2).sum(1)  # (K, S)
-    logdet = 2 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(1)
-    D = z.shape[1]
-    return (-0.5 * (maha + logdet[:, None] + D * np.log(2 * np.pi))).T
-
 
 def _kmeans_resp(z, K, rng, n_iter=25):
     """Hard responsibilities from seeded k-means++ / Lloyd iterations."""

@@ -43,6 +43,7 @@ from .infer.em import Prior as _Prior
 from .infer.em import e_step as _e_step
 from .infer.em import m_step as _m_step
 from .models.thmm import TimeBasedHMM
+from .ops.chain import expected_state_durations, stay_to_transition
 from .ops.packing import pack as _pack
 from .ops.thmm import DTYPE, THMMParams, left_to_right_mask
 
@@ -635,7 +636,7 @@ class ParametricHMM:
         self.f_ = (raw - self.f_offset_).cpu().numpy()
         self.theta_ = theta
         stay = torch.diagonal(self.adapted_.trans, dim1=-2, dim2=-1)
-        dur = 1.0 / (1.0 - stay.clamp_max(1 - _EPS))
+        dur = expected_state_durations(stay)
         self.state_duration_range_ = (dur.min(0).values, dur.max(0).values)
         return self
 
@@ -766,14 +767,7 @@ class ParametricHMM:
         bounded = torch.minimum(torch.maximum(dur, lo / self.duration_bound),
                                 hi * self.duration_bound).clamp_min(1.0 + _EPS)
         clipped = (bounded != dur).any(-1).cpu().numpy()
-        stay = 1.0 - 1.0 / bounded
-        Q, N = stay.shape
-        trans = torch.zeros(Q, N, N, dtype=DTYPE, device=log_dur.device)
-        idx = torch.arange(N, device=log_dur.device)
-        trans[:, idx, idx] = stay
-        trans[:, idx[:-1], idx[:-1] + 1] = 1.0 - stay[:, :-1]
-        if not self.thmm.end_state:
-            trans[:, N - 1, N - 1] = 1.0
+        trans = stay_to_transition(1.0 - 1.0 / bounded, self.thmm.end_state)
         covs = 0.5 * (covs + covs.transpose(-1, -2))
         evals, evecs = torch.linalg.eigh(covs)
         floor = self.eig_floor * torch.linalg.eigvalsh(bar.covs)[..., :1]  # (N, K, 1)
@@ -781,7 +775,7 @@ class ParametricHMM:
         evals = torch.maximum(evals, floor.expand_as(evals))
         covs = evecs @ torch.diag_embed(evals) @ evecs.transpose(-1, -2)
         covs = 0.5 * (covs + covs.transpose(-1, -2))
-        weights = bar.weights.expand(Q, *bar.weights.shape)
+        weights = bar.weights.expand(trans.shape[0], *bar.weights.shape)
         return THMMParams(trans, weights, means, covs), clipped, floored
 
     # State ----------------------------------------------------------------------------------
@@ -884,6 +878,24 @@ class ParametricHMM:
         p = par.params.index(0)
         t, mean, cov = self.thmm.generate(duration=duration, params=p, weighting=weighting)
         return t, mean, cov, par
+
+    # Public contract for callers (online recognition): what they need, not the internals.
+    @property
+    def lambda_bar(self) -> THMMParams:
+        """The trained tHMM's parameters lambda_bar (no batch dimension)."""
+        return self.thmm.params_
+
+    def adapted_parameters(self) -> THMMParams:
+        """The training demos' adapted models lambda_d = decode(f_d, lambda_bar), batched
+        over demos (leading dimension n_demos, in training order), on the model's device."""
+        if getattr(self, "f_", None) is None:
+            raise RuntimeError("this ParametricHMM has no samples of f; call fit_samples")
+        bar = self.thmm.params_
+        f = torch.as_tensor(self.f_, dtype=DTYPE, device=bar.means.device)
+        log_dur, means, covs = self.layout.decode(f + self.f_offset_.to(f.device), bar)
+        trans = stay_to_transition(-torch.expm1(-log_dur), self.thmm.end_state)
+        return THMMParams(trans, bar.weights.expand(f.shape[0], *bar.weights.shape), means,
+                          covs)
 
 
 def fit_dependency(phmms: Mapping[str, ParametricHMM], kind="gmm",

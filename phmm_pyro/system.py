@@ -1015,3 +1015,15 @@ class MotionLanguageSystem:
             demos[name] = list(zip(env_arr, np.split(xy, cuts), strict=True))
         return cls(lib, lm, bigram, meta["training_sentences"], meta["config"], ranges,
                    meta["demo_stats"], demos)
+
+    # Public contract for callers (online recognition): the stored demonstrations.
+    def demo_statistics(self, primitive: str) -> dict:
+        """The statistics of ``primitive``'s demonstrations stored with the model
+        (``duration`` (min, max) s, ``peak_speed``, ``path_length`` (min, max), and
+        ``durations``, one per stored demo where the file has them); ``{}`` if none."""
+        return dict(self.demo_stats.get(primitive) or {})
+
+    def demo_paths(self, primitive: str) -> list:
+        """``primitive``'s stored demonstrations, ``[(env values (E,), positions (n, D))]``
+        (thinned uniformly in time); ``[]`` if the model file has none."""
+        return list(self.demos.get(primitive) or [])

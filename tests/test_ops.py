@@ -272,26 +272,111 @@ def test_underflowing_steps_stay_exact(backend):
     assert only_ll.gamma is None
 
 
-def test_gmr_conditioner_equals_gmr():
-    from phmm_pyro.ops import GMRConditioner, gmr
+def test_gmr_mean_only_and_per_query_weights():
+    from phmm_pyro.ops import gmr
 
     rng = np.random.default_rng(3)
     K, D = 4, 7
     A = rng.normal(size=(K, D, D))
-    covs = A @ A.transpose(0, 2, 1) + 0.5 * np.eye(D)
-    means = rng.normal(size=(K, D))
-    w = rng.dirichlet(np.ones(K))
-    x = rng.normal(size=(9, 3))
-    ref = gmr(torch.as_tensor(w), torch.as_tensor(means), torch.as_tensor(covs), [4, 5, 6],
-              [0, 1, 2, 3], torch.as_tensor(x))
-    fast = GMRConditioner(w, means, covs, [4, 5, 6], [0, 1, 2, 3])
-    np.testing.assert_allclose(fast.mean(x), ref.mean.numpy(), rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(fast.responsibilities(x), ref.responsibilities.numpy(),
-                               rtol=1e-10, atol=1e-12)
-    m, c = GMRConditioner(w, means, covs, [4, 5, 6], [0, 1, 2, 3], with_cov=True).mean_cov(x)
-    np.testing.assert_allclose(m, ref.mean.numpy(), rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(c, ref.cov.numpy(), rtol=1e-9, atol=1e-11)
-    mean_only = gmr(torch.as_tensor(w), torch.as_tensor(means), torch.as_tensor(covs),
-                    [4, 5, 6], [0, 1, 2, 3], torch.as_tensor(x), with_cov=False)
+    covs = torch.as_tensor(A @ A.transpose(0, 2, 1) + 0.5 * np.eye(D))
+    means = torch.as_tensor(rng.normal(size=(K, D)))
+    w = torch.as_tensor(rng.dirichlet(np.ones(K)))
+    x = torch.as_tensor(rng.normal(size=(9, 3)))
+    ref = gmr(w, means, covs, [4, 5, 6], [0, 1, 2, 3], x)
+    mean_only = gmr(w, means, covs, [4, 5, 6], [0, 1, 2, 3], x, with_cov=False)
     assert mean_only.cov is None
     torch.testing.assert_close(mean_only.mean, ref.mean)
+    # Per-query weights: each row its own mixture, the same as gmr with that row's weights.
+    wq = torch.as_tensor(rng.dirichlet(np.ones(K), size=9))
+    many = gmr(wq, means, covs, [4, 5, 6], [0, 1, 2, 3], x)
+    for m in range(9):
+        one = gmr(wq[m], means, covs, [4, 5, 6], [0, 1, 2, 3], x[m])
+        torch.testing.assert_close(many.mean[m], one.mean, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(many.cov[m], one.cov, rtol=1e-12, atol=1e-12)
+
+
+def test_gmr_is_differentiable():
+    from phmm_pyro.ops import gmr
+
+    rng = np.random.default_rng(4)
+    K, D = 3, 3
+    A = rng.normal(size=(K, D, D))
+    covs = torch.as_tensor(A @ A.transpose(0, 2, 1) + 0.5 * np.eye(D)).requires_grad_()
+    means = torch.as_tensor(rng.normal(size=(K, D))).requires_grad_()
+    w = torch.as_tensor(rng.dirichlet(np.ones(K))).requires_grad_()
+    x = torch.as_tensor(rng.normal(size=(5, 1))).requires_grad_()
+
+    def f(w, means, covs, x):
+        r = gmr(w, means, 0.5 * (covs + covs.transpose(-1, -2)), [0], [1, 2], x)
+        return r.mean, r.cov
+
+    assert torch.autograd.gradcheck(f, (w, means, covs, x))
+
+
+def test_mvn_log_prob_batched_solve_equals_expanded():
+    from phmm_pyro.ops import gaussian_weights, mvn_log_prob, quadratic_features
+
+    rng = np.random.default_rng(5)
+    K, D, M = 4, 3, 6
+    A = rng.normal(size=(K, D, D))
+    covs = torch.as_tensor(A @ A.transpose(0, 2, 1) + 0.5 * np.eye(D))
+    means = torch.as_tensor(rng.normal(size=(K, D)))
+    x = torch.as_tensor(rng.normal(size=(M, 1, D)))
+    ref = torch.distributions.MultivariateNormal(means, covs).log_prob(x)  # (M, K)
+    torch.testing.assert_close(mvn_log_prob(x, means, covs), ref, rtol=1e-12, atol=1e-12)
+    # Through the quadratic features, about a shift, NumPy and torch alike.
+    shift = torch.as_tensor(rng.normal(size=D))
+    W = gaussian_weights(means, covs, shift)  # (K, Q)
+    phi = quadratic_features(x[:, 0] - shift)  # (M, Q)
+    torch.testing.assert_close(phi @ W.T, ref, rtol=1e-10, atol=1e-10)
+    phi_np = quadratic_features((x[:, 0] - shift).numpy())
+    np.testing.assert_allclose(phi_np @ W.numpy().T, ref.numpy(), rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("lib", ["numpy", "torch"])
+def test_filter_step_equals_the_dense_log_space_step(lib):
+    from phmm_pyro.ops import filter_start, filter_step, stay_to_transition
+
+    rng = np.random.default_rng(6)
+    B, N, T = 3, 5, 12
+    stay = rng.uniform(0.3, 0.95, size=(B, N))
+    A = stay_to_transition(stay)  # (B, N, N), banded
+    factors = rng.normal(size=(B, T, N)) * 5
+    la_ref = np.where(np.arange(N) == 0, 0.0, -np.inf) + factors[:, 0]
+    conv = (lambda a: a) if lib == "numpy" else torch.as_tensor
+    la = filter_start(conv(factors[:, 0]))
+    with np.errstate(divide="ignore"):
+        logA = np.log(A)
+    for t in range(1, T):
+        la_ref = np.logaddexp.reduce(la_ref[:, :, None] + logA, axis=1) + factors[:, t]
+        la = filter_step(la, conv(np.log(stay)), conv(np.log1p(-stay[:, :-1])),
+                         conv(factors[:, t]))
+        np.testing.assert_allclose(np.asarray(la), la_ref, rtol=1e-12, atol=1e-12)
+
+
+def test_chain_durations_and_transitions():
+    from phmm_pyro.ops import (
+        expected_state_durations,
+        expected_steps,
+        remaining_steps,
+        stay_of,
+        stay_to_transition,
+    )
+
+    stay = np.array([0.5, 0.75, 0.9])
+    A = stay_to_transition(stay, end_state=True)
+    np.testing.assert_allclose(A, [[0.5, 0.5, 0], [0, 0.75, 0.25], [0, 0, 0.9]])
+    np.testing.assert_allclose(stay_to_transition(stay, end_state=False)[-1], [0, 0, 1])
+    np.testing.assert_allclose(stay_of(A), stay)
+    torch.testing.assert_close(stay_to_transition(torch.as_tensor(stay)), torch.as_tensor(A))
+    np.testing.assert_allclose(expected_state_durations(stay), [2, 4, 10])
+    assert expected_steps(stay) == pytest.approx(16)
+    assert expected_steps(stay, end_state=False) == pytest.approx(7)
+    # Remaining after this sample: the rest of this state's stay, then the later states'.
+    np.testing.assert_allclose(remaining_steps(stay), [1 + 14, 3 + 10, 9])
+    torch.testing.assert_close(remaining_steps(torch.as_tensor(stay)),
+                               torch.as_tensor([15.0, 13.0, 9.0], dtype=torch.float64))
+    # Monte Carlo: a geometric stay per state (the exit after the last included).
+    rng = np.random.default_rng(0)
+    lengths = sum(rng.geometric(1 - a, size=200_000) for a in stay)
+    assert lengths.mean() == pytest.approx(16, rel=0.01)

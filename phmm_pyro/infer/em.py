@@ -23,6 +23,7 @@ from typing import NamedTuple
 import torch
 
 from ..ops import forward_backward, posteriors_discrete_hmm, safe_cholesky
+from ..ops.chain import stay_to_transition
 from ..ops.packing import chunks
 from ..ops.thmm import (
     DTYPE,
@@ -230,13 +231,7 @@ def initial_params(packed, n_groups, N, K, prior, end_state, mask):
     # Transitions from the segment lengths: stay = 1 - 1 / (mean samples per state).
     per_state = n.sum(-1) / torch.bincount(packed.group, minlength=G).to(DTYPE)[:, None]
     stay = (1 - 1 / per_state.clamp_min(1.0 + 1e-6)).clamp(1e-6, 1 - 1e-6)
-    trans = torch.zeros(G, N, N, dtype=DTYPE, device=dev)
-    idx = torch.arange(N, device=dev)
-    trans[:, idx, idx] = stay
-    trans[:, idx[:-1], idx[:-1] + 1] = 1 - stay[:, :-1]
-    if not end_state:
-        trans[:, N - 1, N - 1] = 1.0
-    trans = torch.where(mask, trans, torch.zeros_like(trans))
+    trans = stay_to_transition(stay, end_state)
     params0 = THMMParams(trans, torch.full((G, N, K), 1.0 / K, dtype=DTYPE, device=dev),
                          torch.zeros(G, N, K, D, dtype=DTYPE, device=dev),
                          torch.eye(D, dtype=DTYPE, device=dev).expand(G, N, K, D, D))

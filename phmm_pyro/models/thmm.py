@@ -26,7 +26,8 @@ import torch
 
 from ..distributions.thmm import TimeBasedHMMDistribution
 from ..infer.em import BACKENDS, Prior, default_backend, e_step, run_em
-from ..ops import GMRConditioner, forward_backward, posteriors_discrete_hmm, viterbi
+from ..ops import forward_backward, gmr, posteriors_discrete_hmm, viterbi
+from ..ops.chain import expected_state_durations, expected_steps, stay_of
 from ..ops.packing import pack
 from ..ops.thmm import DTYPE, THMMParams, hmm_factors
 from .inputs import TIME_AXES, check_sequences, time_input
@@ -389,12 +390,7 @@ class TimeBasedHMM:
         left-to-right chain (the last state's exit included when ``end_state``)."""
         self._check_fitted()
         p = self.params_ if params is None else params
-        stay = torch.diagonal(p.trans, dim1=-2, dim2=-1)
-        if not self.end_state:
-            stay = stay[..., :-1]
-        steps = (1.0 / (1.0 - stay)).sum(-1)
-        if not self.end_state:
-            steps = steps + 1.0
+        steps = expected_steps(stay_of(p.trans), self.end_state)
         return float((steps - 1.0) * self.dt_)
 
     def generate(self, duration: float | None = None, params: THMMParams | None = None,
@@ -429,19 +425,16 @@ class TimeBasedHMM:
         t = np.linspace(0.0, duration, M)
         tau = t / duration if self.time_axis == "phase" else t
         N, K, D = p.means.shape
-        stay = torch.diagonal(p.trans)
-        share = 1.0 / (1.0 - stay.clamp_max(1 - 1e-12))
+        share = expected_state_durations(stay_of(p.trans))
         share = share / share.sum()
         w = (share[:, None] * p.weights).reshape(-1)
         means = p.means.reshape(N * K, D)
         covs = p.covs.reshape(N * K, D, D)
         x_in = torch.as_tensor(tau, dtype=DTYPE, device=means.device)[:, None]
         out = list(range(1, D))
-        if weighting == "gmr":  # NumPy: a few small arrays, where torch's per-op cost dominates
-            gm = GMRConditioner(w.cpu().numpy(), means.cpu().numpy(), covs.cpu().numpy(), [0],
-                                out, with_cov=True)
-            mean, cov = gm.mean_cov(tau[:, None])
-            return t, mean, cov
+        if weighting == "gmr":
+            res = gmr(w, means, covs, [0], out, x_in)
+            return t, res.mean.cpu().numpy(), res.cov.cpu().numpy()
         if weighting != "forward":
             raise ValueError(f"weighting must be 'gmr' or 'forward', got {weighting!r}")
         from ..ops import gaussian_condition

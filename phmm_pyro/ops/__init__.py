@@ -1,16 +1,46 @@
-"""Pure tensor maths: HMM inference and Gaussian (mixture) conditioning. No model objects."""
+"""Pure array maths, each computation written once (docs/design.md, "One core").
 
+- :mod:`.gaussian`: Gaussian log-density, quadratic-feature weights, conditioning, GMR;
+- :mod:`.hmm`: forward-backward (scaled and log space), the single filter step, Viterbi;
+- :mod:`.chain`: stay probabilities <-> left-to-right transitions, state durations;
+- :mod:`.kinematics`: path length, arc length, speed;
+- :mod:`.backend`: the array namespace and the log-space reductions;
+- :mod:`.thmm`: the tHMM's parameters, emissions and factors; :mod:`.packing`: batches.
+"""
+
+from .backend import exp_floor, logaddexp, logsumexp, namespace
+from .chain import (
+    expected_state_durations,
+    expected_steps,
+    remaining_steps,
+    stay_of,
+    stay_to_transition,
+)
 from .gaussian import (
-    GMRConditioner,
     GMRResult,
     gaussian_condition,
+    gaussian_weights,
     gmr,
     mvn_log_prob,
+    quadratic_features,
     safe_cholesky,
 )
-from .hmm import Posterior, forward_backward, posteriors_discrete_hmm, single_thread, viterbi
+from .hmm import (
+    Posterior,
+    filter_start,
+    filter_step,
+    forward_backward,
+    posteriors_discrete_hmm,
+    single_thread,
+    viterbi,
+)
+from .kinematics import arc_length, path_length, segment_lengths, step_speed
 
 __all__ = [
-    "GMRConditioner", "GMRResult", "gaussian_condition", "gmr", "mvn_log_prob", "safe_cholesky", "Posterior",
-    "forward_backward", "posteriors_discrete_hmm", "single_thread", "viterbi",
+    "GMRResult", "Posterior", "arc_length", "exp_floor", "expected_state_durations",
+    "expected_steps", "filter_start", "filter_step", "forward_backward", "gaussian_condition",
+    "gaussian_weights", "gmr", "logaddexp", "logsumexp", "mvn_log_prob", "namespace",
+    "path_length", "posteriors_discrete_hmm", "quadratic_features", "remaining_steps",
+    "safe_cholesky", "segment_lengths", "single_thread", "stay_of", "stay_to_transition",
+    "step_speed", "viterbi",
 ]

@@ -10,7 +10,11 @@ on ``x_in``::
     Cov[x_out | x_in] = sum_k h_k (S_k^out|in + mu_k mu_k^T) - E E^T
 
 Any split of the dimensions into inputs and outputs is allowed; the same functions serve the
-tHMM's generation over time and the dependency model's conditioning on theta.
+tHMM's generation over time, the dependency model's conditioning on theta and the online
+recognizer's remainder. Everything is torch, differentiable and batched on any device; the
+one place the Gaussian log-density is written is :func:`mvn_log_prob` and, as the weights of
+the quadratic features ``[1, x, vec(x x^T)]`` (for many evaluations of fixed Gaussians),
+:func:`gaussian_weights`.
 """
 
 from __future__ import annotations
@@ -21,14 +25,19 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from .backend import namespace
+
 __all__ = [
-    "GMRConditioner",
     "GMRResult",
-    "safe_cholesky",
-    "mvn_log_prob",
     "gaussian_condition",
+    "gaussian_weights",
     "gmr",
+    "mvn_log_prob",
+    "quadratic_features",
+    "safe_cholesky",
 ]
+
+_LOG_2PI = math.log(2 * math.pi)
 
 
 def safe_cholesky(cov: torch.Tensor, what: str = "covariance") -> torch.Tensor:
@@ -40,7 +49,7 @@ def safe_cholesky(cov: torch.Tensor, what: str = "covariance") -> torch.Tensor:
     return L
 
 
-def mvn_log_prob(x: torch.Tensor, means: torch.Tensor, covs: torch.Tensor,
+def mvn_log_prob(x: torch.Tensor, means: torch.Tensor, covs: torch.Tensor | None = None,
                  chol: torch.Tensor | None = None) -> torch.Tensor:
     """Log density of ``x`` under Gaussians; all arguments broadcast.
 
@@ -49,24 +58,73 @@ def mvn_log_prob(x: torch.Tensor, means: torch.Tensor, covs: torch.Tensor,
     x : (..., D)
     means : (..., D)
     covs : (..., D, D)
-    chol : optional precomputed Cholesky factor of ``covs``.
+    chol : optional precomputed Cholesky factor of ``covs`` (then ``covs`` may be None).
+
+    Returns
+    -------
+    Tensor of shape ``broadcast(x, means)[:-1]`` (and the covariances' batch).
+
+    When the covariances' batch is the trailing part of the broadcast batch (``x`` (M, K, D)
+    against K Gaussians), the M evaluations are the right-hand sides of one triangular solve
+    per Gaussian instead of M * K solves.
     """
     if chol is None:
         chol = safe_cholesky(covs)
     D = x.shape[-1]
     diff = x - means
-    # Solve L z = diff by broadcasting a triangular solve over the batch.
-    shape = torch.broadcast_shapes(chol.shape[:-2], diff.shape[:-1])
-    z = torch.linalg.solve_triangular(
-        chol.expand(*shape, D, D), diff.expand(*shape, D).unsqueeze(-1), upper=False
-    ).squeeze(-1)
-    maha = (z * z).sum(-1)
+    cb = chol.shape[:-2]
+    shape = torch.broadcast_shapes(cb, diff.shape[:-1])
+    diff = diff.expand(*shape, D)
+    lead = shape[:len(shape) - len(cb)]
+    if tuple(shape[len(lead):]) == tuple(cb) and len(lead):
+        n = int(np.prod(lead))
+        rhs = diff.reshape(n, *cb, D).movedim(0, -1)  # (*cb, D, n)
+        z = torch.linalg.solve_triangular(chol, rhs, upper=False)
+        maha = (z * z).sum(-2).movedim(-1, 0).reshape(*lead, *cb)
+    else:
+        z = torch.linalg.solve_triangular(chol.expand(*shape, D, D), diff.unsqueeze(-1),
+                                          upper=False).squeeze(-1)
+        maha = (z * z).sum(-1)
     logdet = 2 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
-    return -0.5 * (maha + logdet + D * math.log(2 * math.pi))
+    return -0.5 * (maha + logdet + D * _LOG_2PI)
 
 
-def _index(idx, D, device):
-    return torch.as_tensor(list(idx), dtype=torch.long, device=device)
+def quadratic_features(x):
+    """``[1, x, vec(x x^T)]`` of shape (..., 1 + D + D^2) (NumPy or torch, as ``x``).
+
+    Every Gaussian log-density is linear in these features (:func:`gaussian_weights`), so
+    the emissions of all states of all models are one batched matrix product, and the
+    M-step's sufficient statistics (counts, sums, scatter) are one more.
+    """
+    xp = namespace(x)
+    outer = (x[..., :, None] * x[..., None, :]).reshape(*x.shape[:-1], -1)
+    return xp.concatenate([xp.ones_like(x[..., :1]), x, outer], axis=-1)
+
+
+def gaussian_weights(means: torch.Tensor, covs: torch.Tensor, shift=None,
+                     what: str = "covariance") -> torch.Tensor:
+    """Weights W with ``log N(x | mu, S) = quadratic_features(x - shift) . W``.
+
+    ``means`` (..., D), ``covs`` (..., D, D), ``shift`` broadcasting against ``means``
+    (default 0); returns (..., 1 + D + D^2). Centring by ``shift`` (any point near the data)
+    keeps the expansion well conditioned.
+    """
+    D = means.shape[-1]
+    chol = safe_cholesky(covs, what)
+    prec = torch.cholesky_inverse(chol)
+    logdet = 2 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
+    mu = means if shift is None else means - shift
+    pmu = (prec @ mu[..., None])[..., 0]
+    const = -0.5 * (logdet + D * _LOG_2PI) - 0.5 * (mu * pmu).sum(-1)
+    return torch.cat([const[..., None], pmu, -0.5 * prec.flatten(-2)], -1)
+
+
+def _split(idx, D):
+    """Indices as a slice where they are contiguous (views, no gathers), else a tensor."""
+    idx = [int(i) for i in idx]
+    if idx and idx == list(range(idx[0], idx[0] + len(idx))):
+        return slice(idx[0], idx[0] + len(idx))
+    return torch.as_tensor(idx, dtype=torch.long)
 
 
 def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True):
@@ -92,12 +150,16 @@ def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True
         ``log N(x_in | mu_k^in, S_k^in,in)``.
     """
     D = means.shape[-1]
-    i = _index(in_idx, D, means.device)
-    o = _index(out_idx, D, means.device)
-    if len(set(i.tolist()) & set(o.tolist())):
+    if set(map(int, in_idx)) & set(map(int, out_idx)):
         raise ValueError(f"input and output dimensions overlap: {in_idx} / {out_idx}")
-    if x_in.shape[-1] != len(i):
-        raise ValueError(f"expected x_in with {len(i)} input dimensions, got {x_in.shape[-1]}")
+    if x_in.shape[-1] != len(in_idx):
+        raise ValueError(f"expected x_in with {len(in_idx)} input dimensions, got "
+                         f"{x_in.shape[-1]}")
+    i, o = _split(in_idx, D), _split(out_idx, D)
+    if isinstance(i, torch.Tensor):
+        i = i.to(means.device)
+    if isinstance(o, torch.Tensor):
+        o = o.to(means.device)
     mu_i, mu_o = means[:, i], means[:, o]
     s_ii = covs[:, i][:, :, i]
     s_oi = covs[:, o][:, :, i]
@@ -105,13 +167,15 @@ def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True
     # gain_k = S_oi S_ii^-1, via the Cholesky factor.
     gain = torch.cholesky_solve(s_oi.transpose(-1, -2), chol).transpose(-1, -2)  # (K, O, I)
     diff = x_in[:, None, :] - mu_i[None]  # (M, K, I)
-    cond_mean = mu_o[None] + torch.einsum("koi,mki->mko", gain, diff)
+    # Broadcast products, not batched matmuls: M * K tiny (O, I) products are dominated
+    # by per-matrix overhead.
+    cond_mean = mu_o[None] + (gain[None] * diff[:, :, None, :]).sum(-1)
     cond_cov = None
     if with_cov:
         s_oo = covs[:, o][:, :, o]
         cond_cov = s_oo - gain @ s_oi.transpose(-1, -2)
         cond_cov = 0.5 * (cond_cov + cond_cov.transpose(-1, -2))
-    log_marginal = mvn_log_prob(x_in[:, None, :], mu_i[None], s_ii[None], chol[None])
+    log_marginal = mvn_log_prob(x_in[:, None, :], mu_i, chol=chol)
     return cond_mean, cond_cov, log_marginal
 
 
@@ -129,7 +193,9 @@ def gmr(weights, means, covs, in_idx, out_idx, x_in, with_cov: bool = True) -> G
 
     Parameters
     ----------
-    weights : (K,)  mixture weights (need not be normalised; zeros allowed)
+    weights : (K,) or (M, K)
+        Mixture weights (need not be normalised; zeros allowed); (M, K): a prior weight of
+        each component per query (e.g. the online remainder's propagated state).
     means : (K, D)
     covs : (K, D, D)
     in_idx, out_idx : input and output dimensions
@@ -142,92 +208,21 @@ def gmr(weights, means, covs, in_idx, out_idx, x_in, with_cov: bool = True) -> G
     x_in = x_in.reshape(1, -1) if squeeze else x_in
     cond_mean, cond_cov, log_marg = gaussian_condition(means, covs, in_idx, out_idx, x_in,
                                                        with_cov)
-    logw = torch.log(weights.clamp_min(0))
-    logh = logw[None] + log_marg
+    logh = torch.log(weights.clamp_min(0)) + log_marg
     # Far outside every component all log_marg are hugely negative; normalise in log space.
     h = torch.softmax(logh, dim=-1)
-    if not torch.isfinite(h).all():
+    if not bool(torch.isfinite(h).all()):
         raise ValueError("GMR responsibilities are not finite (all weights zero?)")
-    mean = torch.einsum("mk,mko->mo", h, cond_mean)
+    mean = (h[..., None] * cond_mean).sum(1)
     if not with_cov:
         return GMRResult(mean[0] if squeeze else mean, None, h[0] if squeeze else h)
-    second = cond_cov[None] + cond_mean[..., :, None] * cond_mean[..., None, :]
-    cov = torch.einsum("mk,mkab->mab", h, second) - mean[..., :, None] * mean[..., None, :]
+    n_out = mean.shape[-1]
+    # sum_k h_k (S_k + m_k m_k^T) - m m^T, as two matrix products over k.
+    hm = h[..., None] * cond_mean
+    second = (h @ cond_cov.reshape(-1, n_out * n_out)).reshape(-1, n_out, n_out) + \
+        (hm[..., :, None] * cond_mean[..., None, :]).sum(1)
+    cov = second - mean[..., :, None] * mean[..., None, :]
     cov = 0.5 * (cov + cov.transpose(-1, -2))
     if squeeze:
         return GMRResult(mean[0], cov[0], h[0])
     return GMRResult(mean, cov, h)
-
-
-class GMRConditioner:
-    """:func:`gmr`'s conditional mean with everything that does not depend on the input
-    precomputed once (float64 NumPy): for a fixed mixture queried many times, e.g. a
-    dependency model conditioned on theta for every generation query.
-
-    ``mean(x_in)`` equals ``gmr(...).mean`` and ``mean_cov(x_in)`` its mean and covariance
-    (``with_cov=True``; tested).
-    """
-
-    def __init__(self, weights, means, covs, in_idx, out_idx, with_cov: bool = False):
-        w = np.asarray(weights, dtype=np.float64)
-        mu = np.asarray(means, dtype=np.float64)
-        S = np.asarray(covs, dtype=np.float64)
-        i, o = np.asarray(list(in_idx), dtype=int), np.asarray(list(out_idx), dtype=int)
-        if set(i.tolist()) & set(o.tolist()):
-            raise ValueError(f"input and output dimensions overlap: {in_idx} / {out_idx}")
-        s_ii = S[:, i][:, :, i]
-        s_oi = S[:, o][:, :, i]
-        try:
-            chol = np.linalg.cholesky(s_ii)
-        except np.linalg.LinAlgError as e:
-            raise ValueError("input covariance is not positive definite") from e
-        inv = np.linalg.inv(s_ii)
-        self.n_in = len(i)
-        self.mu_i, self.mu_o = mu[:, i], mu[:, o]
-        self.gain = s_oi @ inv  # (K, O, I)
-        self.cond_cov = None
-        if with_cov:
-            c = S[:, o][:, :, o] - self.gain @ np.swapaxes(s_oi, -1, -2)
-            self.cond_cov = 0.5 * (c + np.swapaxes(c, -1, -2))
-        self.prec_chol = np.linalg.cholesky(inv)  # L with L L^T = S_ii^-1
-        with np.errstate(divide="ignore"):
-            self.log_norm = (np.log(np.clip(w, 0, None))
-                             - np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(1)
-                             - 0.5 * len(i) * math.log(2 * math.pi))
-
-    def responsibilities(self, x_in) -> np.ndarray:
-        """h_k(x_in), (M, K)."""
-        return self._resp(x_in)[0]
-
-    def _resp(self, x_in):
-        x = np.atleast_2d(np.asarray(x_in, dtype=np.float64))
-        if x.shape[-1] != self.n_in:
-            raise ValueError(f"expected x_in with {self.n_in} input dimensions, got "
-                             f"{x.shape[-1]}")
-        diff = x[:, None, :] - self.mu_i[None]  # (M, K, I)
-        z = np.einsum("mki,kij->mkj", diff, self.prec_chol)
-        logh = self.log_norm[None] - 0.5 * (z * z).sum(-1)
-        logh = logh - logh.max(1, keepdims=True)
-        h = np.exp(logh)
-        h /= h.sum(1, keepdims=True)
-        if not np.isfinite(h).all():
-            raise ValueError("GMR responsibilities are not finite (all weights zero?)")
-        return h, diff
-
-    def mean(self, x_in) -> np.ndarray:
-        """E[x_out | x_in], (M, O)."""
-        h, diff = self._resp(x_in)
-        cond = self.mu_o[None] + np.einsum("koi,mki->mko", self.gain, diff)
-        return np.einsum("mk,mko->mo", h, cond)
-
-    def mean_cov(self, x_in) -> tuple[np.ndarray, np.ndarray]:
-        """E[x_out | x_in] (M, O) and Cov[x_out | x_in] (M, O, O)."""
-        if self.cond_cov is None:
-            raise RuntimeError("built with with_cov=False")
-        h, diff = self._resp(x_in)
-        cond = self.mu_o[None] + np.einsum("koi,mki->mko", self.gain, diff)
-        mean = np.einsum("mk,mko->mo", h, cond)
-        second = np.einsum("mk,kab->mab", h, self.cond_cov) + np.einsum(
-            "mk,mka,mkb->mab", h, cond, cond)
-        cov = second - mean[:, :, None] * mean[:, None, :]
-        return mean, 0.5 * (cov + np.swapaxes(cov, -1, -2))

@@ -17,10 +17,15 @@ import contextlib
 import math
 from typing import NamedTuple
 
+import numpy as np
 import torch
+
+from .backend import logaddexp, namespace
 
 __all__ = [
     "Posterior",
+    "filter_start",
+    "filter_step",
     "forward_backward",
     "posteriors_discrete_hmm",
     "viterbi",
@@ -380,3 +385,42 @@ def viterbi(log_init, log_trans, log_factors, lengths=None):
         prev = back[idx, t, state]
         state = torch.where(here & (t > 0), prev, state)
     return paths, log_prob
+
+
+# The single filter step -----------------------------------------------------------------------
+
+
+def filter_start(log_factor):
+    """``log alpha_1``: the left-to-right chain starts in state 1, (..., N)."""
+    xp = namespace(log_factor)
+    first = xp.zeros_like(log_factor)
+    first[..., 1:] = -np.inf
+    return log_factor + first
+
+
+def filter_step(log_alpha, log_stay, log_move, log_factor):
+    """One step of the log-space forward recursion of a left-to-right chain.
+
+    ``log alpha_t(i) = log_factor_t(i) + log(alpha_{t-1}(i) a_ii + alpha_{t-1}(i-1)
+    a_{i-1,i})``: the forward variable of the banded chain without its zeros (O(N) per
+    step, not O(N^2)). NumPy or torch (differentiable), any leading batch dimensions:
+    :meth:`TimeBasedHMMDistribution.filter
+    <phmm_pyro.distributions.TimeBasedHMMDistribution.filter>` runs it over sequences, the
+    online recognizer over (primitive, duration hypothesis) at each sample.
+
+    Parameters
+    ----------
+    log_alpha : (..., N)
+        The previous step's log forward variable (normalised or not).
+    log_stay : (..., N)
+        ``log a_ii`` (the last state's stay is ``log a_NN``: its exit is no transition).
+    log_move : (..., N - 1)
+        ``log a_{i,i+1}``.
+    log_factor : (..., N)
+        This step's emission log-likelihoods (and any per-state factor).
+    """
+    stay = log_alpha + log_stay
+    move = log_alpha[..., :-1] + log_move
+    out = stay + log_factor
+    out[..., 1:] = logaddexp(stay[..., 1:], move) + log_factor[..., 1:]
+    return out

@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import torch
 
-from .gaussian import safe_cholesky
+from .gaussian import gaussian_weights, quadratic_features
 
 __all__ = ["DTYPE", "THMMParams", "component_log_prob", "emission_weights", "hmm_factors",
            "left_to_right_mask", "quadratic_features"]
@@ -68,32 +68,16 @@ def left_to_right_mask(n_states: int, device=None) -> torch.Tensor:
 # Emissions and factors -----------------------------------------------------------------------
 
 
-def quadratic_features(x: torch.Tensor) -> torch.Tensor:
-    """``[1, x, vec(x x^T)]`` of shape (..., 1 + D + D^2).
-
-    Every Gaussian log-density is linear in these features, so the emissions of all states
-    of all models are one batched matrix product, and the M-step's sufficient statistics
-    (counts, sums, scatter) are one more.
-    """
-    ones = torch.ones(*x.shape[:-1], 1, dtype=x.dtype, device=x.device)
-    return torch.cat([ones, x, (x[..., :, None] * x[..., None, :]).flatten(-2)], -1)
-
-
 def emission_weights(params: THMMParams, shift: torch.Tensor) -> torch.Tensor:
     """Weights W with ``log w_ik + log N(x | mu_ik, S_ik) = quadratic_features(x - shift) . W``.
 
-    ``params`` has leading dimension G, ``shift`` (G, D); returns (G, N*K, 1 + D + D^2).
-    Centring by ``shift`` (any point near the data) keeps the expansion well conditioned.
+    ``params`` has leading dimension G, ``shift`` (G, D); returns (G, N*K, 1 + D + D^2)
+    (:func:`~phmm_pyro.ops.gaussian.gaussian_weights` plus the log mixture weight).
     """
     G, N, K, D = params.means.shape
-    chol = safe_cholesky(params.covs, "tHMM state covariance")
-    prec = torch.cholesky_inverse(chol)  # (G,N,K,D,D)
-    logdet = 2 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
-    mu = params.means - shift[:, None, None, :]
-    pmu = (prec @ mu[..., None])[..., 0]
-    const = (torch.log(params.weights) - 0.5 * (logdet + D * math.log(2 * math.pi))
-             - 0.5 * (mu * pmu).sum(-1))
-    W = torch.cat([const[..., None], pmu, -0.5 * prec.flatten(-2)], -1)
+    W = gaussian_weights(params.means, params.covs, shift[:, None, None, :],
+                         "tHMM state covariance")
+    W = torch.cat([W[..., :1] + torch.log(params.weights)[..., None], W[..., 1:]], -1)
     return W.reshape(G, N * K, -1)
 
 

@@ -1,0 +1,65 @@
+"""The array namespace of a computation, and the log-space reductions written once for both.
+
+Every function in :mod:`phmm_pyro.ops` that runs on the online recognizer's per-sample path
+takes NumPy arrays or torch tensors and computes with the namespace of its input
+(:func:`namespace`): NumPy on the CPU hot paths, where a call costs ~1 us instead of
+torch's ~5-10 us on these tiny arrays; torch for autograd and any device. The few
+operations used have the same name and keywords in both (``exp``, ``log``, ``fmax``,
+``amax``, ``sum(axis=, keepdims=)``, ...). ``array-api-compat``'s namespaces were measured
+and not used: 16 us to look up NumPy's namespace and ~20 us of wrapper per call (see
+docs/design.md, "One core").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+__all__ = ["FLOOR", "exp_floor", "logaddexp", "logsumexp", "namespace"]
+
+# Terms more than e^-600 below the largest are dropped: they change nothing in double
+# precision, and exp of -708..-745 gives subnormal numbers, which the CPU computes 10-100x
+# slower (a stream whose primitives' likelihoods are hundreds of nats apart took 0.56
+# instead of 0.33 ms per update).
+FLOOR = -600.0
+_FLOOR_T = torch.tensor(FLOOR, dtype=torch.float64)
+
+
+def namespace(x):
+    """``numpy`` for NumPy arrays and Python / NumPy scalars, ``torch`` for tensors."""
+    return torch if isinstance(x, torch.Tensor) else np
+
+
+def exp_floor(d):
+    """``exp(max(d, -600))``: below, e^-600 (~1e-261) stands for anything smaller, -inf and
+    nan included (never subnormal)."""
+    if isinstance(d, torch.Tensor):
+        return torch.exp(torch.fmax(d, _FLOOR_T.to(d.device)))
+    return np.exp(np.fmax(d, FLOOR))
+
+
+def logsumexp(a, axis=-1, keepdims: bool = False):
+    """``log sum exp`` along ``axis``; a slice that is all ``-inf`` gives ``-inf``.
+
+    Terms more than e^-600 below the slice's maximum are floored (see :func:`exp_floor`),
+    which changes nothing in double precision.
+    """
+    xp = namespace(a)
+    m = xp.amax(a, axis=axis, keepdims=True)
+    finite = xp.isfinite(m)
+    m = xp.where(finite, m, xp.zeros_like(m))
+    out = m + xp.log(xp.sum(exp_floor(a - m), axis=axis, keepdims=True))
+    out = xp.where(finite, out, xp.full_like(out, -np.inf))
+    return out if keepdims else out.squeeze(axis)
+
+
+def logaddexp(x, y):
+    """``log(exp(x) + exp(y))`` elementwise without subnormal intermediates."""
+    xp = namespace(x)
+    m = xp.maximum(x, y)
+    if xp is np:
+        with np.errstate(invalid="ignore"):  # -inf - -inf: nan, floored (m stays -inf)
+            d = np.minimum(x, y) - m
+    else:
+        d = torch.minimum(x, y) - m
+    return m + xp.log1p(exp_floor(d))

@@ -1,0 +1,76 @@
+"""The left-to-right chain: stay probabilities <-> transition matrix, and state durations.
+
+A left-to-right tHMM (docs/design.md section 5) is fixed by its stay probabilities
+``a_ii``: from state i the chain stays with ``a_ii`` or moves to i + 1 with ``1 - a_ii``;
+the last state's ``1 - a_NN`` is its exit after the final sample (with an end state) or 0
+(absorbing). A state's duration is geometric: ``1 / (1 - a_ii)`` samples on average.
+Torch or NumPy in, the same out (:func:`~phmm_pyro.ops.backend.namespace`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .backend import namespace
+
+__all__ = ["expected_state_durations", "expected_steps", "remaining_steps", "stay_of",
+           "stay_to_transition"]
+
+#: Stay probabilities are clipped below ``1 - STAY_EPS`` where a duration is taken.
+STAY_EPS = 1e-12
+
+
+def stay_of(trans):
+    """The stay probabilities ``a_ii``, (..., N), of transition matrices (..., N, N)."""
+    if isinstance(trans, torch.Tensor):
+        return torch.diagonal(trans, dim1=-2, dim2=-1)
+    return np.diagonal(trans, axis1=-2, axis2=-1).copy()
+
+
+def stay_to_transition(stay, end_state: bool = True):
+    """Left-to-right transition matrices (..., N, N) from stay probabilities (..., N).
+
+    ``A[i, i] = a_ii``, ``A[i, i+1] = 1 - a_ii``; the last row holds ``a_NN`` alone (its
+    exit is not a transition), or 1 without ``end_state`` (absorbing).
+    Differentiable (torch): built by masks, not in-place writes.
+    """
+    xp = namespace(stay)
+    N = stay.shape[-1]
+    if xp is torch:
+        eye = torch.eye(N, dtype=stay.dtype, device=stay.device)
+        sup = torch.diag(torch.ones(N - 1, dtype=stay.dtype, device=stay.device), 1)
+    else:
+        eye, sup = np.eye(N, dtype=stay.dtype), np.eye(N, k=1, dtype=stay.dtype)
+    if not end_state:
+        last = xp.zeros_like(stay)
+        last[..., -1] = 1.0
+        stay = xp.where(last > 0, last, stay)
+    return stay[..., :, None] * eye + (1.0 - stay)[..., :, None] * sup
+
+
+def expected_state_durations(stay):
+    """Expected samples spent in each state, ``1 / (1 - a_ii)``, (..., N)."""
+    xp = namespace(stay)
+    return 1.0 / (1.0 - xp.minimum(stay, xp.full_like(stay, 1.0 - STAY_EPS)))
+
+
+def expected_steps(stay, end_state: bool = True):
+    """Expected length (samples) of a left-to-right path: ``sum_i 1 / (1 - a_ii)``, the last
+    state's exit included with ``end_state``; without it the absorbing last state counts one
+    sample. Shape (...)."""
+    if end_state:
+        return expected_state_durations(stay).sum(-1)
+    return expected_state_durations(stay[..., :-1]).sum(-1) + 1.0
+
+
+def remaining_steps(stay):
+    """Expected samples left after the current one, given the current state, (..., N):
+    the rest of the current state's stay plus every later state's duration."""
+    xp = namespace(stay)
+    d = expected_state_durations(stay)
+    if xp is torch:
+        after = torch.flip(torch.cumsum(torch.flip(d, (-1,)), -1), (-1,)) - d
+    else:
+        after = np.cumsum(d[..., ::-1], -1)[..., ::-1] - d
+    return (d - 1.0) + after
