@@ -43,9 +43,10 @@ from omegaconf import OmegaConf
 
 from phmm_pyro import MotionLanguageSystem
 from phmm_pyro.data import DemonstrationSet
-from phmm_pyro.evaluation import path_length, resample_by_arc_length
+from phmm_pyro.evaluation import resample_by_arc_length
+from phmm_pyro.ops.kinematics import path_length
 from phmm_pyro.models import ConvergenceWarning
-from phmm_pyro.online import DisagreementRule, OnlineRecognizer
+from phmm_pyro.online import DisagreementRule, OnlineRecognizer, RecognizerConfig
 
 DEFAULTS = {"out": "online.csv", "model_path": None, "data": "navigation", "train_seed": 0,
             "test_seed": 1, "n_per_primitive": 10, "scenario": {}, "threads": 1,
@@ -98,9 +99,10 @@ def run_demo(system, d, cfg_bench, rule):
     # posteriors and likelihoods do not depend on it; disagreement is evaluated for every
     # sentence from the recorded likelihoods).
     sentence = d.sentence if scen_has_sentences(system, d) else None
-    rec = OnlineRecognizer(system, env=env, rule=rule, durations=int(cfg_bench.durations),
-                           sentence=sentence,
-                           **OmegaConf.to_container(cfg_bench.recognizer, resolve=True))
+    config = RecognizerConfig.from_options(
+        OmegaConf.to_container(cfg_bench.recognizer, resolve=True), rule=rule,
+        durations=int(cfg_bench.durations))
+    rec = OnlineRecognizer(system, env=env, sentence=sentence, config=config)
     T = len(d.t)
     marks = {max(int(round(f * T)) - 1, 0): f for f in FRACTIONS}
     rmarks = {max(int(round(f * T)) - 1, 0): f for f in REMAINDER_AT}

@@ -18,6 +18,7 @@ from phmm_pyro.online import (
     OnlineInvariantEncoder,
     OnlineRecognizer,
     PositionModel,
+    RecognizerConfig,
     recognize_trajectory,
 )
 
@@ -48,6 +49,11 @@ def held_out():
     return make_navigation_dataset(seed=7, n_per_primitive=3, primitives=PRIMS)
 
 
+def _recognizer(system, env=None, sentence=None, **options):
+    return OnlineRecognizer(system, env=env, sentence=sentence,
+                            config=RecognizerConfig.from_options(options))
+
+
 def _stream(rec, d):
     rec.reset()
     feats = []
@@ -60,7 +66,7 @@ def _stream(rec, d):
 def test_last_sample_equals_offline_score_absolute(absolute_system, held_out):
     # feature_noise=0: the same model as offline (the default adds the causal features'
     # estimation noise to every state's covariance).
-    rec = OnlineRecognizer(absolute_system, env={"box_size": 2.0}, feature_noise=0.0)
+    rec = _recognizer(absolute_system, env={"box_size": 2.0}, feature_noise=0.0)
     for d in held_out[::3]:
         e, seq = _stream(rec, d)
         for p in rec.primitives:
@@ -76,7 +82,7 @@ def test_last_sample_equals_offline_score_phase_known_duration(phase_system, hel
     # differ by n log T, exactly.
     for d in held_out[::3]:
         T = d.t[-1] - d.t[0]
-        rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=[T],
+        rec = _recognizer(phase_system, env={"box_size": 2.0}, durations=[T],
                                feature_noise=0.0, jacobian=jacobian, duration_aware=False,
                                position=False)
         e, seq = _stream(rec, d)
@@ -97,7 +103,7 @@ def test_state_posterior_equals_distribution_filter(absolute_system, phase_syste
     system = absolute_system if time_axis == "absolute" else phase_system
     d = held_out[2]
     T = d.t[-1] - d.t[0]
-    rec = OnlineRecognizer(system, env={"box_size": 2.0}, feature_noise=0.0,
+    rec = _recognizer(system, env={"box_size": 2.0}, feature_noise=0.0,
                            durations=[T] if time_axis == "phase" else 32,
                            duration_aware=False)
     feats = []
@@ -118,8 +124,8 @@ def test_state_posterior_equals_distribution_filter(absolute_system, phase_syste
 def test_duration_aware_speed_scales_with_one_over_duration(phase_system):
     """Shorter duration hypotheses expect faster motion: at each primitive's fastest state
     the speed shift falls with T (the grid is increasing)."""
-    rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=12)
-    shift = rec._vshift[..., 0]  # (P, J, N)
+    rec = _recognizer(phase_system, env={"box_size": 2.0}, durations=12)
+    shift = rec.speed_shift_[..., 0]  # (P, J, N)
     for i, p in enumerate(rec.primitives):
         peak = int(np.argmax(phase_system.library.phmms[p].thmm.params_.means[:, 0, 1].numpy()))
         assert (np.diff(shift[i, :, peak]) < 0).all(), p
@@ -130,19 +136,19 @@ def test_prefix_likelihood_marginalises_duration(phase_system, held_out):
     single-hypothesis recognizer per T_j (independent runs)."""
     d = held_out[1]
     k = len(d.t) // 2
-    rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=5)
+    rec = _recognizer(phase_system, env={"box_size": 2.0}, durations=5)
     for i in range(k):
         e = rec.update(d.t[i], *d.xy[i])
     grid = rec.durations_
     singles = []
     for T in grid:
-        r1 = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=[T])
+        r1 = _recognizer(phase_system, env={"box_size": 2.0}, durations=[T])
         for i in range(k):
             e1 = r1.update(d.t[i], *d.xy[i])
         singles.append([e1.log_likelihood[p] for p in rec.primitives])
     singles = np.array(singles)  # (J, P)
     for j, p in enumerate(rec.primitives):
-        want = np.logaddexp.reduce(rec._log_dprior[j] + singles[:, j])
+        want = np.logaddexp.reduce(rec.log_duration_prior_[j] + singles[:, j])
         assert math.isclose(e.log_likelihood[p], want, rel_tol=1e-10)
 
 
@@ -156,7 +162,7 @@ def test_feature_noise_inflates_the_covariances(absolute_system, held_out):
 
     d = held_out[4]
     noise = (0.03, 0.05)
-    rec = OnlineRecognizer(absolute_system, env={"box_size": 2.0}, feature_noise=noise)
+    rec = _recognizer(absolute_system, env={"box_size": 2.0}, feature_noise=noise)
     e, seq = _stream(rec, d)
     for p in rec.primitives:
         thmm = copy.deepcopy(absolute_system.library.phmms[p].thmm)
@@ -166,11 +172,11 @@ def test_feature_noise_inflates_the_covariances(absolute_system, held_out):
         thmm.params_ = thmm.params_._replace(covs=covs.to(torch.float64))
         assert math.isclose(e.log_likelihood_ended[p], thmm.score(seq), rel_tol=1e-8), p
     with pytest.raises(ValueError, match="feature_noise"):
-        OnlineRecognizer(absolute_system, env={"box_size": 2.0}, feature_noise=(0.1,))
+        _recognizer(absolute_system, env={"box_size": 2.0}, feature_noise=(0.1,))
 
 
 def test_recognizes_held_out_and_phase_grows(phase_system, held_out):
-    rec = OnlineRecognizer(phase_system, env={"box_size": 2.0})
+    rec = _recognizer(phase_system, env={"box_size": 2.0})
     for d in held_out:
         rec.reset()
         phases = []
@@ -220,7 +226,7 @@ def test_encoder_memory_is_bounded():
     ((0.04, 0.0, 0.0), "time_not_increasing"),
 ])
 def test_bad_samples_raise_one_clear_error(absolute_system, sample, problem):
-    rec = OnlineRecognizer(absolute_system, env={"box_size": 1.0})
+    rec = _recognizer(absolute_system, env={"box_size": 1.0})
     rec.update(0.0, 0.0, 0.0)
     before = rec.update(0.04, 0.0, 0.01)
     with pytest.raises(DemonstrationFormatError) as err:
@@ -233,7 +239,7 @@ def test_bad_samples_raise_one_clear_error(absolute_system, sample, problem):
 
 
 def test_z_is_validated(absolute_system):
-    rec = OnlineRecognizer(absolute_system, env={"box_size": 1.0})
+    rec = _recognizer(absolute_system, env={"box_size": 1.0})
     with pytest.raises(DemonstrationFormatError, match="z is nan"):
         rec.update(0.0, 0.0, 0.0, float("nan"))
     rec.update(0.0, 0.0, 0.0, 1.0)
@@ -241,9 +247,9 @@ def test_z_is_validated(absolute_system):
 
 def test_env_is_validated_like_generate(absolute_system):
     with pytest.raises(ValueError, match="missing environment"):
-        OnlineRecognizer(absolute_system, env={})
+        _recognizer(absolute_system, env={})
     with pytest.raises(ValueError, match="unknown environment"):
-        OnlineRecognizer(absolute_system, env={"box_size": 1.0, "colour": 2.0})
+        _recognizer(absolute_system, env={"box_size": 1.0, "colour": 2.0})
 
 
 def test_rule_series_matches_streaming_flag():
@@ -260,9 +266,9 @@ def test_rule_series_matches_streaming_flag():
 def test_disagreement_flags_the_wrong_sentence_only(phase_system, held_out):
     d = next(x for x in held_out if x.primitive == "turn left")
     rule = DisagreementRule()
-    wrong = OnlineRecognizer(phase_system, env={"box_size": 2.0}, sentence="turn right",
+    wrong = _recognizer(phase_system, env={"box_size": 2.0}, sentence="turn right",
                              rule=rule)
-    right = OnlineRecognizer(phase_system, env={"box_size": 2.0}, sentence="turn left",
+    right = _recognizer(phase_system, env={"box_size": 2.0}, sentence="turn left",
                              rule=rule)
     assert wrong.named == "turn right"
     flags_w = recognize_trajectory(wrong, d.t, d.xy)
@@ -284,7 +290,7 @@ def test_disagreement_flags_the_wrong_sentence_only(phase_system, held_out):
 
 def test_predict_remainder_continues_from_the_current_pose(phase_system, held_out):
     d = next(x for x in held_out if x.primitive == "turn right")
-    rec = OnlineRecognizer(phase_system, env={"box_size": 2.0})
+    rec = _recognizer(phase_system, env={"box_size": 2.0})
     k = len(d.t) // 2
     for i in range(k + 1):
         rec.update(d.t[i], *d.xy[i])
@@ -350,13 +356,13 @@ def test_duration_aware_states_in_every_parametrisation(parametrisation, held_ou
     parametrisation they are expressed (``model=generalized`` uses ``effects``; the
     recognizer once assumed the state layout and failed on it)."""
     system = _fit("phase", phmm_kwargs={"parametrisation": parametrisation})
-    rec = OnlineRecognizer(system, env={"box_size": 2.0})
+    rec = _recognizer(system, env={"box_size": 2.0})
     state = _fit("phase")
-    ref = OnlineRecognizer(state, env={"box_size": 2.0})
+    ref = _recognizer(state, env={"box_size": 2.0})
     d = held_out[0]
     est, _ = _stream(rec, d)
     assert est.best == d.primitive == _stream(ref, d)[0].best
-    assert np.isfinite(rec._vshift).all() and np.abs(rec._vshift).max() > 0
+    assert np.isfinite(rec.speed_shift_).all() and np.abs(rec.speed_shift_).max() > 0
 
 
 # The position channel -----------------------------------------------------------------------
@@ -368,6 +374,13 @@ class _Stub:
     def __init__(self, env_names, demos):
         self.library = type("L", (), {"env_names": tuple(env_names)})()
         self.demos = demos
+        self.demo_stats = {}
+
+    def demo_paths(self, primitive):
+        return list(self.demos.get(primitive) or [])
+
+    def demo_statistics(self, primitive):
+        return dict(self.demo_stats.get(primitive) or {})
 
 
 def test_position_model_is_the_regression_on_the_environment():
@@ -416,9 +429,9 @@ def test_position_channel_is_constant_over_states(phase_system, held_out):
     is the likelihood without the channel."""
     d = held_out[4]
     T = d.t[-1] - d.t[0]
-    on = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=[T],
+    on = _recognizer(phase_system, env={"box_size": 2.0}, durations=[T],
                           rule=DisagreementRule(position_weight=0.0))
-    off = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=[T], position=False)
+    off = _recognizer(phase_system, env={"box_size": 2.0}, durations=[T], position=False)
     assert on.position and not off.position
     for k in range(len(d.t) // 2):
         e_on = on.update(d.t[k], *d.xy[k])
@@ -433,34 +446,36 @@ def test_position_channel_separates_what_the_features_cannot(phase_system, held_
     """A turn performed to its end is far, in position, from where a straight motion would
     be: the channel alone (tHMM features made uninformative by a huge feature noise)
     recognises every held-out demo at its last sample."""
-    rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, feature_noise=(1e3, 1e3))
+    rec = _recognizer(phase_system, env={"box_size": 2.0}, feature_noise=(1e3, 1e3))
     for d in held_out:
         e, _ = _stream(rec, d)
         assert e.best == d.primitive, d.demo_id
     with pytest.raises(ValueError, match="position_weight"):
-        OnlineRecognizer(phase_system, env={"box_size": 2.0}, position_weight=0.0)
+        _recognizer(phase_system, env={"box_size": 2.0}, position_weight=0.0)
     with pytest.raises(ValueError, match="position_weight"):
         DisagreementRule(position_weight=-1.0)
 
 
-def test_duration_aware_polynomial_equals_the_direct_quadratic_form(phase_system):
-    """The duration-aware emissions are evaluated as a polynomial in (t, speed, feature);
-    against the Gaussian log-density written out per (p, j, n, k) with the shifted speed
-    mean."""
-    rec = OnlineRecognizer(phase_system, env={"box_size": 2.0}, durations=6)
+def test_duration_aware_emissions_equal_the_gaussian_density(phase_system):
+    """The bank's emissions (the states' Gaussian weights on the sample's quadratic
+    features) against the Gaussian log-density of each (p, j, n, k) written out with
+    torch's MultivariateNormal: tau = t / T_j, the speed mean shifted by the hypothesis."""
+    import torch
+
+    rec = _recognizer(phase_system, env={"box_size": 2.0}, durations=6)
+    par = rec.parameters  # the covariances the recognizer filters with (noise included)
+    P, N, K, D = par.means.shape
+    J = len(rec.durations_)
+    mu = par.means[:, None].expand(P, J, N, K, D).clone()
+    mu[..., 1] += torch.as_tensor(rec.speed_shift_)
+    mvn = torch.distributions.MultivariateNormal(mu, par.covs[:, None].expand(P, J, N, K, D,
+                                                                               D))
     rng = np.random.default_rng(3)
     for t, v, f in rng.uniform([0.0, 0.0, -1.0], [6.0, 1.2, 1.0], (5, 3)):
-        got = (np.array([1.0, t, t * t, v, v * v, f, f * f, t * v, t * f, v * f]) @ rec._poly
-               ).reshape(rec._poly_shape)
-        tau = t * rec._inv_d[None, :, None, None]
-        x = np.stack(np.broadcast_arrays(tau - rec._mu_t[:, None],
-                                         v - rec._mu_f[:, None, ..., 0] - rec._vshift,
-                                         f - rec._mu_f[:, None, ..., 1] + 0 * tau), -1)
-        prec = np.zeros(rec._poly_shape + (3, 3))
-        prec[..., 0, 0] = rec._p_tt[:, None]
-        prec[..., 0, 1:] = prec[..., 1:, 0] = rec._p_tf[:, None]
-        prec[..., 1:, 1:] = rec._p_ff[:, None]
-        want = rec._const[:, None] - 0.5 * np.einsum("...i,...ij,...j", x, prec, x)
+        got = rec.bank.emissions(t, v, f)  # (P, J, N), K == 1
+        tau = t / rec.durations_
+        x = torch.as_tensor(np.stack(np.broadcast_arrays(tau, v, f), -1))  # (J, D)
+        want = mvn.log_prob(x[None, :, None, None, :])[..., 0].numpy()
         assert np.allclose(got, want, rtol=1e-10, atol=1e-8)
 
 

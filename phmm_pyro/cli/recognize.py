@@ -31,7 +31,12 @@ def recognize(cfg):
 
     from phmm_pyro import MotionLanguageSystem
     from phmm_pyro._io import atomic_write
-    from phmm_pyro.online import DisagreementRule, OnlineRecognizer, recognize_trajectory
+    from phmm_pyro.online import (
+        DisagreementRule,
+        OnlineRecognizer,
+        RecognizerConfig,
+        recognize_trajectory,
+    )
 
     from .describe import one_trajectory
 
@@ -50,9 +55,13 @@ def recognize(cfg):
     options = cfg.get("recognizer")
     options = {} if options is None else OmegaConf.to_container(options, resolve=True)
     try:
+        config = RecognizerConfig.from_options(options, rule=rule)
+    except (TypeError, ValueError) as err:  # an unknown or bad recognizer.NAME
+        raise UserError(f"recognizer: {err}") from None
+    try:
         rec = OnlineRecognizer(system, env=env_from(cfg), sentence=cfg.get("sentence"),
-                               rule=rule, **options)
-    except TypeError as err:  # an unknown recognizer.NAME
+                               config=config)
+    except TypeError as err:
         raise UserError(f"recognizer: {err}") from None
     xy = traj[["x", "y"]].to_numpy(float)
     table = recognize_trajectory(rec, traj["t"].to_numpy(float), xy)

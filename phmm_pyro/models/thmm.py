@@ -196,6 +196,16 @@ class TimeBasedHMM:
         if not hasattr(self, "params_"):
             raise RuntimeError("this TimeBasedHMM is not fitted yet; call fit first")
 
+    def training_durations(self) -> np.ndarray:
+        """Durations (s) of the training sequences, (n_sequences,) (a copy)."""
+        self._check_fitted()
+        return np.array(self.durations_, dtype=np.float64)
+
+    def sample_period(self) -> float:
+        """The training data's median sample period (s): generation samples at this rate."""
+        self._check_fitted()
+        return float(self.dt_)
+
     # Scoring ----------------------------------------------------------------------------
     def score_samples(self, sequences) -> np.ndarray:
         """Log-likelihood of each sequence, shape (n_sequences,); one batched pass."""
