@@ -44,9 +44,9 @@ from omegaconf import OmegaConf
 from phmm_pyro import MotionLanguageSystem
 from phmm_pyro.data import DemonstrationSet
 from phmm_pyro.evaluation import resample_by_arc_length
-from phmm_pyro.ops.kinematics import path_length
 from phmm_pyro.models import ConvergenceWarning
 from phmm_pyro.online import DisagreementRule, OnlineRecognizer, RecognizerConfig
+from phmm_pyro.ops.kinematics import path_length
 
 DEFAULTS = {"out": "online.csv", "model_path": None, "data": "navigation", "train_seed": 0,
             "test_seed": 1, "n_per_primitive": 10, "scenario": {}, "threads": 1,

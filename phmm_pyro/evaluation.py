@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .ops.kinematics import arc_length, path_length  # path_length: re-exported
+
 __all__ = ["CV_METRICS", "CrossValidation", "cross_validate", "markdown_table",
            "path_length", "resample_by_arc_length", "stratified_folds", "summarise",
            "trajectory_errors"]
@@ -25,16 +27,10 @@ CV_METRICS = ("position_error_pct", "duration_error_pct", "endpoint_error",
 """The figures of the ``cross_validation`` block of ``metrics.json``."""
 
 
-def path_length(xy) -> float:
-    xy = np.asarray(xy, dtype=np.float64)
-    return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
-
-
 def resample_by_arc_length(xy, n: int = 200) -> np.ndarray:
     """``n`` points equally spaced in arc length along a polyline (T, D), any D."""
     xy = np.asarray(xy, dtype=np.float64)
-    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+    s = arc_length(xy)
     if s[-1] <= 0:
         return np.repeat(xy[:1], n, axis=0)
     q = np.linspace(0.0, s[-1], n)

@@ -45,6 +45,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 from scipy.signal import savgol_filter
 
+from .ops.kinematics import path_length
+
 __all__ = [
     "FEATURES",
     "EncodedTrajectory",
@@ -145,8 +147,7 @@ def reference_heading(xy: np.ndarray, ref_distance: float = 0.03, ref_fraction: 
     """
     disp = xy - xy[0]
     dist = np.linalg.norm(disp, axis=1)
-    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    length = seg.sum()
+    length = path_length(xy)
     if length <= 1e-9 or dist.max() <= 1e-9:
         return 0.0
     d = min(ref_distance, ref_fraction * length)
@@ -161,7 +162,7 @@ def reference_elevation(xyz: np.ndarray, ref_distance: float = 0.03,
     (``d`` as in :func:`reference_heading`): the direction the slow first steps are given."""
     disp = xyz - xyz[0]
     dist = np.linalg.norm(disp, axis=1)
-    length = np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum()
+    length = path_length(xyz)
     if length <= 1e-9 or dist.max() <= 1e-9:
         return 0.0
     far = np.flatnonzero(dist >= min(ref_distance, ref_fraction * length))

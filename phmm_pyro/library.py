@@ -21,6 +21,7 @@ from .dependency import theta_names
 from .invariants import InvariantEncoder, PositionEncoder, mean_start_pose
 from .language import Vocabulary
 from .models import TimeBasedHMM, fit_thmms
+from .ops.kinematics import step_speed
 from .phmm import ADAPTABLE, Parameterisation, ParametricHMM, fit_dependency
 
 __all__ = ["GeneratedMotion", "PrimitiveLibrary", "few_demo_dataset", "fit_library",
@@ -121,7 +122,7 @@ class PrimitiveLibrary:
             cols = {"t": t, **dict(zip("xyz", pos.T, strict=False))}
             names = self.encoder.value_names(self.dim)
             if "speed" not in names:
-                step = np.linalg.norm(np.diff(pos, axis=0), axis=1) / np.diff(t)
+                step = step_speed(t, pos)
                 cols["speed"] = np.append(step, 0.0)
             for j, name in enumerate(names):
                 cols.setdefault(name, mean[:, j])

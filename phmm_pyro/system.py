@@ -29,6 +29,7 @@ from .describe import Description, describe_motion
 from .language import BigramModel, make_language_model, tokenize
 from .language.motion_language import Recognition
 from .library import PrimitiveLibrary, fit_library
+from .ops.kinematics import arc_length, path_length, step_speed
 from .serialization import (
     ModelFileError,
     bigram_from_state,
@@ -262,8 +263,7 @@ def clear_obstacles(xy, obstacles, margin: float = 0.1, max_rounds: int = 6):
             if not inside.any():
                 break
             if s is None:  # arc length of the path as given (only when it intrudes)
-                s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0),
-                                                                    axis=1))])
+                s = arc_length(xy)
                 length = max(s[-1], 1e-12)
             p = xy[inside]
             exits = np.stack([p[:, 0] - x0, x1 - p[:, 0], p[:, 1] - y0, y1 - p[:, 1]], 1)
@@ -307,10 +307,10 @@ def demonstration_summary(dataset: DemonstrationSet, encoder) -> tuple[dict, dic
             pos = np.asarray(d.pos, dtype=np.float64)
             speed = getattr(encoder.encode(d.t, pos), "speed", None)
             if speed is None:  # position features: smoothed first differences
-                step = np.linalg.norm(np.diff(pos, axis=0), axis=1) / np.diff(d.t)
+                step = step_speed(d.t, pos)
                 speed = np.convolve(step, np.ones(5) / 5, mode="same")
             peak.append(float(np.max(speed)))
-            length.append(float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()))
+            length.append(path_length(pos))
             keep = np.unique(np.linspace(0, len(d.t) - 1, min(80, len(d.t))).round().astype(int))
             paths.append((np.array([d.env[e] for e in dataset.env_names], dtype=np.float64),
                           pos[keep]))
@@ -726,7 +726,7 @@ class MotionLanguageSystem:
         f = pol.duration_factor
         d_lo, d_hi = (float(v) for v in stats["duration"])
         l_lo, l_hi = (float(v) for v in stats["path_length"])
-        length = float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum())
+        length = path_length(pos)
         if not (l_lo / f <= length <= l_hi * f):
             raise GenerationError(
                 f"the {prim!r} motion would be {length:.2f} m long; its demonstrations are "

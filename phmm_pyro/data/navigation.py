@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..ops.kinematics import arc_length as _arc_length
 from .format import Demonstration, DemonstrationSet
 
 __all__ = [
@@ -166,11 +167,6 @@ def ground_truth_path(
     y = y_end * u
     x = side * amp * np.sin(0.5 * np.pi * np.minimum(y / cfg.box_y, 1.0)) ** 2
     return np.stack([x, y], axis=1)
-
-
-def _arc_length(pts: np.ndarray) -> np.ndarray:
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(seg)])
 
 
 def _min_jerk(tau: np.ndarray) -> np.ndarray:
