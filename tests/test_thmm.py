@@ -264,3 +264,37 @@ def test_lasa_leave_one_out_recognition():
             total += 1
     assert total == 7 * len(LASA_SUBSET)  # every fold scored every shape
     assert correct / total >= 0.9, f"{correct}/{total}"
+
+
+def test_filter_takes_any_prefix_whatever_the_duration(fitted, turn_left):
+    """Issue 19: a distribution built with duration=T filters prefixes of any length, the
+    same posteriors as one built without; an independent dense forward pass agrees; the
+    filter is differentiable; ``to`` moves the parameters; a dense chain is refused."""
+    x = fitted.transform(turn_left[0])
+    free = fitted.distribution()
+    fixed = fitted.distribution(duration=len(x))
+    p = fitted.params_
+    emis = torch.logsumexp(torch.log(p.weights)[None] + mvn_log_prob(
+        x[:, None, None, :], p.means[None], p.covs[None]), -1)  # (T, N)
+    la = torch.full((p.n_states,), -torch.inf, dtype=x.dtype)
+    la[0] = 0.0
+    la = la + emis[0]
+    ref = [torch.softmax(la, -1)]
+    for t in range(1, len(x)):
+        la = torch.logsumexp(la[:, None] + torch.log(p.trans), 0) + emis[t]
+        ref.append(torch.softmax(la, -1))
+    for t in (1, 7, len(x) // 2, len(x)):
+        torch.testing.assert_close(fixed.filter(x[:t]).probs, free.filter(x[:t]).probs)
+        torch.testing.assert_close(fixed.filter(x[:t]).probs, ref[t - 1], rtol=1e-9,
+                                   atol=1e-12)
+    with pytest.raises(ValueError, match="samples"):
+        fixed.log_prob(x[:7])  # log_prob still needs the declared duration
+    means = p.means.clone().requires_grad_()
+    d = fitted.distribution(params=p._replace(means=means))
+    d.filter(x[:20]).probs[-1].backward()
+    assert means.grad is not None and torch.isfinite(means.grad).all()
+    moved = fixed.to("meta")
+    assert moved.params.means.device.type == "meta" and moved.duration == len(x)
+    dense = p._replace(trans=torch.full_like(p.trans, 1.0 / p.n_states))
+    with pytest.raises(ValueError, match="left-to-right"):
+        fitted.distribution(params=dense).filter(x[:5])

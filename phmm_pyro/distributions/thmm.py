@@ -14,7 +14,9 @@ import torch
 from pyro.distributions import Categorical, DiscreteHMM, Unit, constraints
 from pyro.distributions.hmm import HiddenMarkovModel
 
-from ..ops.thmm import THMMParams, hmm_factors
+from ..ops.chain import stay_of
+from ..ops.hmm import filter_start, filter_step
+from ..ops.thmm import THMMParams, hmm_factors, left_to_right_mask
 
 __all__ = ["TimeBasedHMMDistribution"]
 
@@ -99,12 +101,15 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
                                         validate_args=False)
 
     # Factors -------------------------------------------------------------------------------
-    def _flat(self, value, terminal=True):
-        """Factors of the textbook recursion with everything flattened to B sequences."""
+    def _flat(self, value, terminal=True, any_length=False, end_state=None):
+        """Factors of the textbook recursion with everything flattened to B sequences
+        (``end_state=False``: the emissions alone, for the filter)."""
         D = self.params.means.shape[-1]
         if value.dim() < 2 or value.shape[-1] != D:
             raise ValueError(f"expected value of shape (..., T, {D}), got {tuple(value.shape)}")
-        if self.duration is not None and value.shape[-2] != self.duration:
+        if value.shape[-2] < 1:
+            raise ValueError("expected at least one sample")
+        if not any_length and self.duration is not None and value.shape[-2] != self.duration:
             raise ValueError(f"expected value with T={self.duration} samples (event_shape "
                              f"{tuple(self.event_shape)}), got {value.shape[-2]}")
         batch = torch.broadcast_shapes(value.shape[:-2], self.batch_shape)
@@ -121,7 +126,8 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
                 raise ValueError(f"lengths must lie in [1, {T}], got "
                                  f"{int(lengths.min())}..{int(lengths.max())}")
         log_init, log_trans, log_factors, offset, _ = hmm_factors(
-            p, x, lengths, self.end_state, terminal=terminal)
+            p, x, lengths, self.end_state if end_state is None else end_state,
+            terminal=terminal)
         return batch, p, log_init, log_trans, log_factors, offset
 
     @staticmethod
@@ -148,37 +154,44 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
         """Posterior over the state after a prefix ``value`` (..., T, D) of a sequence.
 
         ``P(s_T | o_{1:T})``: the normalised forward variable at the last step, the prefix
-        possibly going on (no exit factor at T; the last state's stay factors are those of
-        the true chain). Returns a :class:`pyro.distributions.Categorical` of batch shape
-        ``broadcast(value.shape[:-2], batch_shape)``, computed by
-        :meth:`pyro.distributions.DiscreteHMM.filter`. ``every_step=True`` returns instead
-        the probabilities ``P(s_t | o_{1:t})`` for every t, shape ``batch + (T, N)``
-        (a sequential log-space forward pass: one step per sample, for online use).
+        possibly going on (no exit factor at T). Any prefix length T >= 1 is allowed,
+        whatever ``duration`` the distribution was built with. The recursion is
+        :func:`~phmm_pyro.ops.hmm.filter_step` over the left-to-right chain (the step the
+        online recognizer runs), in log space and differentiable. Returns a
+        :class:`pyro.distributions.Categorical` of batch shape
+        ``broadcast(value.shape[:-2], batch_shape)``; ``every_step=True`` returns instead
+        the probabilities ``P(s_t | o_{1:t})`` for every t, shape ``batch + (T, N)``.
         """
         if self.lengths is not None:
             raise ValueError("filter takes whole prefixes; build the distribution without "
                              "lengths")
-        batch, p, log_init, log_trans, log_factors, _ = self._flat(value, terminal=False)
+        batch, p, _, _, log_factors, _ = self._flat(value, terminal=False, any_length=True,
+                                                    end_state=False)
         N = self.n_states
-        # The factor form puts a_NN on every step spent in state N; the chain itself has
-        # one factor fewer (the step that enters N is a_{N-1,N}): correct state N.
-        corr = torch.zeros(log_factors.shape[0], N, dtype=log_factors.dtype,
-                           device=log_factors.device)
-        if self.end_state:
-            corr[:, N - 1] = -torch.log(p.trans[:, N - 1, N - 1])
-        if not every_step:
-            B, T, _ = log_factors.shape
-            hmm = self._discrete_hmm(log_init, log_trans, log_factors)
-            post = hmm.filter(log_factors.new_empty(B, T, 0))
-            logits = post.logits + corr
-            return Categorical(logits=logits.reshape(*batch, N))
-        la = log_init + log_factors[:, 0]
-        out = [torch.softmax(la + corr, -1)]
+        band = left_to_right_mask(N, p.trans.device)
+        if bool((p.trans.masked_fill(band, 0.0) != 0).any()):
+            raise ValueError("filter needs a left-to-right chain (transitions only to the "
+                             "same or the next state)")
+        stay = stay_of(p.trans)  # the chain's own: a_NN is the last state's stay
+        log_stay = torch.log(stay)
+        log_move = torch.log(torch.diagonal(p.trans, offset=1, dim1=-2, dim2=-1))
+        la = filter_start(log_factors[:, 0])
+        out = [torch.softmax(la, -1)] if every_step else None
         for t in range(1, log_factors.shape[1]):
-            la = torch.logsumexp(la[:, :, None] + log_trans, -2) + log_factors[:, t]
+            la = filter_step(la, log_stay, log_move, log_factors[:, t])
             la = la - torch.logsumexp(la, -1, keepdim=True)
-            out.append(torch.softmax(la + corr, -1))
-        return torch.stack(out, 1).reshape(*batch, log_factors.shape[1], N)
+            if every_step:
+                out.append(torch.softmax(la, -1))
+        if every_step:
+            return torch.stack(out, 1).reshape(*batch, log_factors.shape[1], N)
+        return Categorical(logits=(la - torch.logsumexp(la, -1, keepdim=True)).reshape(
+            *batch, N))
+
+    def to(self, device) -> TimeBasedHMMDistribution:
+        """The same distribution with its parameters (and lengths) on ``device``."""
+        lengths = None if self.lengths is None else self.lengths.to(device)
+        return TimeBasedHMMDistribution(self.params.to(device), self.end_state, self.duration,
+                                        lengths, validate_args=False)
 
     @torch.no_grad()
     def sample_states(self, sample_shape=()):
