@@ -123,11 +123,16 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
         backend = "numpy" if device.type == "cpu" else "torch"
     if backend not in ("numpy", "torch"):
         raise ValueError(f"backend must be 'auto', 'numpy' or 'torch', got {backend!r}")
-    order = torch.argsort(lengths, descending=True, stable=True)
-    inverse = torch.empty_like(order)
-    inverse[order] = torch.arange(B, device=device)
+    # Packed batches come sorted longest first already: then no gathers in or out.
+    presorted = B < 2 or bool((lengths[:-1] >= lengths[1:]).all())
+    if presorted:
+        order = inverse = slice(None)
+    else:
+        order = torch.argsort(lengths, descending=True, stable=True)
+        inverse = torch.empty_like(order)
+        inverse[order] = torch.arange(B, device=device)
     L = log_factors[order]
-    A = log_trans[order].exp()
+    A = (log_trans[:1] if shared else log_trans[order]).exp()
     pi = log_init[order].exp()
     lens = lengths[order]
     steps = torch.arange(T, device=device)
@@ -139,14 +144,14 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
     m = LT.max(-1).values  # (T, B) per-step shift of the emission factors
     m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
     bT = torch.exp(LT - m[..., None])
-    A_loop = A[:1] if shared else A
     if backend == "numpy":
-        out = _recursion_numpy(pi.cpu().numpy(), A_loop.cpu().numpy(), bT.cpu().numpy(),
-                               lens.cpu().numpy(), n_active, posteriors)
+        out = _scaled_recursion(pi.cpu().numpy(), A.cpu().numpy(), bT.cpu().numpy(),
+                                lens.cpu().numpy(), n_active, posteriors)
         alphaT, betaT, wT, c = (None if v is None else torch.from_numpy(v).to(device)
                                 for v in out)
     else:
-        alphaT, betaT, wT, c = _recursion_torch(pi, A_loop, bT, lens, n_active, posteriors)
+        with single_thread():
+            alphaT, betaT, wT, c = _scaled_recursion(pi, A, bT, lens, n_active, posteriors)
     cB = c.transpose(0, 1)
     # Sequences whose scaled forward mass collapsed at some step (c below _UNDERFLOW, zero or
     # NaN): partial paths the scaled recursion dropped earlier (relative weight below
@@ -208,88 +213,62 @@ def _log_space_posteriors(log_init, log_trans, L, lens, posteriors=True):
     return logz, gamma, xi
 
 
-def _recursion_numpy(pi, A, b, lens, n_active, posteriors=True):
+def _scaled_recursion(pi, A, b, lens, n_active, posteriors=True):
     """Scaled recursions on time-major arrays ``b`` (T, B, N) (emission factors divided by
-    their per-step maximum). Returns alpha, beta, w (= b beta / c) and c.
+    their per-step maximum), NumPy or torch alike. Returns alpha, beta, w (= b beta / c)
+    and c.
 
-    No checks run inside the loop (it is overhead-bound): a step whose forward mass
+    ``A`` is (1, N, N) (one matrix for all: a BLAS product per step) or (B, N, N). No
+    checks run inside the loop (it is overhead-bound): a step whose forward mass
     underflows yields c ~ 0 (or NaN) for that sequence only, and the caller recomputes such
     sequences in log space.
     """
-    import numpy as np
-
+    xp = namespace(b)
     T, B, N = b.shape
-    shared = A.shape[0] == 1 and B > 1  # one matrix for all sequences: (1, N, N)
-    A0, A0T = A[0], np.ascontiguousarray(A[0].T)
-    # np.zeros (calloc) rather than zeros_like: untouched padding pages are never written.
-    alpha = np.zeros(b.shape, dtype=b.dtype)
-    c = np.ones((T, B), dtype=b.dtype)
+    shared = A.shape[0] == 1 and B > 1
+    A0 = A[0]
+    A0T = A0.T.copy() if xp is np else A0.T.contiguous()
+    AT = None if shared else (np.ascontiguousarray(np.swapaxes(A, -1, -2)) if xp is np
+                              else A.transpose(-1, -2).contiguous())
+    # zeros (calloc) rather than zeros_like: untouched padding pages are never written.
+    alpha = xp.zeros(b.shape, dtype=b.dtype) if xp is np else torch.zeros_like(b)
+    c = xp.ones((T, B), dtype=b.dtype) if xp is np else torch.ones(T, B, dtype=b.dtype,
+                                                                  device=b.device)
+    # The loop is bound by per-call overhead: NumPy's reduce and out= spare a Python-level
+    # wrapper and a copy per operation.
+    rowsum = (lambda a: np.add.reduce(a, -1)) if xp is np else (lambda a: a.sum(-1))
     with np.errstate(all="ignore"):
         a = pi * b[0]
-        s = a.sum(-1)
-        np.divide(a, s[:, None], out=alpha[0])
+        s = rowsum(a)
+        alpha[0] = a / s[:, None]
         c[0] = s
         for t in range(1, T):
             n = n_active[t]
             if n == 0:
                 break
-            a = alpha[t - 1, :n] @ A0 if shared else np.einsum("bi,bij->bj", alpha[t - 1, :n],
-                                                                A[:n])
-            a *= b[t, :n]
-            s = a.sum(-1)
-            np.divide(a, s[:, None], out=alpha[t, :n])
-            c[t, :n] = s
-        if not posteriors:
-            return alpha, None, None, c
-        beta = np.zeros(b.shape, dtype=b.dtype)
-        beta[lens - 1, np.arange(B)] = 1.0
-        w = np.zeros(b.shape, dtype=b.dtype)
-        b_over_c = b / c[..., None]
-        for t in range(T - 2, -1, -1):
-            n = n_active[t + 1]
-            if n == 0:
-                continue
-            wt = np.multiply(b_over_c[t + 1, :n], beta[t + 1, :n], out=w[t + 1, :n])
-            if shared:
-                np.matmul(wt, A0T, out=beta[t, :n])
-            else:
-                np.einsum("bij,bj->bi", A[:n], wt, out=beta[t, :n])
-    return alpha, beta, w, c
-
-
-def _recursion_torch(pi, A, b, lens, n_active, posteriors=True):
-    """The same recursions in torch (for CUDA); see :func:`_recursion_numpy`."""
-    T, B, N = b.shape
-    shared = A.shape[0] == 1 and B > 1
-    A0 = A[0]
-    alpha = torch.zeros_like(b)
-    c = torch.ones(T, B, dtype=b.dtype, device=b.device)
-    with single_thread():
-        a = pi * b[0]
-        c[0] = a.sum(-1)
-        alpha[0] = a / c[0, :, None]
-        for t in range(1, T):
-            n = n_active[t]
-            if n == 0:
-                break
             prev = alpha[t - 1, :n]
-            a = (prev @ A0 if shared else torch.bmm(prev[:, None, :], A[:n])[:, 0]) * b[t, :n]
-            s = a.sum(-1)
-            alpha[t, :n] = a / s[:, None]
+            # Stacked (1, N) @ (N, N) products: a matmul, not an einsum (half the overhead).
+            a = prev @ A0 if shared else xp.matmul(prev[:, None, :], A[:n])[:, 0]
+            a *= b[t, :n]
+            s = rowsum(a)
+            xp.divide(a, s[:, None], out=alpha[t, :n])
             c[t, :n] = s
         if not posteriors:
             return alpha, None, None, c
-        beta = torch.zeros_like(b)
-        beta[lens - 1, torch.arange(B, device=b.device)] = 1.0
-        w = torch.zeros_like(b)
+        beta = xp.zeros(b.shape, dtype=b.dtype) if xp is np else torch.zeros_like(b)
+        ar = np.arange(B) if xp is np else torch.arange(B, device=b.device)
+        beta[lens - 1, ar] = 1.0
+        w = xp.zeros(b.shape, dtype=b.dtype) if xp is np else torch.zeros_like(b)
         b_over_c = b / c[..., None]
         for t in range(T - 2, -1, -1):
             n = n_active[t + 1]
             if n == 0:
                 continue
-            wt = b_over_c[t + 1, :n] * beta[t + 1, :n]
-            w[t + 1, :n] = wt
-            beta[t, :n] = wt @ A0.T if shared else torch.bmm(A[:n], wt[:, :, None])[:, :, 0]
+            wt = xp.multiply(b_over_c[t + 1, :n], beta[t + 1, :n], out=w[t + 1, :n])
+            if shared:
+                xp.matmul(wt, A0T, out=beta[t, :n])
+            else:
+                beta[t, :n] = xp.matmul(wt[:, None, :], AT[:n])[:, 0]
     return alpha, beta, w, c
 
 
