@@ -17,7 +17,7 @@ import torch
 
 from ..ops.backend import logsumexp
 from ..ops.chain import stay_of
-from ..ops.gaussian import quadratic_features
+from ..ops.gaussian import quadratic_features, unique_quadratic_weights
 from ..ops.hmm import filter_start, filter_step
 from ..ops.thmm import DTYPE, THMMParams, emission_weights
 
@@ -104,6 +104,7 @@ class FilterBank:
         W = W.reshape(P, J, N, K, -1)
         if not jacobian:  # the density of tau = t / T_j: + log T_j
             W[..., 0] = W[..., 0] + torch.log(T)[None, :, None, None]
+        W = unique_quadratic_weights(W, D)  # the symmetric products once: 10 rows, not 13
         self._W = np.ascontiguousarray(W.reshape(-1, W.shape[-1]).T.numpy())  # (Q, PJNK)
         self._Wp = np.ascontiguousarray(W.reshape(P, -1, W.shape[-1]).transpose(1, 2)
                                         .numpy())  # (P, Q, JNK): per-primitive features
@@ -136,15 +137,15 @@ class FilterBank:
         ``feature`` is a number, or one per primitive (P,) (a per-primitive reference).
         """
         P, J, N, K = self.shape
-        if np.ndim(feature) == 0:
-            x = np.array([t, speed, feature][:self.D]) - self.shift
-            lb = (quadratic_features(x) @ self._W).reshape(P, J, N, K)
+        if not isinstance(feature, np.ndarray):
+            x = np.array((t, speed, feature)[:self.D]) - self.shift
+            lb = (quadratic_features(x, True) @ self._W).reshape(P, J, N, K)
         else:
             x = np.empty((P, self.D))
             x[:, 0], x[:, 1] = t, speed
             if self.D > 2:
                 x[:, 2] = np.ravel(feature)
-            phi = quadratic_features(x - self.shift)  # (P, Q)
+            phi = quadratic_features(x - self.shift, True)  # (P, Q)
             lb = np.matmul(phi[:, None, :], self._Wp)[:, 0].reshape(P, J, N, K)
         return lb[..., 0] if K == 1 else logsumexp(lb, -1)
 

@@ -139,10 +139,17 @@ class OnlineRecognizer:
                 cfg.duration_bandwidth)
             inv_d = 1.0 / self.durations_
         self._inv_d = inv_d
-        covs = self._inflate(self.parameters.covs.clone(), cfg.feature_noise)
+        covs = self.parameters.covs.clone()
+        noise = self._feature_noise(covs, cfg.feature_noise)
         self.speed_shift_ = None
         if self.duration_aware:
             covs = self._duration_aware(phmms, thmms, pars, covs)
+        # The causal features are the offline ones plus estimation error: marginalising it
+        # adds its variance to every state's feature covariance (a state whose offline
+        # feature is exactly constant, e.g. the heading before moving, otherwise makes
+        # single samples swing the posterior by hundreds of nats).
+        idx = torch.arange(1, covs.shape[-1])
+        covs[..., idx, idx] += torch.as_tensor(noise**2)
         self.parameters = self.parameters._replace(covs=covs)
         self.bank = FilterBank(self.parameters, self._dt0, self.end_state, inv_d,
                                self.speed_shift_, cfg.jacobian)
@@ -172,11 +179,9 @@ class OnlineRecognizer:
         self.reset()
 
     # Set-up -------------------------------------------------------------------------------
-    def _inflate(self, covs, feature_noise):
-        """The causal features are the offline ones plus estimation error: marginalising it
-        adds its variance to every state's feature covariance (a state whose offline
-        feature is exactly constant, e.g. the heading before moving, otherwise makes single
-        samples swing the posterior by hundreds of nats)."""
+    def _feature_noise(self, covs, feature_noise):
+        """The standard deviations (F,) of the causal features' estimation error: a fraction
+        of the typical state spread, or absolute values."""
         F = covs.shape[-1] - 1
         var = torch.diagonal(covs, dim1=-2, dim2=-1)[..., 1:].reshape(-1, F).numpy()
         if np.ndim(feature_noise) == 0:
@@ -188,9 +193,7 @@ class OnlineRecognizer:
         if not (np.isfinite(noise).all() and (noise >= 0).all()):
             raise ValueError(f"feature_noise must be finite and >= 0, got {feature_noise}")
         self.feature_noise_ = noise
-        idx = torch.arange(1, F + 1)
-        covs[..., idx, idx] += torch.as_tensor(noise**2)
-        return covs
+        return noise
 
     def _duration_aware(self, phmms, thmms, pars, covs):
         """Speed shifts (P, J, N, K) and speed variances from the PHMMs' adapted demos

@@ -44,13 +44,24 @@ def logsumexp(a, axis=-1, keepdims: bool = False):
     Terms more than e^-600 below the slice's maximum are floored (see :func:`exp_floor`),
     which changes nothing in double precision.
     """
-    xp = namespace(a)
-    m = xp.amax(a, axis=axis, keepdims=True)
-    finite = xp.isfinite(m)
-    m = xp.where(finite, m, xp.zeros_like(m))
-    out = m + xp.log(xp.sum(exp_floor(a - m), axis=axis, keepdims=True))
-    out = xp.where(finite, out, xp.full_like(out, -np.inf))
-    return out if keepdims else out.squeeze(axis)
+    if isinstance(a, torch.Tensor):
+        m = torch.amax(a, dim=axis, keepdim=True)
+        finite = torch.isfinite(m)
+        m = torch.where(finite, m, torch.zeros_like(m))
+        out = m + torch.log(torch.sum(exp_floor(a - m), dim=axis, keepdim=True))
+        out = torch.where(finite, out, torch.full_like(out, -np.inf))
+        return out if keepdims else out.squeeze(axis)
+    # NumPy: the ufuncs' own reduce (no Python wrappers: this runs on every online sample),
+    # and the -inf handling only where a slice has no finite term.
+    m = np.maximum.reduce(a, axis=axis, keepdims=True)
+    finite = np.isfinite(m)
+    if finite.all():
+        out = m + np.log(np.add.reduce(exp_floor(a - m), axis=axis, keepdims=True))
+    else:
+        m = np.where(finite, m, 0.0)
+        out = m + np.log(np.add.reduce(exp_floor(a - m), axis=axis, keepdims=True))
+        out[~finite] = -np.inf
+    return out if keepdims else np.squeeze(out, axis)
 
 
 def logaddexp(x, y):

@@ -35,6 +35,7 @@ __all__ = [
     "mvn_log_prob",
     "quadratic_features",
     "safe_cholesky",
+    "unique_quadratic_weights",
 ]
 
 _LOG_2PI = math.log(2 * math.pi)
@@ -89,16 +90,51 @@ def mvn_log_prob(x: torch.Tensor, means: torch.Tensor, covs: torch.Tensor | None
     return -0.5 * (maha + logdet + D * _LOG_2PI)
 
 
-def quadratic_features(x):
+def quadratic_features(x, unique: bool = False):
     """``[1, x, vec(x x^T)]`` of shape (..., 1 + D + D^2) (NumPy or torch, as ``x``).
 
     Every Gaussian log-density is linear in these features (:func:`gaussian_weights`), so
     the emissions of all states of all models are one batched matrix product, and the
-    M-step's sufficient statistics (counts, sums, scatter) are one more.
+    M-step's sufficient statistics (counts, sums, scatter) are one more. ``unique``: the
+    products ``x_i x_j`` for ``i <= j`` only, (..., 1 + D + D (D + 1) / 2), against weights
+    folded by :func:`unique_quadratic_weights` (a shorter product per evaluation).
     """
     xp = namespace(x)
-    outer = (x[..., :, None] * x[..., None, :]).reshape(*x.shape[:-1], -1)
+    if unique:
+        i, j = _triu(x.shape[-1])
+        if xp is np and x.ndim == 1:  # one sample (the online path): no concatenation
+            D = x.shape[0]
+            out = np.empty(1 + D + len(i))
+            out[0] = 1.0
+            out[1:1 + D] = x
+            np.multiply(x[i], x[j], out=out[1 + D:])
+            return out
+        outer = x[..., i] * x[..., j]
+    else:
+        outer = (x[..., :, None] * x[..., None, :]).reshape(*x.shape[:-1], -1)
     return xp.concatenate([xp.ones_like(x[..., :1]), x, outer], axis=-1)
+
+
+_TRIU = {}
+
+
+def _triu(D):
+    """Row and column indices of the upper triangle (cached: the online path calls it per
+    sample)."""
+    if D not in _TRIU:
+        _TRIU[D] = np.triu_indices(D)
+    return _TRIU[D]
+
+
+def unique_quadratic_weights(W, D: int):
+    """Weights on ``quadratic_features(x, unique=True)`` from weights ``W`` (..., 1 + D +
+    D^2) on the full features: the symmetric pairs ``(i, j)``, ``(j, i)`` summed."""
+    i, j = _triu(D)
+    quad = W[..., 1 + D:].reshape(*W.shape[:-1], D, D)
+    folded = quad[..., i, j] + quad[..., j, i] * torch.as_tensor(i != j, dtype=W.dtype) \
+        if isinstance(W, torch.Tensor) else quad[..., i, j] + quad[..., j, i] * (i != j)
+    xp = namespace(W)
+    return xp.concatenate([W[..., :1 + D], folded], axis=-1)
 
 
 def gaussian_weights(means: torch.Tensor, covs: torch.Tensor, shift=None,

@@ -398,8 +398,12 @@ def filter_step(log_alpha, log_stay, log_move, log_factor):
     log_factor : (..., N)
         This step's emission log-likelihoods (and any per-state factor).
     """
-    stay = log_alpha + log_stay
-    move = log_alpha[..., :-1] + log_move
-    out = stay + log_factor
-    out[..., 1:] = logaddexp(stay[..., 1:], move) + log_factor[..., 1:]
-    return out
+    out = log_alpha + log_stay
+    if isinstance(out, np.ndarray):  # in place: the online per-sample path
+        out[..., 1:] = logaddexp(out[..., 1:], log_alpha[..., :-1] + log_move)
+        out += log_factor
+        return out
+    # torch: no in-place write over a tensor autograd still needs
+    out = torch.cat([out[..., :1], logaddexp(out[..., 1:], log_alpha[..., :-1] + log_move)],
+                    -1)
+    return out + log_factor
