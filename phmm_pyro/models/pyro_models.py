@@ -31,6 +31,7 @@ from pyro.distributions import constraints
 
 from ..distributions.thmm import TimeBasedHMMDistribution
 from ..infer.em import Prior, initial_params, log_prior
+from ..ops.chain import stay_to_transition
 from ..ops.packing import Packed
 from ..ops.thmm import DTYPE, THMMParams, left_to_right_mask
 
@@ -79,14 +80,7 @@ class CovariancePrior(dist.TorchDistribution):
 
 def _moves_to_trans(moves, end_state):
     """(N, 2) stay/move probabilities -> the (N, N) left-to-right matrix."""
-    N = moves.shape[-2]
-    idx = torch.arange(N, device=moves.device)
-    trans = torch.zeros(*moves.shape[:-2], N, N, dtype=moves.dtype, device=moves.device)
-    trans[..., idx, idx] = moves[..., 0]
-    trans[..., idx[:-1], idx[:-1] + 1] = moves[..., :-1, 1]
-    if not end_state:
-        trans[..., N - 1, N - 1] = 1.0
-    return trans
+    return stay_to_transition(moves[..., 0], end_state)
 
 
 def sites_to_params(values: dict, end_state: bool = True) -> THMMParams:

@@ -27,7 +27,7 @@ import torch
 from ..distributions.thmm import TimeBasedHMMDistribution
 from ..infer.em import BACKENDS, Prior, default_backend, e_step, run_em
 from ..ops import forward_backward, gmr, posteriors_discrete_hmm, viterbi
-from ..ops.chain import expected_state_durations, expected_steps, stay_of
+from ..ops.chain import expected_state_durations, expected_steps, stay_of, stay_to_transition
 from ..ops.packing import pack
 from ..ops.thmm import DTYPE, THMMParams, hmm_factors
 from .inputs import TIME_AXES, check_sequences, time_input
@@ -435,13 +435,21 @@ class TimeBasedHMM:
         t = np.linspace(0.0, duration, M)
         tau = t / duration if self.time_axis == "phase" else t
         N, K, D = p.means.shape
+        out = list(range(1, D))
+        if weighting == "gmr" and p.means.device.type == "cpu":
+            # NumPy: a few small arrays, where torch's per-op cost would dominate.
+            q = [a.detach().numpy() for a in p]
+            share = expected_state_durations(stay_of(q[0]))
+            w = ((share / share.sum())[:, None] * q[1]).reshape(-1)
+            res = gmr(w, q[2].reshape(N * K, D), q[3].reshape(N * K, D, D), [0], out,
+                      tau[:, None])
+            return t, res.mean, res.cov
         share = expected_state_durations(stay_of(p.trans))
         share = share / share.sum()
         w = (share[:, None] * p.weights).reshape(-1)
         means = p.means.reshape(N * K, D)
         covs = p.covs.reshape(N * K, D, D)
         x_in = torch.as_tensor(tau, dtype=DTYPE, device=means.device)[:, None]
-        out = list(range(1, D))
         if weighting == "gmr":
             res = gmr(w, means, covs, [0], out, x_in)
             return t, res.mean.cpu().numpy(), res.cov.cpu().numpy()
@@ -449,23 +457,21 @@ class TimeBasedHMM:
             raise ValueError(f"weighting must be 'gmr' or 'forward', got {weighting!r}")
         from ..ops import gaussian_condition
 
-        cm, cc, logm = gaussian_condition(means, covs, [0], out, x_in)  # (M,NK,O)...
+        _, _, logm = gaussian_condition(means, covs, [0], out, x_in, with_cov=False)
         # Forward variable of the chain over states with time-only emissions.
-        comp_w = p.weights.reshape(N * K)
-        log_state = torch.logsumexp((torch.log(comp_w) + logm).reshape(M, N, K), -1)
+        comp = (torch.log(p.weights.reshape(N * K)) + logm).reshape(M, N, K)
+        log_state = torch.logsumexp(comp, -1)  # (M, N)
         log_init = torch.full((N,), -math.inf, dtype=DTYPE, device=means.device)
         log_init[0] = 0.0
-        A = p.trans.clone()
-        if self.end_state:
-            A[N - 1] = 0.0
-            A[N - 1, N - 1] = 1.0
+        A = stay_to_transition(stay_of(p.trans), end_state=False) if self.end_state else p.trans
         post = forward_backward(log_init, torch.log(A), log_state[None])
-        h_state = post.gamma[0]  # (M, N)
-        hk = (h_state[:, :, None] * torch.softmax(
-            (torch.log(comp_w) + logm).reshape(M, N, K), -1)).reshape(M, N * K)
-        mean = torch.einsum("mk,mko->mo", hk, cm)
-        second = cc[None] + cm[..., :, None] * cm[..., None, :]
-        cov = torch.einsum("mk,mkab->mab", hk, second) - mean[..., :, None] * mean[..., None, :]
+        # h_ik(t) = P(state i at t) w_ik N_ik(t) / sum_k' w_ik' N_ik'(t): GMR with the
+        # component prior weights P(state i at t) w_ik / p_i(t).
+        with torch.no_grad():
+            log_h_state = torch.log(post.gamma[0])
+        log_w = (log_h_state - log_state)[:, :, None] + torch.log(p.weights)[None]
+        res = gmr(log_w.reshape(M, N * K), means, covs, [0], out, x_in, log_weights=True)
+        mean, cov = res.mean, res.cov
         return t, mean.cpu().numpy(), cov.cpu().numpy()
 
 

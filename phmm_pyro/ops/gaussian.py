@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from .backend import namespace
+from .backend import logsumexp, namespace
 
 __all__ = [
     "GMRResult",
@@ -41,8 +41,14 @@ __all__ = [
 _LOG_2PI = math.log(2 * math.pi)
 
 
-def safe_cholesky(cov: torch.Tensor, what: str = "covariance") -> torch.Tensor:
-    """Cholesky factor of (a batch of) covariances, with a clear error if one is not PD."""
+def safe_cholesky(cov, what: str = "covariance"):
+    """Cholesky factor of (a batch of) covariances, with a clear error if one is not PD
+    (NumPy or torch, as ``cov``)."""
+    if isinstance(cov, np.ndarray):
+        try:
+            return np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:
+            raise ValueError(f"{what} is not positive definite") from None
     L, info = torch.linalg.cholesky_ex(cov)
     if bool((info > 0).any()):
         bad = torch.nonzero(info > 0)[0].tolist()
@@ -50,9 +56,23 @@ def safe_cholesky(cov: torch.Tensor, what: str = "covariance") -> torch.Tensor:
     return L
 
 
-def mvn_log_prob(x: torch.Tensor, means: torch.Tensor, covs: torch.Tensor | None = None,
-                 chol: torch.Tensor | None = None) -> torch.Tensor:
-    """Log density of ``x`` under Gaussians; all arguments broadcast.
+def _solve_lower(L, B):
+    """``L^-1 B`` for lower-triangular L (..., D, D) and B (..., D, n)."""
+    if isinstance(L, np.ndarray):
+        return np.linalg.solve(L, B)
+    return torch.linalg.solve_triangular(L, B, upper=False)
+
+
+def _log_diagonal_sum(L):
+    """``sum_i log L_ii`` over the last two axes."""
+    if isinstance(L, np.ndarray):
+        return np.log(np.diagonal(L, axis1=-2, axis2=-1)).sum(-1)
+    return torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+
+
+def mvn_log_prob(x, means, covs=None, chol=None):
+    """Log density of ``x`` under Gaussians; all arguments broadcast (NumPy or torch,
+    differentiable in torch).
 
     Parameters
     ----------
@@ -63,7 +83,7 @@ def mvn_log_prob(x: torch.Tensor, means: torch.Tensor, covs: torch.Tensor | None
 
     Returns
     -------
-    Tensor of shape ``broadcast(x, means)[:-1]`` (and the covariances' batch).
+    array of shape ``broadcast(x, means)[:-1]`` (and the covariances' batch).
 
     When the covariances' batch is the trailing part of the broadcast batch (``x`` (M, K, D)
     against K Gaussians), the M evaluations are the right-hand sides of one triangular solve
@@ -71,23 +91,25 @@ def mvn_log_prob(x: torch.Tensor, means: torch.Tensor, covs: torch.Tensor | None
     """
     if chol is None:
         chol = safe_cholesky(covs)
+    xp = namespace(chol)
     D = x.shape[-1]
     diff = x - means
-    cb = chol.shape[:-2]
-    shape = torch.broadcast_shapes(cb, diff.shape[:-1])
-    diff = diff.expand(*shape, D)
+    cb = tuple(chol.shape[:-2])
+    shape = tuple(np.broadcast_shapes(cb, tuple(diff.shape[:-1])))
+    diff = np.broadcast_to(diff, (*shape, D)) if xp is np else diff.expand(*shape, D)
     lead = shape[:len(shape) - len(cb)]
-    if tuple(shape[len(lead):]) == tuple(cb) and len(lead):
-        n = int(np.prod(lead))
-        rhs = diff.reshape(n, *cb, D).movedim(0, -1)  # (*cb, D, n)
-        z = torch.linalg.solve_triangular(chol, rhs, upper=False)
-        maha = (z * z).sum(-2).movedim(-1, 0).reshape(*lead, *cb)
+    if shape[len(lead):] == cb and len(lead):
+        n, c = int(np.prod(lead)), int(np.prod(cb))
+        flat = diff.reshape(n, c, D)
+        rhs = (flat.transpose(1, 2, 0) if xp is np else flat.permute(1, 2, 0)).reshape(
+            *cb, D, n)  # the evaluations as right-hand sides
+        z = _solve_lower(chol, rhs)
+        maha = (z * z).sum(-2).reshape(c, n).T.reshape(*lead, *cb)
     else:
-        z = torch.linalg.solve_triangular(chol.expand(*shape, D, D), diff.unsqueeze(-1),
-                                          upper=False).squeeze(-1)
+        L = np.broadcast_to(chol, (*shape, D, D)) if xp is np else chol.expand(*shape, D, D)
+        z = _solve_lower(L, diff[..., None])[..., 0]
         maha = (z * z).sum(-1)
-    logdet = 2 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
-    return -0.5 * (maha + logdet + D * _LOG_2PI)
+    return -0.5 * (maha + 2 * _log_diagonal_sum(chol) + D * _LOG_2PI)
 
 
 def quadratic_features(x, unique: bool = False):
@@ -155,12 +177,13 @@ def gaussian_weights(means: torch.Tensor, covs: torch.Tensor, shift=None,
     return torch.cat([const[..., None], pmu, -0.5 * prec.flatten(-2)], -1)
 
 
-def _split(idx, D):
-    """Indices as a slice where they are contiguous (views, no gathers), else a tensor."""
+def _split(idx, D, numpy, like):
+    """Indices as a slice where they are contiguous (views, no gathers), else an array."""
     idx = [int(i) for i in idx]
     if idx and idx == list(range(idx[0], idx[0] + len(idx))):
         return slice(idx[0], idx[0] + len(idx))
-    return torch.as_tensor(idx, dtype=torch.long)
+    return np.asarray(idx, dtype=np.int64) if numpy else \
+        torch.as_tensor(idx, dtype=torch.long, device=like.device)
 
 
 def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True):
@@ -191,17 +214,15 @@ def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True
     if x_in.shape[-1] != len(in_idx):
         raise ValueError(f"expected x_in with {len(in_idx)} input dimensions, got "
                          f"{x_in.shape[-1]}")
-    i, o = _split(in_idx, D), _split(out_idx, D)
-    if isinstance(i, torch.Tensor):
-        i = i.to(means.device)
-    if isinstance(o, torch.Tensor):
-        o = o.to(means.device)
+    numpy = isinstance(means, np.ndarray)
+    i, o = _split(in_idx, D, numpy, means), _split(out_idx, D, numpy, means)
     mu_i, mu_o = means[:, i], means[:, o]
     s_ii = covs[:, i][:, :, i]
     s_oi = covs[:, o][:, :, i]
     chol = safe_cholesky(s_ii, "input covariance")
-    # gain_k = S_oi S_ii^-1, via the Cholesky factor.
-    gain = torch.cholesky_solve(s_oi.transpose(-1, -2), chol).transpose(-1, -2)  # (K, O, I)
+    # gain_k = S_oi S_ii^-1, via the Cholesky factor (torch) or a solve (NumPy).
+    gain = (np.linalg.solve(s_ii, s_oi.swapaxes(-1, -2)) if numpy else
+            torch.cholesky_solve(s_oi.transpose(-1, -2), chol)).swapaxes(-1, -2)  # (K, O, I)
     diff = x_in[:, None, :] - mu_i[None]  # (M, K, I)
     # Broadcast products, not batched matmuls: M * K tiny (O, I) products are dominated
     # by per-matrix overhead.
@@ -209,8 +230,8 @@ def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True
     cond_cov = None
     if with_cov:
         s_oo = covs[:, o][:, :, o]
-        cond_cov = s_oo - gain @ s_oi.transpose(-1, -2)
-        cond_cov = 0.5 * (cond_cov + cond_cov.transpose(-1, -2))
+        cond_cov = s_oo - gain @ s_oi.swapaxes(-1, -2)
+        cond_cov = 0.5 * (cond_cov + cond_cov.swapaxes(-1, -2))
     log_marginal = mvn_log_prob(x_in[:, None, :], mu_i, chol=chol)
     return cond_mean, cond_cov, log_marginal
 
@@ -224,7 +245,8 @@ class GMRResult(NamedTuple):
     responsibilities: torch.Tensor
 
 
-def gmr(weights, means, covs, in_idx, out_idx, x_in, with_cov: bool = True) -> GMRResult:
+def gmr(weights, means, covs, in_idx, out_idx, x_in, with_cov: bool = True,
+        log_weights: bool = False) -> GMRResult:
     """Gaussian mixture regression: the mixture's conditional mean and covariance.
 
     Parameters
@@ -239,15 +261,23 @@ def gmr(weights, means, covs, in_idx, out_idx, x_in, with_cov: bool = True) -> G
     with_cov : bool
         False: the mean and responsibilities only (``cov`` is None; much cheaper for many
         outputs).
+    log_weights : bool
+        ``weights`` are log weights (-inf allowed): for weights far below or above 1.
     """
-    squeeze = x_in.dim() == 1
+    xp = namespace(means)
+    squeeze = x_in.ndim == 1
     x_in = x_in.reshape(1, -1) if squeeze else x_in
     cond_mean, cond_cov, log_marg = gaussian_condition(means, covs, in_idx, out_idx, x_in,
                                                        with_cov)
-    logh = torch.log(weights.clamp_min(0)) + log_marg
+    with np.errstate(divide="ignore"):
+        logh = (weights if log_weights else xp.log(weights.clip(min=0))) + log_marg
     # Far outside every component all log_marg are hugely negative; normalise in log space.
-    h = torch.softmax(logh, dim=-1)
-    if not bool(torch.isfinite(h).all()):
+    if xp is np:
+        with np.errstate(invalid="ignore"):
+            h = np.exp(logh - logsumexp(logh, -1, keepdims=True))
+    else:
+        h = torch.softmax(logh, dim=-1)
+    if not bool(xp.isfinite(h).all()):
         raise ValueError("GMR responsibilities are not finite (all weights zero?)")
     mean = (h[..., None] * cond_mean).sum(1)
     if not with_cov:
@@ -258,7 +288,7 @@ def gmr(weights, means, covs, in_idx, out_idx, x_in, with_cov: bool = True) -> G
     second = (h @ cond_cov.reshape(-1, n_out * n_out)).reshape(-1, n_out, n_out) + \
         (hm[..., :, None] * cond_mean[..., None, :]).sum(1)
     cov = second - mean[..., :, None] * mean[..., None, :]
-    cov = 0.5 * (cov + cov.transpose(-1, -2))
+    cov = 0.5 * (cov + cov.swapaxes(-1, -2))
     if squeeze:
         return GMRResult(mean[0], cov[0], h[0])
     return GMRResult(mean, cov, h)
