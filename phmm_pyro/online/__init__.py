@@ -79,7 +79,7 @@ from __future__ import annotations
 
 from .config import RecognizerConfig
 from .encoder import OnlineInvariantEncoder
-from .filter import FilterBank, duration_aware_speed, duration_grid
+from .filter import FilterBank, duration_aware_speed, duration_aware_states, duration_grid
 from .plot import plot_recognition
 from .position import DemoPaths, PositionModel, mean_path_length
 from .recognizer import STREAM, OnlineEstimate, OnlineRecognizer, recognize_trajectory
@@ -88,5 +88,5 @@ from .rule import DisagreementRule
 
 __all__ = ["STREAM", "DemoPaths", "DisagreementRule", "FilterBank", "OnlineEstimate",
            "OnlineInvariantEncoder", "OnlineRecognizer", "PositionModel", "RecognizerConfig",
-           "duration_aware_speed", "duration_grid", "mean_path_length", "plot_recognition",
+           "duration_aware_speed", "duration_aware_states", "duration_grid", "mean_path_length", "plot_recognition",
            "predict_remainder", "recognize_trajectory"]

@@ -21,7 +21,8 @@ from ..ops.gaussian import quadratic_features, unique_quadratic_weights
 from ..ops.hmm import filter_start, filter_step
 from ..ops.thmm import DTYPE, THMMParams, emission_weights
 
-__all__ = ["FilterBank", "duration_grid"]
+__all__ = ["FilterBank", "duration_aware_speed", "duration_aware_states", "duration_grid",
+           "feature_noise"]
 
 
 def duration_grid(train_durations, durations=64, margin: float = 1.5,
@@ -189,3 +190,45 @@ def duration_aware_speed(adapted_speed, train_durations, speed_var, durations, c
     centre = x.mean() if centre is None else centre
     shift = b[None] * (1.0 / np.asarray(durations, dtype=np.float64) - centre)[:, None, None]
     return shift, new
+
+
+def duration_aware_states(phmms, covs, durations, centres):
+    """Speed shifts (P, J, N, K) and the covariances (P, N, K, D, D) with the speed
+    variances :func:`duration_aware_speed` leaves, from each PHMM's adapted demos
+    (``phmm.adapted_parameters()``); a primitive without samples of f, or whose adjusted
+    covariance would not be positive definite, keeps its own."""
+    P, N, K = covs.shape[:3]
+    shifts = np.zeros((P, len(durations), N, K))
+    for i, phmm in enumerate(phmms):
+        try:
+            adapted = phmm.adapted_parameters()
+        except RuntimeError:  # no samples of f: nothing to regress on
+            continue
+        out = duration_aware_speed(adapted.means[..., 1].detach().cpu().numpy(),
+                                   phmm.thmm.training_durations(),
+                                   covs[i, :, :, 1, 1].numpy(), durations, centres[i])
+        if out is None:
+            continue
+        shift, new = out
+        trial = covs[i].clone()
+        trial[:, :, 1, 1] = torch.as_tensor(new)
+        if (torch.linalg.eigvalsh(trial)[..., 0] > 0).all():
+            covs[i] = trial
+        shifts[i] = shift
+    return covs, shifts
+
+
+def feature_noise(covs, spec):
+    """The standard deviations (F,) of the causal features' estimation error: ``spec`` a
+    fraction of the typical state spread (a number) or the values themselves (F numbers)."""
+    F = covs.shape[-1] - 1
+    var = torch.diagonal(covs, dim1=-2, dim2=-1)[..., 1:].reshape(-1, F).numpy()
+    if np.ndim(spec) == 0:
+        noise = float(spec) * np.sqrt(var.mean(0))
+    else:
+        noise = np.asarray(spec, dtype=np.float64).ravel()
+        if noise.shape != (F,):
+            raise ValueError(f"feature_noise: expected {F} values, got {noise.shape}")
+    if not (np.isfinite(noise).all() and (noise >= 0).all()):
+        raise ValueError(f"feature_noise must be finite and >= 0, got {spec}")
+    return noise

@@ -18,10 +18,10 @@ from ..ops.kinematics import path_length
 from ..ops.thmm import THMMParams
 from .config import RecognizerConfig
 from .encoder import OnlineInvariantEncoder
-from .filter import FilterBank, duration_aware_speed, duration_grid
+from .filter import FilterBank, duration_aware_states, duration_grid, feature_noise
 from .position import DemoPaths, PositionModel
 
-__all__ = ["STREAM", "OnlineEstimate", "OnlineRecognizer", "recognize_trajectory"]
+__all__ = ["STREAM", "OnlineEstimate", "OnlineRecognizer", "check_sample", "recognize_trajectory"]
 
 STREAM = "online stream"  # the ``source`` named in errors about streamed samples
 
@@ -140,10 +140,13 @@ class OnlineRecognizer:
             inv_d = 1.0 / self.durations_
         self._inv_d = inv_d
         covs = self.parameters.covs.clone()
-        noise = self._feature_noise(covs, cfg.feature_noise)
+        noise = self.feature_noise_ = feature_noise(covs, cfg.feature_noise)
         self.speed_shift_ = None
         if self.duration_aware:
-            covs = self._duration_aware(phmms, thmms, pars, covs)
+            centres = [None if cfg.model == "thmm" else 1.0 / m.expected_duration(q)
+                       for m, q in zip(thmms, pars, strict=True)]
+            covs, self.speed_shift_ = duration_aware_states(phmms, covs, self.durations_,
+                                                            centres)
         # The causal features are the offline ones plus estimation error: marginalising it
         # adds its variance to every state's feature covariance (a state whose offline
         # feature is exactly constant, e.g. the heading before moving, otherwise makes
@@ -162,7 +165,7 @@ class OnlineRecognizer:
                 base.moving_fraction * min(float(m.lambda_bar.means[..., 1].max())
                                           for m in phmms), 1e-6),
             ref_distance=cfg.ref_distance if cfg.ref_distance is not None else
-            self._ref_distance(base, thmms))
+            _ref_distance(base, thmms, [lib.starts[p] for p in self.primitives]))
         self._phi0 = None
         if cfg.reference == "start" and base.features == "heading":
             self._phi0 = np.array([lib.starts[p][2] for p in self.primitives])
@@ -179,57 +182,6 @@ class OnlineRecognizer:
         self.reset()
 
     # Set-up -------------------------------------------------------------------------------
-    def _feature_noise(self, covs, feature_noise):
-        """The standard deviations (F,) of the causal features' estimation error: a fraction
-        of the typical state spread, or absolute values."""
-        F = covs.shape[-1] - 1
-        var = torch.diagonal(covs, dim1=-2, dim2=-1)[..., 1:].reshape(-1, F).numpy()
-        if np.ndim(feature_noise) == 0:
-            noise = float(feature_noise) * np.sqrt(var.mean(0))
-        else:
-            noise = np.asarray(feature_noise, dtype=np.float64).ravel()
-            if noise.shape != (F,):
-                raise ValueError(f"feature_noise: expected {F} values, got {noise.shape}")
-        if not (np.isfinite(noise).all() and (noise >= 0).all()):
-            raise ValueError(f"feature_noise must be finite and >= 0, got {feature_noise}")
-        self.feature_noise_ = noise
-        return noise
-
-    def _duration_aware(self, phmms, thmms, pars, covs):
-        """Speed shifts (P, J, N, K) and speed variances from the PHMMs' adapted demos
-        (:func:`~phmm_pyro.online.filter.duration_aware_speed`)."""
-        P, N, K = covs.shape[:3]
-        self.speed_shift_ = np.zeros((P, len(self.durations_), N, K))
-        for i, (phmm, thmm) in enumerate(zip(phmms, thmms, strict=True)):
-            try:
-                adapted = phmm.adapted_parameters()
-            except RuntimeError:  # no samples of f: nothing to regress on
-                continue
-            centre = None if self.config.model == "thmm" else \
-                1.0 / thmm.expected_duration(pars[i])
-            out = duration_aware_speed(adapted.means[..., 1].detach().cpu().numpy(),
-                                       thmm.training_durations(), covs[i, :, :, 1, 1].numpy(),
-                                       self.durations_, centre)
-            if out is None:
-                continue
-            shift, new = out
-            trial = covs[i].clone()
-            trial[:, :, 1, 1] = torch.as_tensor(new)
-            if (torch.linalg.eigvalsh(trial)[..., 0] > 0).all():
-                covs[i] = trial
-            self.speed_shift_[i] = shift
-        return covs
-
-    def _ref_distance(self, base, thmms):
-        # Offline: min(ref_distance, 10 % of the path length); online the length is not
-        # known yet, so 10 % of the shortest primitive's mean path length stands in for it.
-        lengths = []
-        for p, thmm in zip(self.primitives, thmms, strict=True):
-            t, mean, _ = thmm.generate()
-            lengths.append(path_length(decode(t, mean[:, 0], mean[:, 1], base.features,
-                                              self.library.starts[p])))
-        return float(min(base.ref_distance, 0.1 * min(lengths)))
-
     # Streaming ----------------------------------------------------------------------------
     def reset(self):
         """Forget the motion: the next sample starts a new one."""
@@ -244,26 +196,6 @@ class OnlineRecognizer:
         self._below_since = None
         self._flag = False
 
-    def _check_sample(self, t, x, y, z):
-        vals = {"t": t, "x": x, "y": y} if z is None else {"t": t, "x": x, "y": y, "z": z}
-        for k, v in vals.items():
-            try:
-                f = float(v)
-            except (TypeError, ValueError):
-                raise DemonstrationFormatError(
-                    "bad_value", f"sample {self._n}: {k} is not a number ({v!r})",
-                    source=STREAM) from None
-            if not math.isfinite(f):
-                raise DemonstrationFormatError(
-                    "bad_value", f"sample {self._n}: {k} is {f!r}, expected a finite number",
-                    source=STREAM)
-        t = float(t)
-        if self._t_prev is not None and not t > self._t_prev:
-            raise DemonstrationFormatError(
-                "time_not_increasing", f"sample {self._n}: t={t!r} does not increase "
-                f"(previous t={self._t_prev!r})", source=STREAM)
-        return t, float(x), float(y)
-
     def update(self, t, x, y, z=None) -> OnlineEstimate:
         """Take one sample (seconds, metres) and return the current estimate.
 
@@ -271,7 +203,7 @@ class OnlineRecognizer:
         Raises :class:`~phmm_pyro.data.DemonstrationFormatError` (``bad_value``,
         ``time_not_increasing``) for a bad sample, which is then not taken.
         """
-        t, x, y = self._check_sample(t, x, y, z)
+        t, x, y = check_sample(self._n, self._t_prev, t, x, y, z)
         speed, feat = self.encoder.update(t, x, y)
         if self._phi0 is not None:
             # Relative heading from each primitive's known start heading (reference="start").
@@ -419,6 +351,39 @@ class OnlineRecognizer:
         from .remainder import predict_remainder
 
         return predict_remainder(self, primitive, weighting, model, use_sentence)
+
+
+def check_sample(n, t_prev, t, x, y, z=None):
+    """One streamed sample as floats, or :class:`~phmm_pyro.data.DemonstrationFormatError`
+    (``bad_value``, ``time_not_increasing``) naming sample ``n``."""
+    vals = {"t": t, "x": x, "y": y} if z is None else {"t": t, "x": x, "y": y, "z": z}
+    for k, v in vals.items():
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            raise DemonstrationFormatError(
+                "bad_value", f"sample {n}: {k} is not a number ({v!r})", source=STREAM) from None
+        if not math.isfinite(f):
+            raise DemonstrationFormatError(
+                "bad_value", f"sample {n}: {k} is {f!r}, expected a finite number",
+                source=STREAM)
+    t = float(t)
+    if t_prev is not None and not t > t_prev:
+        raise DemonstrationFormatError(
+            "time_not_increasing", f"sample {n}: t={t!r} does not increase (previous "
+            f"t={t_prev!r})", source=STREAM)
+    return t, float(x), float(y)
+
+
+def _ref_distance(base, thmms, starts):
+    """The encoder's reference distance. Offline: min(ref_distance, 10 % of the path
+    length); online the length is not known yet, so 10 % of the shortest primitive's mean
+    path length stands in for it."""
+    lengths = []
+    for thmm, start in zip(thmms, starts, strict=True):
+        t, mean, _ = thmm.generate()
+        lengths.append(path_length(decode(t, mean[:, 0], mean[:, 1], base.features, start)))
+    return float(min(base.ref_distance, 0.1 * min(lengths)))
 
 
 def recognize_trajectory(recognizer: OnlineRecognizer, t, xy) -> pd.DataFrame:
