@@ -376,6 +376,11 @@ def test_chain_durations_and_transitions():
     np.testing.assert_allclose(remaining_steps(stay), [1 + 14, 3 + 10, 9])
     torch.testing.assert_close(remaining_steps(torch.as_tensor(stay)),
                                torch.as_tensor([15.0, 13.0, 9.0], dtype=torch.float64))
+    # Gradients through log(A) (whose forbidden entries are -inf) stay finite.
+    st = torch.tensor([0.5, 0.75, 0.9], dtype=torch.float64, requires_grad=True)
+    x = torch.randn(3, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    torch.logsumexp(torch.log(stay_to_transition(st, end_state=False)) + x, -1).sum().backward()
+    assert torch.isfinite(st.grad).all() and st.grad[:2].abs().min() > 0
     # Monte Carlo: a geometric stay per state (the exit after the last included).
     rng = np.random.default_rng(0)
     lengths = sum(rng.geometric(1 - a, size=200_000) for a in stay)

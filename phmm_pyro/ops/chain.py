@@ -33,20 +33,23 @@ def stay_to_transition(stay, end_state: bool = True):
 
     ``A[i, i] = a_ii``, ``A[i, i+1] = 1 - a_ii``; the last row holds ``a_NN`` alone (its
     exit is not a transition), or 1 without ``end_state`` (absorbing).
-    Differentiable (torch): built by masks, not in-place writes.
+    Differentiable (torch), with no gradient through the forbidden (zero) entries.
     """
     xp = namespace(stay)
-    N = stay.shape[-1]
-    if xp is torch:
-        eye = torch.eye(N, dtype=stay.dtype, device=stay.device)
-        sup = torch.diag(torch.ones(N - 1, dtype=stay.dtype, device=stay.device), 1)
-    else:
-        eye, sup = np.eye(N, dtype=stay.dtype), np.eye(N, k=1, dtype=stay.dtype)
     if not end_state:
         last = xp.zeros_like(stay)
         last[..., -1] = 1.0
         stay = xp.where(last > 0, last, stay)
-    return stay[..., :, None] * eye + (1.0 - stay)[..., :, None] * sup
+    if xp is torch:
+        # Placed on the two diagonals (no products with masks): the forbidden entries do not
+        # depend on ``stay``, so the -inf of their logs sends no NaN back through autograd.
+        return torch.diag_embed(stay) + torch.diag_embed(1.0 - stay[..., :-1], offset=1)
+    N = stay.shape[-1]
+    i = np.arange(N)
+    out = np.zeros((*stay.shape, N), dtype=stay.dtype)
+    out[..., i, i] = stay
+    out[..., i[:-1], i[:-1] + 1] = 1.0 - stay[..., :-1]
+    return out
 
 
 def expected_state_durations(stay):
