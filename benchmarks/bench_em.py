@@ -1,7 +1,7 @@
 """EM benchmark: phmm-pyro's batched tHMM vs hmmlearn's GaussianHMM (and pomegranate).
 
     python benchmarks/bench_em.py out=em.csv [n_iter=10] [datasets=[navigation,lasa]]
-        [scaling=true] [scaling_out=em_scaling.csv] [device=cpu]
+        [scaling=true] [scaling_out=em_scaling.csv] [device=cpu] [clock=wall|cpu]
 
 Systems: ``phmm-pyro`` (numpy E-step backend), ``phmm-pyro-pyro`` (the E-step through
 Pyro's DiscreteHMM), hmmlearn (scaling and log implementations), pomegranate. On a GPU run
@@ -52,7 +52,9 @@ DEFAULTS = {"out": "em.csv", "n_iter": 10, "repeats": 3, "datasets": ["navigatio
             "scaling": False, "scaling_out": "em_scaling.csv", "device": "cpu",
             "systems": ["phmm-pyro", "phmm-pyro-pyro", "hmmlearn", "hmmlearn-log",
                         "pomegranate"],
-            "_scaling_child": None}
+            "clock": "wall", "_scaling_child": None}
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+_clock = CLOCKS["wall"]  # clock=cpu: process CPU seconds, steadier on a shared machine
 
 
 def navigation_sequences(features="heading"):
@@ -96,13 +98,13 @@ def run_phmm(seqs, n_iter, device, backend="numpy"):
     tmpl = template(device, backend)
     tmpl.max_iter, tmpl.tol = n_iter, 0.0
     fit_thmms({k: v[:2] for k, v in seqs.items()}, template=tmpl)  # warm-up
-    start = time.perf_counter()
+    start = _clock()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         models = fit_thmms(seqs, template=tmpl)
     if device != "cpu":
         torch.cuda.synchronize()
-    elapsed = time.perf_counter() - start
+    elapsed = _clock() - start
     # n_iter M-steps and n_iter + 1 E-steps (the final parameters are scored too).
     ll = sum(float(m.score_samples(seqs[k]).sum()) for k, m in models.items())
     return elapsed / n_iter, ll
@@ -129,9 +131,9 @@ def run_hmmlearn(seqs, n_iter, init, implementation="scaling"):
         model.transmat_ = p["trans"]
         model.means_ = p["means"][:, 0]
         model.covars_ = p["covs"][:, 0]
-        start = time.perf_counter()
+        start = _clock()
         model.fit(X, lengths)
-        total += time.perf_counter() - start
+        total += _clock() - start
         ll += model.score(X, lengths)
     return total / n_iter, ll
 
@@ -154,9 +156,9 @@ def run_pomegranate(seqs, n_iter, init):
                          starts=torch.tensor(starts / starts.sum(), dtype=f32),
                          max_iter=n_iter, tol=1e-30, verbose=False)
         X = [torch.tensor(a, dtype=f32) for a in s]
-        start = time.perf_counter()
+        start = _clock()
         model.fit(X)
-        total += time.perf_counter() - start
+        total += _clock() - start
         ll += float(sum(model.log_probability(x[None]).sum() for x in X))
     return total / n_iter, ll
 
@@ -248,7 +250,11 @@ def main():
         length, count, n_iter, device = cfg._scaling_child
         scaling_child((int(length), int(count), int(n_iter), str(device)))
         return
-    print(f"machine: {machine()}")
+    global _clock
+    if cfg.clock not in CLOCKS:
+        raise SystemExit(f"error: clock must be one of {sorted(CLOCKS)}, got {cfg.clock!r}")
+    _clock = CLOCKS[cfg.clock]
+    print(f"machine: {machine()}, clock {cfg.clock}")
     table = main_table(cfg)
     table.to_csv(cfg.out, index=False)
     print()
