@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ModelFileError
+from ..ops.kinematics import segment_lengths
 from .format import DemonstrationSet
 from .validate import DemonstrationFormatError
 
@@ -36,7 +37,7 @@ def demo_motion(demo) -> tuple[float, float]:
     positions' differences overflow)."""
     pos = np.asarray(demo.pos, dtype=np.float64)
     with np.errstate(over="ignore", invalid="ignore"):
-        steps = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+        steps = segment_lengths(pos)
         extent = np.linalg.norm(pos - pos[0], axis=1).max()
         length = steps.sum()
     length = float(length) if np.isfinite(steps).all() else np.inf

@@ -10,7 +10,11 @@ on ``x_in``::
     Cov[x_out | x_in] = sum_k h_k (S_k^out|in + mu_k mu_k^T) - E E^T
 
 Any split of the dimensions into inputs and outputs is allowed; the same functions serve the
-tHMM's generation over time and the dependency model's conditioning on theta.
+tHMM's generation over time, the dependency model's conditioning on theta and the online
+recognizer's remainder. Everything is torch, differentiable and batched on any device; the
+one place the Gaussian log-density is written is :func:`mvn_log_prob` and, as the weights of
+the quadratic features ``[1, x, vec(x x^T)]`` (for many evaluations of fixed Gaussians),
+:func:`gaussian_weights`.
 """
 
 from __future__ import annotations
@@ -21,18 +25,30 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from .backend import logsumexp, namespace
+
 __all__ = [
-    "GMRConditioner",
     "GMRResult",
-    "safe_cholesky",
-    "mvn_log_prob",
     "gaussian_condition",
+    "gaussian_weights",
     "gmr",
+    "mvn_log_prob",
+    "quadratic_features",
+    "safe_cholesky",
+    "unique_quadratic_weights",
 ]
 
+_LOG_2PI = math.log(2 * math.pi)
 
-def safe_cholesky(cov: torch.Tensor, what: str = "covariance") -> torch.Tensor:
-    """Cholesky factor of (a batch of) covariances, with a clear error if one is not PD."""
+
+def safe_cholesky(cov, what: str = "covariance"):
+    """Cholesky factor of (a batch of) covariances, with a clear error if one is not PD
+    (NumPy or torch, as ``cov``)."""
+    if isinstance(cov, np.ndarray):
+        try:
+            return np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:
+            raise ValueError(f"{what} is not positive definite") from None
     L, info = torch.linalg.cholesky_ex(cov)
     if bool((info > 0).any()):
         bad = torch.nonzero(info > 0)[0].tolist()
@@ -40,33 +56,134 @@ def safe_cholesky(cov: torch.Tensor, what: str = "covariance") -> torch.Tensor:
     return L
 
 
-def mvn_log_prob(x: torch.Tensor, means: torch.Tensor, covs: torch.Tensor,
-                 chol: torch.Tensor | None = None) -> torch.Tensor:
-    """Log density of ``x`` under Gaussians; all arguments broadcast.
+def _solve_lower(L, B):
+    """``L^-1 B`` for lower-triangular L (..., D, D) and B (..., D, n)."""
+    if isinstance(L, np.ndarray):
+        return np.linalg.solve(L, B)
+    return torch.linalg.solve_triangular(L, B, upper=False)
+
+
+def _log_diagonal_sum(L):
+    """``sum_i log L_ii`` over the last two axes."""
+    if isinstance(L, np.ndarray):
+        return np.log(np.diagonal(L, axis1=-2, axis2=-1)).sum(-1)
+    return torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+
+
+def mvn_log_prob(x, means, covs=None, chol=None):
+    """Log density of ``x`` under Gaussians; all arguments broadcast (NumPy or torch,
+    differentiable in torch).
 
     Parameters
     ----------
     x : (..., D)
     means : (..., D)
     covs : (..., D, D)
-    chol : optional precomputed Cholesky factor of ``covs``.
+    chol : optional precomputed Cholesky factor of ``covs`` (then ``covs`` may be None).
+
+    Returns
+    -------
+    array of shape ``broadcast(x, means)[:-1]`` (and the covariances' batch).
+
+    When the covariances' batch is the trailing part of the broadcast batch (``x`` (M, K, D)
+    against K Gaussians), the M evaluations are the right-hand sides of one triangular solve
+    per Gaussian instead of M * K solves.
     """
     if chol is None:
         chol = safe_cholesky(covs)
+    xp = namespace(chol)
     D = x.shape[-1]
     diff = x - means
-    # Solve L z = diff by broadcasting a triangular solve over the batch.
-    shape = torch.broadcast_shapes(chol.shape[:-2], diff.shape[:-1])
-    z = torch.linalg.solve_triangular(
-        chol.expand(*shape, D, D), diff.expand(*shape, D).unsqueeze(-1), upper=False
-    ).squeeze(-1)
-    maha = (z * z).sum(-1)
+    cb = tuple(chol.shape[:-2])
+    shape = tuple(np.broadcast_shapes(cb, tuple(diff.shape[:-1])))
+    diff = np.broadcast_to(diff, (*shape, D)) if xp is np else diff.expand(*shape, D)
+    lead = shape[:len(shape) - len(cb)]
+    if shape[len(lead):] == cb and len(lead):
+        n, c = int(np.prod(lead)), int(np.prod(cb))
+        flat = diff.reshape(n, c, D)
+        rhs = (flat.transpose(1, 2, 0) if xp is np else flat.permute(1, 2, 0)).reshape(
+            *cb, D, n)  # the evaluations as right-hand sides
+        z = _solve_lower(chol, rhs)
+        maha = (z * z).sum(-2).reshape(c, n).T.reshape(*lead, *cb)
+    else:
+        L = np.broadcast_to(chol, (*shape, D, D)) if xp is np else chol.expand(*shape, D, D)
+        z = _solve_lower(L, diff[..., None])[..., 0]
+        maha = (z * z).sum(-1)
+    return -0.5 * (maha + 2 * _log_diagonal_sum(chol) + D * _LOG_2PI)
+
+
+def quadratic_features(x, unique: bool = False):
+    """``[1, x, vec(x x^T)]`` of shape (..., 1 + D + D^2) (NumPy or torch, as ``x``).
+
+    Every Gaussian log-density is linear in these features (:func:`gaussian_weights`), so
+    the emissions of all states of all models are one batched matrix product, and the
+    M-step's sufficient statistics (counts, sums, scatter) are one more. ``unique``: the
+    products ``x_i x_j`` for ``i <= j`` only, (..., 1 + D + D (D + 1) / 2), against weights
+    folded by :func:`unique_quadratic_weights` (a shorter product per evaluation).
+    """
+    xp = namespace(x)
+    if unique:
+        i, j = _triu(x.shape[-1])
+        if xp is np and x.ndim == 1:  # one sample (the online path): no concatenation
+            D = x.shape[0]
+            out = np.empty(1 + D + len(i))
+            out[0] = 1.0
+            out[1:1 + D] = x
+            np.multiply(x[i], x[j], out=out[1 + D:])
+            return out
+        outer = x[..., i] * x[..., j]
+    else:
+        outer = (x[..., :, None] * x[..., None, :]).reshape(*x.shape[:-1], -1)
+    return xp.concatenate([xp.ones_like(x[..., :1]), x, outer], axis=-1)
+
+
+_TRIU = {}
+
+
+def _triu(D):
+    """Row and column indices of the upper triangle (cached: the online path calls it per
+    sample)."""
+    if D not in _TRIU:
+        _TRIU[D] = np.triu_indices(D)
+    return _TRIU[D]
+
+
+def unique_quadratic_weights(W, D: int):
+    """Weights on ``quadratic_features(x, unique=True)`` from weights ``W`` (..., 1 + D +
+    D^2) on the full features: the symmetric pairs ``(i, j)``, ``(j, i)`` summed."""
+    i, j = _triu(D)
+    quad = W[..., 1 + D:].reshape(*W.shape[:-1], D, D)
+    folded = quad[..., i, j] + quad[..., j, i] * torch.as_tensor(i != j, dtype=W.dtype) \
+        if isinstance(W, torch.Tensor) else quad[..., i, j] + quad[..., j, i] * (i != j)
+    xp = namespace(W)
+    return xp.concatenate([W[..., :1 + D], folded], axis=-1)
+
+
+def gaussian_weights(means: torch.Tensor, covs: torch.Tensor, shift=None,
+                     what: str = "covariance") -> torch.Tensor:
+    """Weights W with ``log N(x | mu, S) = quadratic_features(x - shift) . W``.
+
+    ``means`` (..., D), ``covs`` (..., D, D), ``shift`` broadcasting against ``means``
+    (default 0); returns (..., 1 + D + D^2). Centring by ``shift`` (any point near the data)
+    keeps the expansion well conditioned.
+    """
+    D = means.shape[-1]
+    chol = safe_cholesky(covs, what)
+    prec = torch.cholesky_inverse(chol)
     logdet = 2 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
-    return -0.5 * (maha + logdet + D * math.log(2 * math.pi))
+    mu = means if shift is None else means - shift
+    pmu = (prec @ mu[..., None])[..., 0]
+    const = -0.5 * (logdet + D * _LOG_2PI) - 0.5 * (mu * pmu).sum(-1)
+    return torch.cat([const[..., None], pmu, -0.5 * prec.flatten(-2)], -1)
 
 
-def _index(idx, D, device):
-    return torch.as_tensor(list(idx), dtype=torch.long, device=device)
+def _split(idx, D, numpy, like):
+    """Indices as a slice where they are contiguous (views, no gathers), else an array."""
+    idx = [int(i) for i in idx]
+    if idx and idx == list(range(idx[0], idx[0] + len(idx))):
+        return slice(idx[0], idx[0] + len(idx))
+    return np.asarray(idx, dtype=np.int64) if numpy else \
+        torch.as_tensor(idx, dtype=torch.long, device=like.device)
 
 
 def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True):
@@ -92,26 +209,30 @@ def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True
         ``log N(x_in | mu_k^in, S_k^in,in)``.
     """
     D = means.shape[-1]
-    i = _index(in_idx, D, means.device)
-    o = _index(out_idx, D, means.device)
-    if len(set(i.tolist()) & set(o.tolist())):
+    if set(map(int, in_idx)) & set(map(int, out_idx)):
         raise ValueError(f"input and output dimensions overlap: {in_idx} / {out_idx}")
-    if x_in.shape[-1] != len(i):
-        raise ValueError(f"expected x_in with {len(i)} input dimensions, got {x_in.shape[-1]}")
+    if x_in.shape[-1] != len(in_idx):
+        raise ValueError(f"expected x_in with {len(in_idx)} input dimensions, got "
+                         f"{x_in.shape[-1]}")
+    numpy = isinstance(means, np.ndarray)
+    i, o = _split(in_idx, D, numpy, means), _split(out_idx, D, numpy, means)
     mu_i, mu_o = means[:, i], means[:, o]
     s_ii = covs[:, i][:, :, i]
     s_oi = covs[:, o][:, :, i]
     chol = safe_cholesky(s_ii, "input covariance")
-    # gain_k = S_oi S_ii^-1, via the Cholesky factor.
-    gain = torch.cholesky_solve(s_oi.transpose(-1, -2), chol).transpose(-1, -2)  # (K, O, I)
+    # gain_k = S_oi S_ii^-1, via the Cholesky factor (torch) or a solve (NumPy).
+    gain = (np.linalg.solve(s_ii, s_oi.swapaxes(-1, -2)) if numpy else
+            torch.cholesky_solve(s_oi.transpose(-1, -2), chol)).swapaxes(-1, -2)  # (K, O, I)
     diff = x_in[:, None, :] - mu_i[None]  # (M, K, I)
-    cond_mean = mu_o[None] + torch.einsum("koi,mki->mko", gain, diff)
+    # Broadcast products, not batched matmuls: M * K tiny (O, I) products are dominated
+    # by per-matrix overhead.
+    cond_mean = mu_o[None] + (gain[None] * diff[:, :, None, :]).sum(-1)
     cond_cov = None
     if with_cov:
         s_oo = covs[:, o][:, :, o]
-        cond_cov = s_oo - gain @ s_oi.transpose(-1, -2)
-        cond_cov = 0.5 * (cond_cov + cond_cov.transpose(-1, -2))
-    log_marginal = mvn_log_prob(x_in[:, None, :], mu_i[None], s_ii[None], chol[None])
+        cond_cov = s_oo - gain @ s_oi.swapaxes(-1, -2)
+        cond_cov = 0.5 * (cond_cov + cond_cov.swapaxes(-1, -2))
+    log_marginal = mvn_log_prob(x_in[:, None, :], mu_i, chol=chol)
     return cond_mean, cond_cov, log_marginal
 
 
@@ -124,12 +245,15 @@ class GMRResult(NamedTuple):
     responsibilities: torch.Tensor
 
 
-def gmr(weights, means, covs, in_idx, out_idx, x_in, with_cov: bool = True) -> GMRResult:
+def gmr(weights, means, covs, in_idx, out_idx, x_in, with_cov: bool = True,
+        log_weights: bool = False) -> GMRResult:
     """Gaussian mixture regression: the mixture's conditional mean and covariance.
 
     Parameters
     ----------
-    weights : (K,)  mixture weights (need not be normalised; zeros allowed)
+    weights : (K,) or (M, K)
+        Mixture weights (need not be normalised; zeros allowed); (M, K): a prior weight of
+        each component per query (e.g. the online remainder's propagated state).
     means : (K, D)
     covs : (K, D, D)
     in_idx, out_idx : input and output dimensions
@@ -137,97 +261,34 @@ def gmr(weights, means, covs, in_idx, out_idx, x_in, with_cov: bool = True) -> G
     with_cov : bool
         False: the mean and responsibilities only (``cov`` is None; much cheaper for many
         outputs).
+    log_weights : bool
+        ``weights`` are log weights (-inf allowed): for weights far below or above 1.
     """
-    squeeze = x_in.dim() == 1
+    xp = namespace(means)
+    squeeze = x_in.ndim == 1
     x_in = x_in.reshape(1, -1) if squeeze else x_in
     cond_mean, cond_cov, log_marg = gaussian_condition(means, covs, in_idx, out_idx, x_in,
                                                        with_cov)
-    logw = torch.log(weights.clamp_min(0))
-    logh = logw[None] + log_marg
+    with np.errstate(divide="ignore"):
+        logh = (weights if log_weights else xp.log(weights.clip(min=0))) + log_marg
     # Far outside every component all log_marg are hugely negative; normalise in log space.
-    h = torch.softmax(logh, dim=-1)
-    if not torch.isfinite(h).all():
+    if xp is np:
+        with np.errstate(invalid="ignore"):
+            h = np.exp(logh - logsumexp(logh, -1, keepdims=True))
+    else:
+        h = torch.softmax(logh, dim=-1)
+    if not bool(xp.isfinite(h).all()):
         raise ValueError("GMR responsibilities are not finite (all weights zero?)")
-    mean = torch.einsum("mk,mko->mo", h, cond_mean)
+    mean = (h[..., None] * cond_mean).sum(1)
     if not with_cov:
         return GMRResult(mean[0] if squeeze else mean, None, h[0] if squeeze else h)
-    second = cond_cov[None] + cond_mean[..., :, None] * cond_mean[..., None, :]
-    cov = torch.einsum("mk,mkab->mab", h, second) - mean[..., :, None] * mean[..., None, :]
-    cov = 0.5 * (cov + cov.transpose(-1, -2))
+    n_out = mean.shape[-1]
+    # sum_k h_k (S_k + m_k m_k^T) - m m^T, as two matrix products over k.
+    hm = h[..., None] * cond_mean
+    second = (h @ cond_cov.reshape(-1, n_out * n_out)).reshape(-1, n_out, n_out) + \
+        (hm[..., :, None] * cond_mean[..., None, :]).sum(1)
+    cov = second - mean[..., :, None] * mean[..., None, :]
+    cov = 0.5 * (cov + cov.swapaxes(-1, -2))
     if squeeze:
         return GMRResult(mean[0], cov[0], h[0])
     return GMRResult(mean, cov, h)
-
-
-class GMRConditioner:
-    """:func:`gmr`'s conditional mean with everything that does not depend on the input
-    precomputed once (float64 NumPy): for a fixed mixture queried many times, e.g. a
-    dependency model conditioned on theta for every generation query.
-
-    ``mean(x_in)`` equals ``gmr(...).mean`` and ``mean_cov(x_in)`` its mean and covariance
-    (``with_cov=True``; tested).
-    """
-
-    def __init__(self, weights, means, covs, in_idx, out_idx, with_cov: bool = False):
-        w = np.asarray(weights, dtype=np.float64)
-        mu = np.asarray(means, dtype=np.float64)
-        S = np.asarray(covs, dtype=np.float64)
-        i, o = np.asarray(list(in_idx), dtype=int), np.asarray(list(out_idx), dtype=int)
-        if set(i.tolist()) & set(o.tolist()):
-            raise ValueError(f"input and output dimensions overlap: {in_idx} / {out_idx}")
-        s_ii = S[:, i][:, :, i]
-        s_oi = S[:, o][:, :, i]
-        try:
-            chol = np.linalg.cholesky(s_ii)
-        except np.linalg.LinAlgError as e:
-            raise ValueError("input covariance is not positive definite") from e
-        inv = np.linalg.inv(s_ii)
-        self.n_in = len(i)
-        self.mu_i, self.mu_o = mu[:, i], mu[:, o]
-        self.gain = s_oi @ inv  # (K, O, I)
-        self.cond_cov = None
-        if with_cov:
-            c = S[:, o][:, :, o] - self.gain @ np.swapaxes(s_oi, -1, -2)
-            self.cond_cov = 0.5 * (c + np.swapaxes(c, -1, -2))
-        self.prec_chol = np.linalg.cholesky(inv)  # L with L L^T = S_ii^-1
-        with np.errstate(divide="ignore"):
-            self.log_norm = (np.log(np.clip(w, 0, None))
-                             - np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(1)
-                             - 0.5 * len(i) * math.log(2 * math.pi))
-
-    def responsibilities(self, x_in) -> np.ndarray:
-        """h_k(x_in), (M, K)."""
-        return self._resp(x_in)[0]
-
-    def _resp(self, x_in):
-        x = np.atleast_2d(np.asarray(x_in, dtype=np.float64))
-        if x.shape[-1] != self.n_in:
-            raise ValueError(f"expected x_in with {self.n_in} input dimensions, got "
-                             f"{x.shape[-1]}")
-        diff = x[:, None, :] - self.mu_i[None]  # (M, K, I)
-        z = np.einsum("mki,kij->mkj", diff, self.prec_chol)
-        logh = self.log_norm[None] - 0.5 * (z * z).sum(-1)
-        logh = logh - logh.max(1, keepdims=True)
-        h = np.exp(logh)
-        h /= h.sum(1, keepdims=True)
-        if not np.isfinite(h).all():
-            raise ValueError("GMR responsibilities are not finite (all weights zero?)")
-        return h, diff
-
-    def mean(self, x_in) -> np.ndarray:
-        """E[x_out | x_in], (M, O)."""
-        h, diff = self._resp(x_in)
-        cond = self.mu_o[None] + np.einsum("koi,mki->mko", self.gain, diff)
-        return np.einsum("mk,mko->mo", h, cond)
-
-    def mean_cov(self, x_in) -> tuple[np.ndarray, np.ndarray]:
-        """E[x_out | x_in] (M, O) and Cov[x_out | x_in] (M, O, O)."""
-        if self.cond_cov is None:
-            raise RuntimeError("built with with_cov=False")
-        h, diff = self._resp(x_in)
-        cond = self.mu_o[None] + np.einsum("koi,mki->mko", self.gain, diff)
-        mean = np.einsum("mk,mko->mo", h, cond)
-        second = np.einsum("mk,kab->mab", h, self.cond_cov) + np.einsum(
-            "mk,mka,mkb->mab", h, cond, cond)
-        cov = second - mean[:, :, None] * mean[:, None, :]
-        return mean, 0.5 * (cov + np.swapaxes(cov, -1, -2))
