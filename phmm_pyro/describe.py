@@ -6,7 +6,10 @@
    theta - the word vectors of the primitive's training sentences, crossed with the known
    environment values or, for an unknown feature, a grid of values (one batched pass): the
    best theta estimates the adverb and, by maximum likelihood over the grid, any unknown
-   environment feature (e.g. the box size).
+   environment feature (e.g. the box size). The grid's best value of the unknown features
+   is then refined by bounded L-BFGS on the likelihood with autograd gradients through the
+   PHMM (:func:`phmm_pyro.infer.map.env_map`), within the grid's range and the training
+   range.
 3. Say only what the training sentences license (:func:`licensed_sentences`): a training
    sentence of the primitive, or one with its variant words (the words that differ between
    the primitive's training sentences: its adverbs) placed where they were taught. Among
@@ -27,7 +30,7 @@ from scipy.special import logsumexp
 from .language import BigramModel, tokenize
 
 __all__ = ["Description", "describe_motion", "env_uncertainty", "licensed_sentences",
-           "variant_words"]
+           "refine_env", "variant_words"]
 
 
 @dataclass(frozen=True)
@@ -131,7 +134,7 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
                     unknown: Mapping[str, Sequence[float]] | None = None,
                     training_sentences: Mapping[str, Sequence[str]] | None = None,
                     uncertainty: bool = False, temperature: float = 1.0,
-                    num_samples: int = 100, seed: int = 0) -> Description:
+                    num_samples: int = 100, seed: int = 0, refine: bool = True) -> Description:
     """Describe a trajectory ``(t, xy)``; see the module docstring.
 
     Parameters
@@ -182,6 +185,11 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
     prim = names[int(np.argmax(lls))]
     _, (_, env_values), theta_hat, _ = best[prim]
     env_hat = dict(zip(lib.env_names, map(float, env_values), strict=True))
+    log_lik = best[prim][0]
+    if refine and unknown:
+        env_hat, log_lik = refine_env(lib.phmms[prim], seq, theta_hat[: len(lib.vocabulary)],
+                                      lib.env_names, env, unknown, env_hat)
+        theta_hat = np.concatenate([theta_hat[: len(lib.vocabulary)], list(env_hat.values())])
     # Licensed sentences with exactly the variant words (adverbs) of the estimated theta,
     # ranked by bigram + motion-language score: the motion decides the adverb.
     varying = variant_words(training_sentences[prim])
@@ -206,7 +214,33 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
     words, _ = lib.vocabulary.encode(sentence)
     theta = np.concatenate([words, list(env_hat.values())])
     return Description(prim, {n: float(p) for n, p in zip(names, post, strict=True)}, sentence,
-                       theta, env_hat, best[prim][0], ranked[:10], interval)
+                       theta, env_hat, log_lik, ranked[:10], interval)
+
+
+def refine_env(phmm, sequence, theta_words, env_names, env, unknown, start) -> tuple[dict, float]:
+    """MAP of the unknown environment features of one motion by bounded L-BFGS with
+    autograd gradients (:func:`phmm_pyro.infer.map.env_map`), from ``start`` (feature ->
+    value, e.g. the grid's best), within each feature's grid range intersected with the
+    PHMM's training range (the grid range where they do not overlap). Returns the env
+    (all features) and the log-likelihood there."""
+    from .infer.map import env_map
+
+    names = [n for n in env_names if n not in env]
+    n_words = len(theta_words)
+    train_lo, train_hi = (r[n_words:] for r in phmm.theta_range_)
+    low, high = [], []
+    for n in names:
+        i = list(env_names).index(n)
+        lo, hi = float(np.min(unknown[n])), float(np.max(unknown[n]))
+        a, b = max(lo, train_lo[i]), min(hi, train_hi[i])
+        low.append(a if a < b else lo)
+        high.append(b if a < b else hi)
+    fixed = np.array([float(env[n]) if n in env else np.nan for n in env_names])
+    values, ll = env_map(phmm, sequence, theta_words, fixed, np.array(low), np.array(high),
+                         [float(start[n]) for n in names])
+    out = dict(start)
+    out.update({n: float(v) for n, v in zip(names, values, strict=True)})
+    return out, ll
 
 
 def env_uncertainty(phmm, sequence, theta_words, env_names, env, unknown, start,
@@ -220,7 +254,8 @@ def env_uncertainty(phmm, sequence, theta_words, env_names, env, unknown, start,
     feature's range in ``unknown``. Returns feature -> ``(mean, low, high)`` (central
     ``level`` interval), and under ``"_map"`` feature -> ``(map,)``.
     """
-    from .models.pyro_models import env_map_by_svi, env_posterior_nuts
+    from .infer.mcmc import env_posterior_nuts
+    from .infer.svi import env_map_by_svi
 
     names = [n for n in env_names if n not in env]
     fixed = np.array([float(env[n]) if n in env else np.nan for n in env_names])

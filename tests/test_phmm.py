@@ -14,6 +14,7 @@ from phmm_pyro.dependency import GMMDependency, LinearDependency, NoDependency, 
 from phmm_pyro.evaluation import trajectory_errors
 from phmm_pyro.library import fit_library
 from phmm_pyro.models import ConvergenceWarning, left_to_right_mask
+from phmm_pyro.ops import mvn_log_prob
 
 HELD_OUT = "go behind the box left"
 
@@ -77,7 +78,12 @@ def test_dependencies_recover_an_exact_linear_function(rng):
     gmm = GMMDependency(n_components=8, reg=1e-3).fit(theta, f)
     err = np.abs(gmm.predict(q) - (q @ W + 0.3)).max()
     assert err < 0.05 * np.abs(f).max(), err
-    assert np.all(np.diff(gmm.history_) >= -1e-8 * np.abs(gmm.history_[1:]).max())
+    # The fitted mixture's training log-likelihood (scikit-learn's EM) equals an
+    # independent evaluation of the mixture density in standardised units.
+    z = torch.as_tensor((np.c_[f, theta] - gmm.mean_.numpy()) / gmm.std_.numpy())
+    lp = torch.logsumexp(torch.log(gmm.weights_) + mvn_log_prob(z[:, None], gmm.means_,
+                                                                 gmm.covs_), -1).sum()
+    assert gmm.history_[-1] == pytest.approx(float(lp), rel=1e-10)
     np.testing.assert_array_equal(NoDependency().fit(theta, f).predict(q), 0.0)
 
 

@@ -189,7 +189,7 @@ def test_anchor_cancels_the_shared_models_response_to_naming_words(generalized, 
     """Averaged over the primitive's own demos, the anchored change is the primitive's own
     mean offset, whatever the shared model says about its naming words."""
     p = generalized.phmms[HELD_OUT]
-    f = p._predict(p.theta_, None) - p.f_anchor_.numpy()
+    f = (p.predict_f(torch.as_tensor(p.theta_)) - p.f_anchor_).numpy()
     np.testing.assert_allclose(f.mean(0), 0.0, atol=1e-10)
 
 
@@ -286,18 +286,18 @@ def test_pooled_speed_recovers_the_adverbs_and_no_box_effect(pooled):
     box (fast 0.6, slow 1.6): the pooled slopes are the log speed ratios and the box slope
     is near 0; the intercepts are shrunk together (every primitive walks at one speed)."""
     lib = pooled
-    coef = lib.phmms["turn left"].speed_coef_
+    coef = lib.phmms["turn left"].speed_coef_.numpy()
     fast, slow, box = (lib.index_of(n) for n in ("word:fast", "word:slow", "env:box_size"))
     assert coef[fast] == pytest.approx(np.log(1 / 0.6), abs=0.06)
     assert coef[slow] == pytest.approx(np.log(1 / 1.6), abs=0.06)
     assert abs(coef[box]) < 0.02
     # One shared coefficient vector, and the words naming primitives never enter it.
     for p in lib.phmms.values():
-        assert np.array_equal(p.speed_coef_, coef)
+        assert np.array_equal(p.speed_coef_.numpy(), coef)
     naming = [lib.index_of(f"word:{w}") for w in ("turn", "behind", "left")]
     assert np.all(coef[naming] == 0)
     # Plain speeds at the reference: the same walker in every primitive (within 3 %).
-    speeds = [np.exp(p.speed_intercept_[0]) * p.layout.profile_speed(p.thmm)
+    speeds = [np.exp(p.speed_intercept_[0].item()) * p.layout.profile_speed(p.thmm)
               for p in lib.phmms.values()]
     assert max(speeds) / min(speeds) < 1.03
 
@@ -310,7 +310,8 @@ def test_pooled_speed_keeps_the_path_and_orders_durations(pooled):
                           for s in (f"{name} fast", name, f"{name} slow") for b in (1.0, 3.0)])
         p = pooled.phmms[name]
         fp = p._pooled_speed(torch.zeros(len(theta), p.layout.size, dtype=torch.float64) +
-                             torch.tensor([0.3, 0.1, 0.0], dtype=torch.float64), theta, None)
+                             torch.tensor([0.3, 0.1, 0.0], dtype=torch.float64),
+                             torch.as_tensor(theta), None)
         assert torch.allclose(fp[:, 0] + fp[:, 1], torch.full((len(theta),), 0.4,
                                                               dtype=torch.float64))
         dur = [pooled.generate(name, t).duration for t in theta]

@@ -11,14 +11,17 @@ EM-MAP uses, and its observations are scored by the model's distribution.
   :class:`CovariancePrior`; ``obs``: :class:`~phmm_pyro.distributions.TimeBasedHMMDistribution`
   over the padded sequences, ragged lengths masked, in a plate over sequences.
 - :func:`phmm_model`: a PHMM with the continuous environment part of theta as the latent
-  site ``env`` (the word part is given), scoring one observed motion.
+  site ``env`` (the word part is given) and one observed motion as the site ``obs`` of the
+  PHMM's distribution at lambda(theta) (differentiable: NUTS and SVI use autograd).
 - :func:`motion_language_model`: symbols -> latent states -> words with the latent state of
   every word enumerated (``config_enumerate``, ``TraceEnum_ELBO``).
 
 MAP by ``pyro.infer.SVI`` with an ``AutoDelta`` guide maximises the same log posterior as
 EM-MAP (Dirichlet densities differ from EM's by constants; the covariance prior is written
 as a density of the Cholesky factor equal to EM's density of the covariance, with no
-Jacobian, so the MAP is the same point): :func:`map_by_svi`.
+Jacobian, so the MAP is the same point): :func:`~phmm_pyro.infer.svi.map_by_svi`. The
+inference routines live in :mod:`phmm_pyro.infer` (``svi``, ``mcmc``, ``calibrate``) and are
+re-exported here.
 """
 
 from __future__ import annotations
@@ -30,13 +33,16 @@ import torch
 from pyro.distributions import constraints
 
 from ..distributions.thmm import TimeBasedHMMDistribution
+from ..infer.calibrate import calibrate_temperature, env_grid_log_likelihood
 from ..infer.em import Prior, initial_params, log_prior
+from ..infer.mcmc import env_posterior_nuts
+from ..infer.svi import env_map_by_svi, map_by_svi
 from ..ops.packing import Packed
 from ..ops.thmm import DTYPE, THMMParams, left_to_right_mask
 
-__all__ = ["CovariancePrior", "enumerated_log_likelihood", "map_by_svi", "motion_language_model",
-           "motion_language_pyro_model", "phmm_model", "env_posterior_nuts",
-           "calibrate_temperature", "env_grid_log_likelihood", "env_map_by_svi",
+__all__ = ["CovariancePrior", "calibrate_temperature", "enumerated_log_likelihood",
+           "env_grid_log_likelihood", "env_map_by_svi", "env_posterior_nuts", "map_by_svi",
+           "motion_language_model", "motion_language_pyro_model", "phmm_model",
            "sites_to_params", "thmm_init_values", "thmm_log_posterior", "thmm_model"]
 
 
@@ -177,154 +183,43 @@ def thmm_log_posterior(params: THMMParams, packed: Packed, prior: Prior,
     return float(stats.seq_log_lik.sum() + log_prior(p1, prior, mask, end_state)[0])
 
 
-def map_by_svi(model, init_values: dict, num_steps: int = 1000, lr: float = 0.05,
-               lr_decay: float = 0.01, seed: int = 0):
-    """MAP of a Pyro model by ``SVI`` with an ``AutoDelta`` guide (``Trace_ELBO``, Adam
-    with the learning rate decayed by ``lr_decay`` over the run), started at
-    ``init_values``. Returns ``(median site values, losses)``."""
-    from pyro.infer import SVI, Trace_ELBO
-    from pyro.infer.autoguide import AutoDelta, init_to_value
-
-    pyro.clear_param_store()
-    pyro.set_rng_seed(seed)
-    guide = AutoDelta(model, init_loc_fn=init_to_value(values=init_values))
-    optim = pyro.optim.ClippedAdam({"lr": lr, "lrd": lr_decay ** (1.0 / max(num_steps, 1))})
-    svi = SVI(model, guide, optim, Trace_ELBO())
-    losses = [float(svi.step()) for _ in range(int(num_steps))]
-    with torch.no_grad():
-        return {k: v.detach() for k, v in guide.median().items()}, losses
-
-
 # PHMM -------------------------------------------------------------------------------------
 
 
-class _FiniteDifferenceLogLik(torch.autograd.Function):
-    """log p(x | env) with d/d env by central differences (the dependency models compute
-    in NumPy, so the PHMM's likelihood is not differentiable by autograd)."""
-
-    @staticmethod
-    def forward(ctx, env, fn, step):
-        e = env.detach().cpu().numpy().astype(np.float64)
-        val = fn(e[None])[0]
-        ctx.save_for_backward(env)
-        ctx.fn, ctx.step = fn, step
-        return torch.as_tensor(val, dtype=env.dtype, device=env.device)
-
-    @staticmethod
-    def backward(ctx, grad):
-        (env,) = ctx.saved_tensors
-        e = env.detach().cpu().numpy().astype(np.float64)
-        P = e.shape[0]
-        h = ctx.step * np.maximum(1.0, np.abs(e))
-        pts = np.concatenate([e + np.diag(h), e - np.diag(h)])
-        vals = ctx.fn(pts)
-        g = (vals[:P] - vals[P:]) / (2 * h)
-        return grad * torch.as_tensor(g, dtype=env.dtype, device=env.device), None, None
-
-
-def phmm_model(phmm, sequence, theta_words, env_low, env_high, step: float = 1e-4,
-               temperature: float = 1.0, env_fixed=None):
+def phmm_model(phmm, sequence, theta_words, env_low, env_high, temperature: float = 1.0,
+               env_fixed=None):
     """A PHMM's motion model with the continuous environment as the latent site ``env``.
 
     ``env ~ Uniform(env_low, env_high)`` (P,) (independent; e.g. the training range, widened);
-    ``theta = [theta_words, env]``; the observed motion ``sequence`` (T, 1+F) is scored by
-    the PHMM's parameterised tHMM (``obs`` factor: the distribution's log-likelihood of
-    the whole sequence at ``lambda(theta)``, batched for the candidate thetas the gradient
-    needs). The gradient with respect to ``env`` is taken by central differences of
-    relative size ``step``. ``temperature`` > 1 flattens the likelihood (a power posterior,
-    ``p(x | env)^(1/temperature)``): the tHMM treats the samples of a motion as independent
-    given the states, so its likelihood is far more peaked than the spread of env across
-    demonstrations warrants; :func:`calibrate_temperature` picks it on training demos.
+    ``theta = [theta_words, env]``; the observed motion ``sequence`` (T, 1+F) is the site
+    ``obs`` of the PHMM's distribution at lambda(theta)
+    (:meth:`~phmm_pyro.models.phmm.ParametricHMM.distribution`), so gradients with respect
+    to ``env`` are autograd's through theta -> lambda and the HMM likelihood.
+    ``temperature`` > 1 flattens the likelihood (a power posterior,
+    ``p(x | env)^(1/temperature)``, by ``poutine.scale``): the tHMM treats the samples of a
+    motion as independent given the states, so its likelihood is far more peaked than the
+    spread of env across demonstrations warrants;
+    :func:`~phmm_pyro.infer.calibrate.calibrate_temperature` picks it on training demos.
     ``env_fixed`` (n_env,), optional: known environment values, NaN where unknown; the
     site ``env`` then holds only the unknown ones (``env_low``/``env_high`` bound those).
     Returns the sampled env.
     """
     if not temperature > 0:
         raise ValueError(f"temperature must be > 0, got {temperature!r}")
-    low = torch.as_tensor(np.asarray(env_low, dtype=np.float64))
-    high = torch.as_tensor(np.asarray(env_high, dtype=np.float64))
-    words = np.asarray(theta_words, dtype=np.float64)
-
-    fixed = None if env_fixed is None else np.asarray(env_fixed, dtype=np.float64)
-
-    def loglik(envs):
-        if fixed is not None:
-            full = np.broadcast_to(fixed, (len(envs), len(fixed))).copy()
-            full[:, np.isnan(fixed)] = envs
-            envs = full
-        th = np.concatenate([np.broadcast_to(words, (len(envs), len(words))), envs], 1)
-        par = phmm.parameters(th)
-        return phmm.thmm.score_under(sequence, par.params) / temperature
-
+    dev = phmm.device
+    low = torch.as_tensor(np.asarray(env_low, dtype=np.float64), device=dev)
+    high = torch.as_tensor(np.asarray(env_high, dtype=np.float64), device=dev)
+    words = torch.as_tensor(np.asarray(theta_words, dtype=np.float64), device=dev)
+    x = phmm.thmm.transform(sequence)
     env = pyro.sample("env", dist.Uniform(low, high).to_event(1))
-    pyro.factor("obs", _FiniteDifferenceLogLik.apply(env, loglik, step))
+    full = env
+    if env_fixed is not None:
+        fixed = torch.as_tensor(np.asarray(env_fixed, dtype=np.float64), device=dev)
+        full = fixed.masked_scatter(torch.isnan(fixed), env)
+    theta = torch.cat([words, full])[None]
+    with pyro.poutine.scale(scale=1.0 / float(temperature)):
+        pyro.sample("obs", phmm.distribution(theta, duration=x.shape[0]), obs=x[None])
     return env
-
-
-def env_grid_log_likelihood(phmm, sequence, theta_words, grid):
-    """``log p(sequence | [theta_words, env])`` for every row of ``grid`` (Q, P), one
-    batched pass."""
-    grid = np.atleast_2d(np.asarray(grid, dtype=np.float64))
-    words = np.asarray(theta_words, dtype=np.float64)
-    th = np.concatenate([np.broadcast_to(words, (len(grid), len(words))), grid], 1)
-    return phmm.thmm.score_under(sequence, phmm.parameters(th).params)
-
-
-def calibrate_temperature(phmm, sequences, theta_words, env_true, env_low, env_high,
-                          level: float = 0.9, n_grid: int = 81,
-                          temperatures=None) -> float:
-    """The smallest likelihood temperature whose central ``level`` intervals (one
-    environment feature, uniform prior on [env_low, env_high], posterior on a grid) cover
-    the true value of at least ``level`` of the given (training) demonstrations."""
-    low, high = float(np.ravel(env_low)[0]), float(np.ravel(env_high)[0])
-    grid = np.linspace(low, high, n_grid)
-    lls = np.stack([env_grid_log_likelihood(phmm, s, w, grid[:, None])
-                    for s, w in zip(sequences, theta_words, strict=True)])
-    truth = np.ravel(np.asarray(env_true, dtype=np.float64))
-    temps = np.logspace(0, 4, 41) if temperatures is None else np.asarray(temperatures)
-    a = (1 - level) / 2
-    for tau in temps:
-        lp = lls / tau
-        post = np.exp(lp - lp.max(1, keepdims=True))
-        cdf = np.cumsum(post, 1) / post.sum(1, keepdims=True)
-        lo = grid[np.argmax(cdf >= a, 1)]
-        hi = grid[np.argmax(cdf >= 1 - a, 1)]
-        if np.mean((truth >= lo) & (truth <= hi)) >= level:
-            return float(tau)
-    return float(temps[-1])
-
-
-def env_map_by_svi(phmm, sequence, theta_words, env_low, env_high, init,
-                   temperature: float = 1.0, env_fixed=None, num_steps: int = 150,
-                   lr: float = 0.05):
-    """MAP of ``env`` by ``SVI`` with an ``AutoDelta`` guide on :func:`phmm_model`."""
-    vals, _ = map_by_svi(
-        lambda: phmm_model(phmm, sequence, theta_words, env_low, env_high,
-                           temperature=temperature, env_fixed=env_fixed),
-        {"env": torch.as_tensor(np.asarray(init, dtype=np.float64))}, num_steps=num_steps,
-        lr=lr)
-    return vals["env"].cpu().numpy()
-
-
-def env_posterior_nuts(phmm, sequence, theta_words, env_low, env_high, num_samples=100,
-                       warmup_steps=100, seed=0, init=None, max_tree_depth=5,
-                       temperature: float = 1.0, env_fixed=None):
-    """Posterior samples of ``env`` (num_samples, P) by ``pyro.infer.NUTS`` on
-    :func:`phmm_model`, started at ``init`` (default the middle of the prior box)."""
-    from pyro.infer import MCMC, NUTS
-    from pyro.infer.autoguide import init_to_value
-
-    low = np.asarray(env_low, dtype=np.float64)
-    high = np.asarray(env_high, dtype=np.float64)
-    start = (low + high) / 2 if init is None else np.asarray(init, dtype=np.float64)
-    pyro.set_rng_seed(seed)
-    kernel = NUTS(phmm_model, max_tree_depth=max_tree_depth,
-                  init_strategy=init_to_value(values={"env": torch.as_tensor(start)}))
-    mcmc = MCMC(kernel, num_samples=num_samples, warmup_steps=warmup_steps,
-                disable_progbar=True)
-    mcmc.run(phmm, sequence, theta_words, low, high, temperature=temperature,
-             env_fixed=env_fixed)
-    return mcmc.get_samples()["env"].detach().cpu().numpy()
 
 
 # Motion-language model --------------------------------------------------------------------

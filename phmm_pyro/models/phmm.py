@@ -1,0 +1,398 @@
+"""The parametric tHMM (PHMM): a primitive's tHMM whose parameters depend on theta.
+
+``lambda(theta) = lambda_bar + E[f | theta]`` (Medina et al., eq. 1), with ``f`` learnt from
+the demonstrations (docs/design.md section 6):
+
+1. ``lambda_bar``: the primitive's tHMM (trained by EM-MAP).
+2. The samples ``f_d``: for the ``state`` and ``relative`` layouts, ``phi(lambda_d) -
+   phi(lambda_bar)`` with ``lambda_d`` one EM step on demo d from lambda_bar
+   (:func:`phmm_pyro.infer.adapt.adapt_to_demos`); the ``effects`` layout measures its
+   coordinates on the demos and needs no adaptation. Centred to zero mean within the
+   primitive (otherwise the systematic offset of one-step adaptation differs per primitive
+   and is learnt as an effect of the primitive's words); the offset is the primitive's own
+   intercept, ``lambda(theta) = lambda_bar + offset + E[f_centred | theta]``, so a demo's
+   own theta reproduces ``lambda_d``; with dependency ``none`` the model is exactly
+   ``lambda_bar``, the tHMM.
+3. A dependency model (:mod:`phmm_pyro.parametrisation.dependency`) is fitted on
+   ``(theta_d, f_d)``: per primitive, or shared across primitives (the paper's generalized
+   parameter model): :func:`phmm_pyro.models.phmm_fit.fit_dependency`.
+
+theta -> lambda(theta) is torch end to end (design, dependency, pooled speed, layout,
+projection: :mod:`phmm_pyro.parametrisation`), on the device of the tHMM, so
+:meth:`ParametricHMM.distribution` is a ``TimeBasedHMMDistribution`` whose ``log_prob`` has
+autograd gradients with respect to theta. Queries outside the training range of theta are
+flagged.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..distributions.thmm import TimeBasedHMMDistribution
+from ..infer.adapt import adapt_to_demos
+from ..ops.thmm import DTYPE, THMMParams
+from ..parametrisation import (
+    ADAPTABLE,
+    SIGNED_FLOOR,
+    THETA_WORDS,
+    ThetaDesign,
+    log_duration,
+    make_layout,
+    project,
+)
+from ..parametrisation.dependency import NoDependency, pooled_speed
+from .phmm_state import phmm_from_state, phmm_state_dict
+from .thmm import TimeBasedHMM
+
+__all__ = ["F_BOUND", "SPEED_MODELS", "Parameterisation", "ParametricHMM"]
+
+# A predicted change of f is kept within F_BOUND ranges of the training samples on either
+# side of them: far beyond, an extrapolating dependency gives nonsense (a log speed gain of
+# 1e5 at box size -4e5), well inside it, box 5 from boxes 1-3 is left alone.
+F_BOUND = 2.0
+SPEED_MODELS = ("dependency", "pooled")
+
+
+@dataclass
+class Parameterisation:
+    """tHMM parameters for queries theta, projected onto valid values.
+
+    Attributes
+    ----------
+    params : THMMParams with a leading dimension Q (one model per query), on the model's
+        device, differentiable with respect to a theta tensor that requires grad
+    extrapolated : list of list of str
+        Per query, the theta components outside their training range (empty: in range).
+    duration_clipped : ndarray (Q,) bool
+        A state's duration hit the bound.
+    covariance_floored : ndarray (Q,) bool
+        A covariance eigenvalue was raised to the floor.
+    group_weights : list of dict, optional
+        Which training primitives the dependency leaned on (``group_weights=True``).
+    f_clipped : ndarray (Q,) bool
+        The predicted change left the bound ``F_BOUND`` ranges of the dependency's training
+        samples around them (far extrapolation) and was clipped.
+    """
+
+    params: THMMParams
+    extrapolated: list
+    duration_clipped: np.ndarray
+    covariance_floored: np.ndarray
+    group_weights: list | None = field(default=None)
+    f_clipped: np.ndarray | None = field(default=None)
+
+
+class ParametricHMM:
+    """One primitive's PHMM: a trained tHMM plus a dependency model of f on theta.
+
+    Parameters
+    ----------
+    thmm : TimeBasedHMM
+        The primitive's trained tHMM (lambda_bar); the PHMM lives on its device.
+    adapt : sequence of str
+        Which parameters depend on theta: subset of ``("transitions", "means",
+        "covariances")``.
+    n_adapt_iter, relevance :
+        The per-demo adaptation of the ``state`` / ``relative`` layouts: EM iterations (1:
+        the paper's single step); 0: MLE, r > 0: means and covariances MAP-centred on
+        lambda_bar with relevance weight r (in samples; transitions always MLE).
+    duration_bound : float
+        Each state's expected duration stays within [min / b, max * b] of the demo models'.
+    eig_floor : float
+        Covariance eigenvalues stay above this fraction of the trained covariance's smallest.
+    theta_names : sequence of str, optional
+        Names of theta's components (for extrapolation reports).
+    parametrisation : {"state", "relative", "effects"}
+        What f is (:func:`~phmm_pyro.parametrisation.make_layout`).
+    signed_floor : float, optional
+        ``e`` of the gains on signed features; default ``SIGNED_FLOOR`` per parametrisation.
+    signed_gain : {"slope", "scale"}
+        ``effects`` only: a signed feature's gain acts on ``tan(feature)`` or the feature.
+    theta_words : {"all", "modifiers", "interactions"}
+        What a dependency model sees of theta (:class:`ThetaDesign`).
+    anchor : bool
+        Centre the dependency's prediction on this primitive's own demos: the query's change
+        is ``E[f | theta] - mean_d E[f | theta_d] + offset``, so that a shared model's
+        constant response to the words naming the primitive cancels.
+    speed : {"dependency", "pooled"}
+        ``effects`` only. ``"pooled"``: the log speed gain is one linear effect of theta's
+        modifiers shared by every primitive (:func:`~phmm_pyro.models.phmm_fit.
+        fit_pooled_speed`), the dependency keeps the path (log path-length ratio and gains).
+    """
+
+    def __init__(self, thmm: TimeBasedHMM, adapt: Sequence[str] = ADAPTABLE,
+                 n_adapt_iter: int = 1, relevance: float = 2.0, duration_bound: float = 1.5,
+                 eig_floor: float = 0.1, theta_names: Sequence[str] | None = None,
+                 parametrisation: str = "state", signed_floor: float | None = None,
+                 theta_words: str = "all", anchor: bool = False,
+                 signed_gain: str = "slope", speed: str = "dependency"):
+        thmm.check_fitted()
+        if speed not in SPEED_MODELS:
+            raise ValueError(f"speed must be one of {list(SPEED_MODELS)}, got {speed!r}")
+        if speed == "pooled" and parametrisation != "effects":
+            raise ValueError("speed='pooled' needs parametrisation='effects' (its log speed "
+                             f"gain coordinate), got {parametrisation!r}")
+        if theta_words not in THETA_WORDS:
+            raise ValueError(f"theta_words must be one of {list(THETA_WORDS)}, got "
+                             f"{theta_words!r}")
+        self.speed = speed
+        self.thmm = thmm
+        self.parametrisation = parametrisation
+        self.signed_floor = float(SIGNED_FLOOR.get(parametrisation, 0.1)
+                                  if signed_floor is None else signed_floor)
+        self.signed_gain = signed_gain
+        self.layout = make_layout(thmm.params_, adapt, parametrisation, self.signed_floor,
+                                  signed_gain)
+        self.theta_words = theta_words
+        self.anchor = bool(anchor)
+        self.design = ThetaDesign("all")
+        self.n_adapt_iter = n_adapt_iter
+        self.relevance = relevance
+        self.duration_bound = duration_bound
+        self.eig_floor = eig_floor
+        self.theta_names = None if theta_names is None else list(theta_names)
+        self.dependency = None
+
+    @property
+    def device(self) -> torch.device:
+        return self.thmm.params_.means.device
+
+    @property
+    def lambda_bar(self) -> THMMParams:
+        """The trained tHMM's parameters (no batch dimension), on the model's device."""
+        return self.thmm.params_
+
+    # Samples of f ---------------------------------------------------------------------------
+    def fit_samples(self, sequences, theta):
+        """The centred samples ``f_`` (D, M) of every demo, with ``theta_`` (D, P)."""
+        theta = np.asarray(theta, dtype=np.float64)
+        if theta.ndim != 2 or theta.shape[0] != len(sequences):
+            raise ValueError(f"expected theta of shape ({len(sequences)}, P), got {theta.shape}")
+        if not np.isfinite(theta).all():
+            raise ValueError("theta contains NaN or inf")
+        bar = self.thmm.params_
+        adapted = None
+        if self.layout.needs_adaptation:
+            adapted = self.adapted_ = adapt_to_demos(self.thmm, sequences, self.n_adapt_iter,
+                                                     self.relevance)
+        raw = self.layout.encode(adapted, bar, thmm=self.thmm, sequences=sequences)
+        if not torch.isfinite(raw).all():
+            raise FloatingPointError("non-finite samples of f (a degenerate adapted model)")
+        self.f_offset_ = raw.mean(0)  # the systematic one-step offset, removed
+        self.f_ = (raw - self.f_offset_).cpu().numpy()
+        self.theta_ = theta
+        if adapted is not None:
+            log_dur = log_duration(torch.diagonal(adapted.trans, dim1=-2, dim2=-1))
+        else:
+            log_dur = self.layout.decode(raw, bar)[0]
+        dur = torch.exp(log_dur)
+        self.state_duration_range_ = (dur.min(0).values, dur.max(0).values)
+        return self
+
+    def fit(self, sequences, theta, dependency=None):
+        """Samples of f, then ``dependency`` (default: none) on this primitive's samples."""
+        self.fit_samples(sequences, theta)
+        self.design = ThetaDesign("all")
+        self.theta_range_ = None
+        dep = dependency if dependency is not None else NoDependency()
+        dep.fit(self.theta_, self.f_)
+        return self.set_dependency(dep, theta_range=(self.theta_.min(0), self.theta_.max(0)))
+
+    def set_dependency(self, dependency, design: ThetaDesign | None = None,
+                       theta_range=None, f_range=None):
+        """Use an already fitted (e.g. shared) dependency model (moved to this device).
+
+        ``design``: the map from theta to what the dependency was fitted on (default: the
+        PHMM's current one); ``theta_range``: (min, max) of the training theta, for
+        extrapolation flags (default: the dependency's own range); ``f_range``: (min, max)
+        of the dependency's training samples of f (default: this primitive's), around which
+        predictions are bounded.
+        """
+        if getattr(dependency, "n_f_", None) != self.layout.size:
+            raise ValueError(f"the dependency predicts {getattr(dependency, 'n_f_', None)} "
+                             f"values, this PHMM needs {self.layout.size}")
+        if design is not None:
+            self.design = design
+        self.dependency = dependency
+        if dependency.device != self.device:
+            dependency.to(self.device)
+        if theta_range is None:
+            theta_range = getattr(self, "theta_range_", None)
+        if theta_range is None:
+            if self.design.mode != "all":
+                raise ValueError("pass theta_range: the dependency was fitted on a design "
+                                 "of theta, not on theta")
+            theta_range = (dependency.theta_min_, dependency.theta_max_)
+        self.theta_range_ = tuple(np.asarray(r, dtype=np.float64) for r in theta_range)
+        if f_range is None:
+            f_range = getattr(self, "f_range_", None)
+        if f_range is None:
+            f_range = (self.f_.min(0), self.f_.max(0))
+        self.f_range_ = tuple(self._tensor(r) for r in f_range)
+        self.f_anchor_ = torch.zeros(self.layout.size, dtype=DTYPE, device=self.device)
+        if self.anchor and hasattr(self, "theta_"):
+            self.f_anchor_ = self.predict_f(self._tensor(self.theta_)).mean(0)
+        self._theta_lo_hi = tuple(self._tensor(r) for r in self.theta_range_)
+        return self
+
+    def _tensor(self, x) -> torch.Tensor:
+        if isinstance(x, torch.Tensor):
+            return x.to(dtype=DTYPE, device=self.device)
+        return torch.as_tensor(np.asarray(x, dtype=np.float64), dtype=DTYPE, device=self.device)
+
+    def predict_f(self, theta: torch.Tensor, given=None) -> torch.Tensor:
+        """The dependency's E[f | theta] (Q, M) for theta (Q, P), torch (differentiable)."""
+        return self.dependency.predict(self.design.transform(theta), self.design.given(given))
+
+    # theta -> lambda(theta) -----------------------------------------------------------------
+    def check_ready(self):
+        if self.dependency is None:
+            raise RuntimeError("this ParametricHMM has no dependency model; call fit")
+
+    def change(self, theta: torch.Tensor, given=None):
+        """f(theta) (Q, M) as the layout decodes it: the dependency's prediction bounded,
+        anchored, offset, and (``speed="pooled"``) the pooled speed; and the (Q,) bool
+        tensor of queries whose prediction was clipped."""
+        f = self.predict_f(theta, given)
+        clipped = torch.zeros(f.shape[0], dtype=torch.bool, device=f.device)
+        if self.dependency.kind != "none":
+            lo, hi = self.f_range_
+            width = hi - lo
+            anchor = self.f_anchor_
+            low, high = lo - F_BOUND * width, hi + F_BOUND * width
+            centred = f - anchor
+            # (Comparing the bounds, not bounded + anchor with f, whose round-off flagged
+            # queries well inside them.)
+            clipped = ((centred < low) | (centred > high)).any(-1)
+            bounded = torch.minimum(torch.maximum(centred, low), high)
+            # The primitive's own mean adaptation offset is the intercept of its dependency
+            # (kept out of the centred samples, so a shared model never learns it); the
+            # anchor removes the dependency's mean response over this primitive's demos.
+            f = bounded + self.f_offset_
+        if self.speed == "pooled":
+            f = self._pooled_speed(f, theta, given)
+        return f, clipped
+
+    def _pooled_speed(self, f, theta, given):
+        if getattr(self, "speed_coef_", None) is None:
+            raise RuntimeError("speed='pooled' but no pooled speed model was fitted; fit the "
+                               "library (fit_dependency) first")
+        known = None
+        if given is not None:
+            known = torch.zeros(theta.shape[1], dtype=torch.bool, device=theta.device)
+            known[list(given)] = True
+        return pooled_speed(f, self._tensor(theta), self.speed_coef_, self.speed_centre_,
+                            self.speed_intercept_[0], known)
+
+    def parameters(self, theta, given=None, group_weights: bool = False) -> Parameterisation:
+        """Valid tHMM parameters for each query theta (Q, P) (or one theta (P,)).
+
+        ``theta``: array-like or a tensor (a tensor that requires grad gives parameters
+        differentiable with respect to it). ``group_weights=True`` also reports which
+        training primitives the dependency model's responsibilities lean on.
+        """
+        self.check_ready()
+        theta = self._tensor(theta)
+        theta = theta[None] if theta.dim() == 1 else theta
+        P = len(self.theta_range_[0])
+        if theta.dim() != 2 or theta.shape[1] != P:
+            raise ValueError(f"expected theta with {P} components, got shape "
+                             f"{tuple(theta.shape)}")
+        f, f_clipped = self.change(theta, given)
+        if not bool(torch.isfinite(f).all()):
+            raise FloatingPointError("the dependency model returned non-finite values")
+        bar = self.thmm.params_
+        proj = project(*self.layout.decode(f, bar), bar, self.state_duration_range_,
+                       self.duration_bound, self.eig_floor, self.thmm.end_state)
+        lo, hi = self._theta_lo_hi
+        with torch.no_grad():
+            out = ((theta < lo - 1e-12) | (theta > hi + 1e-12)).cpu().numpy()
+        names = self.theta_names or [f"theta[{i}]" for i in range(P)]
+        known = range(P) if given is None else given
+        extra = [[names[i] for i in known if row[i]] for row in out]
+        gw = None
+        if group_weights and getattr(self.dependency, "groups_", None) is not None:
+            gw = self.dependency.group_weights(self.design.transform(theta.detach()),
+                                               self.design.given(given))
+        flags = torch.stack([proj.duration_clipped, proj.covariance_floored, f_clipped]).cpu()
+        return Parameterisation(proj.params, extra, flags[0].numpy(), flags[1].numpy(), gw,
+                                flags[2].numpy())
+
+    def distribution(self, theta, given=None, duration: int | None = None,
+                     lengths=None) -> TimeBasedHMMDistribution:
+        """The parameterised tHMM of each query as a ``pyro.distributions`` HMM (batch
+        shape (Q,); observations in the model's time axis, :meth:`TimeBasedHMM.transform`):
+        its ``log_prob`` is differentiable with respect to a theta tensor."""
+        return TimeBasedHMMDistribution(self.parameters(theta, given).params,
+                                        self.thmm.end_state, duration=duration,
+                                        lengths=lengths)
+
+    def log_likelihood(self, sequence, theta, given=None) -> torch.Tensor:
+        """``log p(sequence | lambda(theta))`` (Q,) for one (T, 1+F) sequence, by
+        :meth:`distribution` (autograd through theta)."""
+        x = self.thmm.transform(sequence)
+        return self.distribution(theta, given, duration=x.shape[0]).log_prob(x)
+
+    def adapted_parameters(self) -> THMMParams:
+        """The training demos' models lambda_d (leading dimension D, input order): the
+        layout's decode of each demo's sample of f (offset included), projected; on the
+        model's device."""
+        f = self._tensor(self.f_) + self.f_offset_
+        bar = self.thmm.params_
+        return project(*self.layout.decode(f, bar), bar, self.state_duration_range_,
+                       self.duration_bound, self.eig_floor, self.thmm.end_state).params
+
+    def to(self, device) -> ParametricHMM:
+        """Move the tHMM, the fitted tensors and the dependency to ``device`` (in place)."""
+        self.thmm.params_ = self.thmm.params_.to(device)
+        self.thmm.device = str(device)
+        self.layout.to(device)
+        for k in ("f_offset_", "f_anchor_", "speed_coef_", "speed_centre_", "speed_intercept_"):
+            if getattr(self, k, None) is not None:
+                setattr(self, k, getattr(self, k).to(device))
+        for k in ("state_duration_range_", "f_range_", "_theta_lo_hi"):
+            if getattr(self, k, None) is not None:
+                setattr(self, k, tuple(r.to(device) for r in getattr(self, k)))
+        if self.dependency is not None:
+            self.dependency.to(device)
+        return self
+
+    # State, Pyro, generation ----------------------------------------------------------------
+    #: Fitted attributes :meth:`state_dict` stores; ``adapted_`` (the per-demo models, only
+    #: an intermediate of f) is deliberately left out.
+    FITTED = ("f_offset_", "f_", "theta_", "state_duration_range_", "f_anchor_", "f_range_",
+              "theta_range_", "speed_coef_", "speed_centre_", "speed_intercept_")
+    NOT_STORED = ("adapted_",)
+
+    def state_dict(self) -> tuple[dict, dict]:
+        """``(arrays, meta)`` of this PHMM (:func:`~phmm_pyro.models.phmm_state.
+        phmm_state_dict`; the dependency model is stored by its owner, as it may be shared)."""
+        return phmm_state_dict(self)
+
+    @classmethod
+    def from_state(cls, arrays, meta) -> ParametricHMM:
+        """Rebuild from :meth:`state_dict` (without its dependency model: call
+        :meth:`set_dependency`), checking every shape (``ValueError`` otherwise)."""
+        return phmm_from_state(cls, arrays, meta)
+
+    def pyro_model(self, sequence, theta_words, env_low, env_high, temperature: float = 1.0,
+                   env_fixed=None):
+        """This PHMM as a Pyro model of one observed motion with the continuous environment
+        as the latent site ``env``: :func:`phmm_pyro.models.pyro_models.phmm_model`."""
+        from .pyro_models import phmm_model
+
+        return phmm_model(self, sequence, theta_words, env_low, env_high,
+                          temperature=temperature, env_fixed=env_fixed)
+
+    def generate(self, theta, given=None, duration=None, weighting="gmr"):
+        """Mean features over time for one theta: (t, mean (M, F), cov, Parameterisation)."""
+        par = self.parameters(theta, given)
+        if par.params.trans.shape[0] != 1:
+            raise ValueError("generate takes one theta; call parameters for many")
+        t, mean, cov = self.thmm.generate(duration=duration, params=par.params.index(0),
+                                          weighting=weighting)
+        return t, mean, cov, par

@@ -1,0 +1,198 @@
+"""``gmm``: a Gaussian mixture over ``[f, theta]`` and GMR conditioning on theta (the paper).
+
+Dimensions are standardised and every covariance is regularised (``reg`` times the identity
+in standardised units): f has ~80 dimensions, there are ~150 samples, and binary word
+features make blocks of the covariance singular. The mixture is scikit-learn's
+``GaussianMixture`` (k-means initialisation, EM, ``reg_covar``); the conditioning is
+:func:`phmm_pyro.ops.gmr` on the fitted tensors.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import torch
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.mixture import GaussianMixture
+
+from ...ops import gmr
+from .base import DependencyModel, state_array
+
+__all__ = ["GMMDependency"]
+
+
+def _json_labels(groups):
+    return [g if isinstance(g, str | int | float) else str(g) for g in groups.tolist()]
+
+
+class GMMDependency(DependencyModel):
+    """A Gaussian mixture over ``[f, theta]`` with GMR conditioning on theta (the paper).
+
+    Parameters
+    ----------
+    n_components : int
+        Mixture components (paper: 8); capped at the number of samples.
+    reg : float
+        Added to every covariance's diagonal, in standardised units.
+    max_iter, tol : EM stopping (scikit-learn's: ``tol`` on the mean log-likelihood gain).
+    seed : int
+        Seeds the k-means++ initialisation (scikit-learn's ``init_params="k-means++"``).
+    init : {"kmeans", "groups"}
+        ``kmeans``: seeded k-means++ (the paper's mixture; its components need not follow
+        primitives). ``groups``: one component per group label passed to :meth:`fit` (one per
+        training primitive), fitted on its own samples and then refined by EM (``max_iter``
+        iterations; 0 keeps the per-group fit). Then a query's responsibilities follow how
+        close its theta is to each primitive's, the words naming the primitive included, so
+        an unseen primitive borrows the effects of its closest-named ones, the same on every
+        seed.
+
+    Attributes
+    ----------
+    weights_ (K,), means_ (K, M + P), covs_ (K, M + P, M + P) in standardised units
+    (tensors); history_ : total log-likelihood of the training samples after EM (empty
+    without EM); train_resp_ (S, K) responsibilities of the training samples; groups_ their
+    labels (for :meth:`group_weights`).
+    """
+
+    kind = "gmm"
+    FITTED = DependencyModel.FITTED + ("mean_", "std_", "weights_", "means_", "covs_",
+                                       "history_", "train_resp_", "groups_")
+    ARRAYS = (("mean_", "mean"), ("std_", "std"), ("weights_", "weights"),
+              ("means_", "means"), ("covs_", "covs"), ("train_resp_", "train_resp"))
+
+    def __init__(self, n_components: int = 8, reg: float = 0.1, max_iter: int = 200,
+                 tol: float = 1e-8, seed: int = 0, init: str = "kmeans"):
+        if n_components < 1:
+            raise ValueError("n_components must be >= 1")
+        if init not in ("kmeans", "groups"):
+            raise ValueError(f"init must be 'kmeans' or 'groups', got {init!r}")
+        self.init = init
+        self.n_components = n_components
+        self.reg = reg
+        self.max_iter = max_iter
+        self.tol = tol
+        self.seed = seed
+
+    def _fit(self, theta, f, groups):
+        x = np.concatenate([f, theta], axis=1)
+        mean, std = x.mean(0), x.std(0)
+        std[std < 1e-12] = 1.0
+        z = (x - mean) / std
+        S, D = z.shape
+        kw = dict(covariance_type="full", reg_covar=float(self.reg), tol=float(self.tol),
+                  random_state=int(self.seed))
+        history = []
+        if self.init == "groups":
+            if groups is None:
+                raise ValueError("init='groups' needs the group label of every sample")
+            labels = np.asarray(groups)
+            if labels.shape != (S,):
+                raise ValueError(f"expected {S} group labels, got shape {labels.shape}")
+            uniq = list(dict.fromkeys(labels.tolist()))
+            resp = (labels[:, None] == np.array(uniq, dtype=labels.dtype)[None]).astype(float)
+            nk = resp.sum(0)
+            mu = (resp.T @ z) / nk[:, None]
+            diff = z[None] - mu[:, None]  # (K, S, D)
+            cov = np.einsum("sk,ksd,kse->kde", resp, diff, diff) / nk[:, None, None] + \
+                self.reg * np.eye(D)
+            w = nk / S
+            if self.max_iter > 0:
+                gm = GaussianMixture(len(uniq), max_iter=int(self.max_iter), weights_init=w,
+                                     means_init=mu, precisions_init=np.linalg.inv(cov), **kw)
+                w, mu, cov, resp, history = self._em(gm, z)
+        else:
+            gm = GaussianMixture(min(self.n_components, S), max_iter=max(int(self.max_iter), 1),
+                                 init_params="k-means++", **kw)
+            w, mu, cov, resp, history = self._em(gm, z)
+        self.mean_, self.std_ = self._tensor(mean), self._tensor(std)
+        self.weights_, self.means_, self.covs_ = self._tensor(w), self._tensor(mu), \
+            self._tensor(cov)
+        self.history_ = history
+        self.train_resp_ = self._tensor(resp)
+        self.groups_ = None if groups is None else np.asarray(groups)
+
+    @staticmethod
+    def _em(gm, z):
+        with warnings.catch_warnings():  # max_iter is a setting, not an accident
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            gm.fit(z)
+        return (gm.weights_, gm.means_, gm.covariances_, gm.predict_proba(z),
+                [float(gm.score(z) * len(z))])
+
+    def hyperparameters(self) -> dict:
+        return {"n_components": int(self.n_components), "reg": float(self.reg),
+                "max_iter": int(self.max_iter), "tol": float(self.tol), "seed": int(self.seed),
+                "init": self.init}
+
+    def _extra_meta(self) -> dict:
+        return {"history": [float(h) for h in self.history_],
+                "groups": None if self.groups_ is None else _json_labels(self.groups_)}
+
+    def _load_state(self, arrays, meta):
+        P, M = self.n_theta_, self.n_f_
+        w = state_array(arrays, "weights", (None,))
+        K = w.shape[0]
+        if K < 1:
+            raise ValueError("weights: a mixture needs at least one component")
+        groups = meta.get("groups")
+        if groups is not None and not isinstance(groups, list):
+            raise ValueError(f"groups: expected a list of labels or null, got {groups!r}")
+        n = None if groups is None else len(groups)
+        for attr, key, shape in (("weights_", "weights", (K,)), ("mean_", "mean", (M + P,)),
+                                 ("std_", "std", (M + P,)), ("means_", "means", (K, M + P)),
+                                 ("covs_", "covs", (K, M + P, M + P)),
+                                 ("train_resp_", "train_resp", (n, K))):
+            setattr(self, attr, self._tensor(state_array(arrays, key, shape)))
+        self.groups_ = None if groups is None else np.asarray(groups)
+        history = meta.get("history")
+        if not isinstance(history, list) or not all(
+                isinstance(h, int | float) and np.isfinite(h) for h in history):
+            raise ValueError("history: expected a list of finite numbers")
+        self.history_ = [float(h) for h in history]
+
+    def _gmr(self, theta, given):
+        """GMR of the standardised outputs on the standardised known inputs."""
+        M = self.n_f_
+        cols, ins, outs = self._cached(("gmr", tuple(given)), lambda: (
+            torch.as_tensor([M + i for i in given], dtype=torch.long, device=self.device),
+            [M + i for i in given], list(range(M))))
+        zin = (theta[:, given] - self.mean_[cols]) / self.std_[cols]
+        return gmr(self.weights_, self.means_, self.covs_, ins, outs, zin, with_cov=False)
+
+    def _mean(self, theta, given):
+        M = self.n_f_
+        if not given:
+            out = self.mean_[:M] + self.std_[:M] * (self.weights_ @ self.means_[:, :M])
+            return out.expand(theta.shape[0], M)
+        return self.mean_[:M] + self.std_[:M] * self._gmr(theta, given).mean
+
+    def responsibilities(self, theta, given=None):
+        """GMR responsibilities h_k(theta), shape (Q, K) (NumPy for NumPy input)."""
+        theta, given, numpy_in = self._query(theta, given)
+        h = self.weights_.expand(theta.shape[0], -1) if not given else \
+            self._gmr(theta, given).responsibilities
+        return h.detach().cpu().numpy() if numpy_in else h
+
+    def group_weights(self, theta, given=None) -> list[dict]:
+        """Which training groups (primitives) a query leans on.
+
+        ``sum_k h_k(theta) share_k(g)``, where ``share_k(g)`` is group g's fraction of
+        component k's training responsibility. Returns one dict per query, groups sorted by
+        weight.
+        """
+        if self.groups_ is None:
+            raise RuntimeError("fit was called without groups")
+        h = np.asarray(self.responsibilities(np.asarray(theta, dtype=np.float64) if not
+                                             isinstance(theta, torch.Tensor) else
+                                             theta.detach().cpu().numpy(), given))
+        resp = self.train_resp_.detach().cpu().numpy()
+        labels = list(dict.fromkeys(self.groups_.tolist()))
+        share = np.stack([resp[self.groups_ == g].sum(0) for g in labels])
+        share = share / np.maximum(share.sum(0, keepdims=True), 1e-300)  # (G, K)
+        out = []
+        for row in h:
+            wts = share @ row
+            order = np.argsort(-wts)
+            out.append({labels[i]: float(wts[i]) for i in order})
+        return out

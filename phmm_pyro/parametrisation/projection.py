@@ -1,0 +1,61 @@
+"""Raw decoded parameters -> valid, bounded tHMM parameters (one place for validity).
+
+Stay probabilities in ``(eps, 1 - eps)`` with each state's expected duration within a factor
+``duration_bound`` of the range seen over the primitive's demo models; covariances
+symmetrised with eigenvalues floored at ``eig_floor`` times the trained covariance's
+smallest. Torch end to end (autograd flows through the bounds where they are not active),
+every tensor created on the device of its inputs.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from ..ops.thmm import THMMParams
+from .layouts import EPS
+
+__all__ = ["Projected", "project"]
+
+
+class Projected(NamedTuple):
+    """:func:`project`'s output: ``params`` (leading dimension Q) and two (Q,) bool tensors,
+    ``duration_clipped`` (a state's duration hit the bound) and ``covariance_floored``."""
+
+    params: THMMParams
+    duration_clipped: torch.Tensor
+    covariance_floored: torch.Tensor
+
+
+def project(log_dur, means, covs, bar: THMMParams, duration_range, duration_bound: float,
+            eig_floor: float, end_state: bool = True) -> Projected:
+    """Valid parameters from raw ``log_dur`` (Q, N), ``means`` (Q, N, K, D) and ``covs``
+    (Q, N, K, D, D); ``duration_range`` = (lo (N,), hi (N,)) in samples, ``bar`` the trained
+    model (its weights are kept; its smallest covariance eigenvalues set the floor)."""
+    lo, hi = duration_range
+    dur = torch.exp(log_dur)
+    bounded = torch.minimum(torch.maximum(dur, lo / duration_bound),
+                            hi * duration_bound).clamp_min(1.0 + EPS)
+    clipped = (bounded != dur).any(-1)
+    stay = 1.0 - 1.0 / bounded  # (Q, N)
+    Q = stay.shape[0]
+    if not end_state:  # an absorbing last state
+        stay = torch.cat([stay[:, :-1], torch.ones_like(stay[:, -1:])], -1)
+    # Left-to-right: stay on the diagonal, advance on the superdiagonal.
+    trans = torch.diag_embed(stay) + torch.diag_embed(1.0 - stay[:, :-1], offset=1)
+    covs = 0.5 * (covs + covs.transpose(-1, -2))
+    floor = eig_floor * torch.linalg.eigvalsh(bar.covs)[..., :1]  # (N, K, 1)
+    with torch.no_grad():
+        low = torch.linalg.eigvalsh(covs)[..., 0] < floor[..., 0]  # (Q, N, K)
+    floored = low.flatten(1).any(-1)
+    if bool(low.any()):
+        # Only the matrices below the floor are rebuilt: eigh's gradient is ill-conditioned
+        # for near-equal eigenvalues, and the others are already valid.
+        evals, evecs = torch.linalg.eigh(covs)
+        evals = torch.maximum(evals, floor.expand_as(evals))
+        fixed = evecs @ torch.diag_embed(evals) @ evecs.transpose(-1, -2)
+        fixed = 0.5 * (fixed + fixed.transpose(-1, -2))
+        covs = torch.where(low[..., None, None], fixed, covs)
+    weights = bar.weights.expand(Q, *bar.weights.shape[-2:])
+    return Projected(THMMParams(trans, weights, means, covs), clipped, floored)
