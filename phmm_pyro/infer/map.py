@@ -31,7 +31,8 @@ def env_map(phmm, sequence, theta_words, env_fixed, low, high, init,
         theta = torch.cat([words, fixed.masked_scatter(unknown, env)])[None]
         ll = phmm.distribution(theta, duration=x.shape[0]).log_prob(x)[0]
         (grad,) = torch.autograd.grad(ll, env)
-        return -float(ll), -grad.detach().cpu().numpy()
+        ll = ll.detach()
+        return -ll.item(), -grad.detach().cpu().numpy()
 
     start = np.clip(np.asarray(init, dtype=np.float64), low, high)
     f0, _ = negative(start)
