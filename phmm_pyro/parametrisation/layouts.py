@@ -76,7 +76,7 @@ class StateLayout:
 
     def to(self, device) -> StateLayout:
         """Move the layout's index tensors to ``device`` (in place; returns self)."""
-        self.iu = self.iu.to(device)
+        self.iu = torch.triu_indices(self.D, self.D, device=device)
         return self
 
     @property
