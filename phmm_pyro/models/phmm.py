@@ -236,7 +236,8 @@ class ParametricHMM:
         self.f_anchor_ = torch.zeros(self.layout.size, dtype=DTYPE, device=self.device)
         if self.anchor and hasattr(self, "theta_"):
             self.f_anchor_ = self.predict_f(self._tensor(self.theta_)).mean(0)
-        self._theta_lo_hi = tuple(self._tensor(r) for r in self.theta_range_)
+        lo, hi = self.f_range_
+        self._f_bounds = (lo - F_BOUND * (hi - lo), hi + F_BOUND * (hi - lo))
         return self
 
     def _tensor(self, x) -> torch.Tensor:
@@ -260,15 +261,12 @@ class ParametricHMM:
         f = self.predict_f(theta, given)
         clipped = torch.zeros(f.shape[0], dtype=torch.bool, device=f.device)
         if self.dependency.kind != "none":
-            lo, hi = self.f_range_
-            width = hi - lo
-            anchor = self.f_anchor_
-            low, high = lo - F_BOUND * width, hi + F_BOUND * width
-            centred = f - anchor
-            # (Comparing the bounds, not bounded + anchor with f, whose round-off flagged
-            # queries well inside them.)
-            clipped = ((centred < low) | (centred > high)).any(-1)
+            low, high = self._f_bounds
+            centred = f - self.f_anchor_
             bounded = torch.minimum(torch.maximum(centred, low), high)
+            # (Comparing before and after the bounds, not bounded + anchor with f, whose
+            # round-off flagged queries well inside them.)
+            clipped = (bounded != centred).any(-1)
             # The primitive's own mean adaptation offset is the intercept of its dependency
             # (kept out of the centred samples, so a shared model never learns it); the
             # anchor removes the dependency's mean response over this primitive's demos.
@@ -307,20 +305,31 @@ class ParametricHMM:
             raise FloatingPointError("the dependency model returned non-finite values")
         bar = self.thmm.params_
         proj = project(*self.layout.decode(f, bar), bar, self.state_duration_range_,
-                       self.duration_bound, self.eig_floor, self.thmm.end_state)
-        lo, hi = self._theta_lo_hi
-        with torch.no_grad():
-            out = ((theta < lo - 1e-12) | (theta > hi + 1e-12)).cpu().numpy()
+                       self.duration_bound, self._eig_floor, self.thmm.end_state)
+        lo, hi = self.theta_range_
+        q = theta.detach().cpu().numpy()
+        out = (q < lo - 1e-12) | (q > hi + 1e-12)
         names = self.theta_names or [f"theta[{i}]" for i in range(P)]
         known = range(P) if given is None else given
         extra = [[names[i] for i in known if row[i]] for row in out]
         gw = None
         if group_weights and getattr(self.dependency, "groups_", None) is not None:
-            gw = self.dependency.group_weights(self.design.transform(theta.detach()),
+            gw = self.dependency.group_weights(self.design.transform(q),
                                                self.design.given(given))
         flags = torch.stack([proj.duration_clipped, proj.covariance_floored, f_clipped]).cpu()
         return Parameterisation(proj.params, extra, flags[0].numpy(), flags[1].numpy(), gw,
                                 flags[2].numpy())
+
+    @property
+    def _eig_floor(self) -> torch.Tensor:
+        """The covariance eigenvalue floor (N, K, 1): ``eig_floor`` times each trained
+        covariance's smallest eigenvalue (depends on the fit only: computed once)."""
+        bar = self.thmm.params_
+        cached = self.__dict__.get("_floor_cache")
+        if cached is None or cached[0] is not bar.covs:
+            cached = (bar.covs, self.eig_floor * torch.linalg.eigvalsh(bar.covs)[..., :1])
+            self._floor_cache = cached
+        return cached[1]
 
     def distribution(self, theta, given=None, duration: int | None = None,
                      lengths=None) -> TimeBasedHMMDistribution:
@@ -344,7 +353,7 @@ class ParametricHMM:
         f = self._tensor(self.f_) + self.f_offset_
         bar = self.thmm.params_
         return project(*self.layout.decode(f, bar), bar, self.state_duration_range_,
-                       self.duration_bound, self.eig_floor, self.thmm.end_state).params
+                       self.duration_bound, self._eig_floor, self.thmm.end_state).params
 
     def to(self, device) -> ParametricHMM:
         """Move the tHMM, the fitted tensors and the dependency to ``device`` (in place)."""
@@ -354,7 +363,7 @@ class ParametricHMM:
         for k in ("f_offset_", "f_anchor_", "speed_coef_", "speed_centre_", "speed_intercept_"):
             if getattr(self, k, None) is not None:
                 setattr(self, k, getattr(self, k).to(device))
-        for k in ("state_duration_range_", "f_range_", "_theta_lo_hi"):
+        for k in ("state_duration_range_", "f_range_", "_f_bounds"):
             if getattr(self, k, None) is not None:
                 setattr(self, k, tuple(r.to(device) for r in getattr(self, k)))
         if self.dependency is not None:

@@ -104,25 +104,36 @@ class EffectsLayout:
             rows.append([math.log(T / T_bar), math.log(max(v, 1e-12) / v_bar), *gains])
         return torch.as_tensor(np.array(rows), dtype=DTYPE, device=bar.means.device)
 
+    def _loadings(self, bar: THMMParams):
+        """What decode needs of ``bar`` alone (computed once per bar): its log durations
+        (N,), time means (N, K, 1), speed means (N, K, 1), signed means (N, K, D-2), the
+        mask of signed means inside (-90, 90) degrees and their tangents."""
+        cached = self.__dict__.get("_bar_cache")
+        if cached is not None and cached[0] is bar.means and cached[1] is bar.trans:
+            return cached[2]
+        h = bar.means[..., 2:]
+        inside = h.abs() < 0.5 * math.pi
+        out = (log_duration(torch.diagonal(bar.trans)), bar.means[..., :1],
+               bar.means[..., 1:2], h, inside,
+               torch.tan(torch.where(inside, h, torch.zeros_like(h))))
+        self._bar_cache = (bar.means, bar.trans, out)
+        return out
+
     def decode(self, f: torch.Tensor, bar: THMMParams):
         """Raw parameters for f (Q, size), torch end to end (see the module docstring)."""
         Q = f.shape[0]
         N, K, D = self.N, self.K, self.D
-        log_dur = log_duration(torch.diagonal(bar.trans)) + f[:, :1]  # (Q, N)
+        bar_log_dur, time, speed, h, inside, tan = self._loadings(bar)
+        log_dur = bar_log_dur + f[:, :1]  # (Q, N)
         c = (1.0 + f[:, 2:]).clamp_min(0.05)[:, None, None, :]  # (Q, 1, 1, D-2)
-        speed_gain = torch.exp(f[:, 1])[:, None, None, None]  # (Q, 1, 1, 1)
-        h = bar.means[..., 2:]
+        speed_gain = torch.exp(f[:, 1:2])[:, None, None, :]  # (Q, 1, 1, 1)
         if self.signed_gain == "scale":
             signed, dsigned = h * c, c.expand(Q, N, K, D - 2)
         else:
-            inside = h.abs() < 0.5 * math.pi
-            tan = torch.tan(torch.where(inside, h, torch.zeros_like(h)))
-            mapped = torch.atan(c * tan)
-            deriv = c * (1 + tan ** 2) / (1 + (c * tan) ** 2)
-            signed = torch.where(inside, mapped, h)
-            dsigned = torch.where(inside, deriv, torch.ones_like(deriv))
-        means = torch.cat([bar.means[..., :1].expand(Q, N, K, 1),
-                           bar.means[..., 1:2] * speed_gain, signed], -1)
+            ct = c * tan
+            signed = torch.where(inside, torch.atan(ct), h)
+            dsigned = torch.where(inside, c * (1 + tan ** 2) / (1 + ct ** 2), 1.0)
+        means = torch.cat([time.expand(Q, N, K, 1), speed * speed_gain, signed], -1)
         scale = torch.cat([torch.ones_like(speed_gain).expand(Q, N, K, 1),
                            speed_gain.expand(Q, N, K, 1), dsigned], -1)
         covs = bar.covs * (scale[..., :, None] * scale[..., None, :])

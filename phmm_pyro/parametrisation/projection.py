@@ -29,10 +29,12 @@ class Projected(NamedTuple):
 
 
 def project(log_dur, means, covs, bar: THMMParams, duration_range, duration_bound: float,
-            eig_floor: float, end_state: bool = True) -> Projected:
+            eig_floor, end_state: bool = True) -> Projected:
     """Valid parameters from raw ``log_dur`` (Q, N), ``means`` (Q, N, K, D) and ``covs``
     (Q, N, K, D, D); ``duration_range`` = (lo (N,), hi (N,)) in samples, ``bar`` the trained
-    model (its weights are kept; its smallest covariance eigenvalues set the floor)."""
+    model (its weights are kept). ``eig_floor``: a float, the fraction of each trained
+    covariance's smallest eigenvalue below which eigenvalues are raised, or the floors
+    themselves as an (N, K, 1) tensor (precomputed: they depend on the fit only)."""
     lo, hi = duration_range
     dur = torch.exp(log_dur)
     bounded = torch.minimum(torch.maximum(dur, lo / duration_bound),
@@ -45,7 +47,8 @@ def project(log_dur, means, covs, bar: THMMParams, duration_range, duration_boun
     # Left-to-right: stay on the diagonal, advance on the superdiagonal.
     trans = torch.diag_embed(stay) + torch.diag_embed(1.0 - stay[:, :-1], offset=1)
     covs = 0.5 * (covs + covs.transpose(-1, -2))
-    floor = eig_floor * torch.linalg.eigvalsh(bar.covs)[..., :1]  # (N, K, 1)
+    floor = eig_floor if isinstance(eig_floor, torch.Tensor) else \
+        eig_floor * torch.linalg.eigvalsh(bar.covs)[..., :1]  # (N, K, 1)
     with torch.no_grad():
         low = torch.linalg.eigvalsh(covs)[..., 0] < floor[..., 0]  # (Q, N, K)
     floored = low.flatten(1).any(-1)

@@ -154,10 +154,17 @@ class GMMDependency(DependencyModel):
     def _gmr(self, theta, given):
         """GMR of the standardised outputs on the standardised known inputs."""
         M = self.n_f_
-        cols, ins, outs = self._cached(("gmr", tuple(given)), lambda: (
-            torch.as_tensor([M + i for i in given], dtype=torch.long, device=self.device),
-            [M + i for i in given], list(range(M))))
-        zin = (theta[:, given] - self.mean_[cols]) / self.std_[cols]
+
+        def make():
+            cols = torch.as_tensor([M + i for i in given], dtype=torch.long,
+                                   device=self.device)
+            every = given == list(range(self.n_theta_))
+            return (None if every else torch.as_tensor(given, dtype=torch.long,
+                                                      device=self.device),
+                    self.mean_[cols], self.std_[cols], [M + i for i in given], list(range(M)))
+
+        pick, centre, scale, ins, outs = self._cached(("gmr", tuple(given)), make)
+        zin = ((theta if pick is None else theta[:, pick]) - centre) / scale
         return gmr(self.weights_, self.means_, self.covs_, ins, outs, zin, with_cov=False)
 
     def _mean(self, theta, given):
