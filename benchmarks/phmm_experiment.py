@@ -53,7 +53,7 @@ from omegaconf import OmegaConf
 
 from phmm_pyro.data import ADVERBS, make_navigation_dataset
 from phmm_pyro.data.navigation import ScenarioConfig, ground_truth
-from phmm_pyro.dependency import GMMDependency, LinearDependency, NoDependency
+from phmm_pyro.parametrisation.dependency import GMMDependency, LinearDependency, NoDependency
 from phmm_pyro.evaluation import trajectory_errors
 from phmm_pyro.invariants import InvariantEncoder
 from phmm_pyro.language import Vocabulary
@@ -158,13 +158,15 @@ def orderings(lib, cfg, primitive=HELD_OUT, extent_boxes=EXTENT_BOXES):
 
 
 def regeneration_bound(lib, data, cfg):
-    """Regenerate every demo from its own adapted parameters lambda_d (a bound on any
-    dependency model), beside the demo's own distance to its ground truth."""
+    """Regenerate every demo from its own model lambda_d (``adapted_parameters``: the
+    layout's decode of the demo's f, a bound on any dependency model), beside the demo's own
+    distance to its ground truth."""
     rows = []
     for name, phmm in lib.phmms.items():
         demos = list(data.by_primitive(name))
+        adapted = phmm.adapted_parameters()
         for i, d in enumerate(demos):
-            p = phmm.adapted_.index(i)
+            p = adapted.index(i)
             t, mean, _ = phmm.thmm.generate(params=p)
             xy = lib.encoder.decode(t, mean[:, 0], mean[:, 1], lib.starts[name])
             adverb = next((a for a in ADVERBS[1:] if d.sentence.endswith(" " + a)), None)
