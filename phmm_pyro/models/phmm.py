@@ -93,35 +93,27 @@ class ParametricHMM:
     ----------
     thmm : TimeBasedHMM
         The primitive's trained tHMM (lambda_bar); the PHMM lives on its device.
-    adapt : sequence of str
-        Which parameters depend on theta: subset of ``("transitions", "means",
-        "covariances")``.
-    n_adapt_iter, relevance :
-        The per-demo adaptation of the ``state`` / ``relative`` layouts: EM iterations (1:
-        the paper's single step); 0: MLE, r > 0: means and covariances MAP-centred on
-        lambda_bar with relevance weight r (in samples; transitions always MLE).
-    duration_bound : float
-        Each state's expected duration stays within [min / b, max * b] of the demo models'.
-    eig_floor : float
-        Covariance eigenvalues stay above this fraction of the trained covariance's smallest.
-    theta_names : sequence of str, optional
-        Names of theta's components (for extrapolation reports).
-    parametrisation : {"state", "relative", "effects"}
-        What f is (:func:`~phmm_pyro.parametrisation.make_layout`).
-    signed_floor : float, optional
-        ``e`` of the gains on signed features; default ``SIGNED_FLOOR`` per parametrisation.
-    signed_gain : {"slope", "scale"}
-        ``effects`` only: a signed feature's gain acts on ``tan(feature)`` or the feature.
-    theta_words : {"all", "modifiers", "interactions"}
-        What a dependency model sees of theta (:class:`ThetaDesign`).
-    anchor : bool
-        Centre the dependency's prediction on this primitive's own demos: the query's change
-        is ``E[f | theta] - mean_d E[f | theta_d] + offset``, so that a shared model's
-        constant response to the words naming the primitive cancels.
-    speed : {"dependency", "pooled"}
-        ``effects`` only. ``"pooled"``: the log speed gain is one linear effect of theta's
-        modifiers shared by every primitive (:func:`~phmm_pyro.models.phmm_fit.
-        fit_pooled_speed`), the dependency keeps the path (log path-length ratio and gains).
+    adapt : which parameters depend on theta, a subset of ``ADAPTABLE``.
+    n_adapt_iter, relevance : the ``state`` / ``relative`` layouts' per-demo adaptation:
+        EM iterations (1: the paper's single step); relevance 0: MLE, r > 0: means and
+        covariances MAP-centred on lambda_bar with weight r samples (transitions MLE).
+    duration_bound : each state's expected duration stays within [min / b, max * b] of the
+        demo models'.
+    eig_floor : covariance eigenvalues stay above this fraction of the trained smallest.
+    theta_names : names of theta's components (for extrapolation reports).
+    parametrisation : {"state", "relative", "effects"}, what f is
+        (:func:`~phmm_pyro.parametrisation.make_layout`).
+    signed_floor : ``e`` of the gains on signed features (default ``SIGNED_FLOOR``).
+    signed_gain : {"slope", "scale"}, ``effects`` only: a signed feature's gain acts on
+        ``tan(feature)`` or on the feature.
+    theta_words : {"all", "modifiers", "interactions"}, what a dependency model sees of
+        theta (:class:`~phmm_pyro.parametrisation.ThetaDesign`).
+    anchor : centre the prediction on this primitive's own demos, ``E[f | theta] -
+        mean_d E[f | theta_d] + offset``, so a shared model's constant response to the words
+        naming the primitive cancels.
+    speed : {"dependency", "pooled"}, ``effects`` only; ``"pooled"``: the log speed gain is
+        one linear effect of theta's modifiers shared by every primitive
+        (:func:`~phmm_pyro.models.phmm_fit.fit_pooled_speed`), the dependency keeps the path.
     """
 
     def __init__(self, thmm: TimeBasedHMM, adapt: Sequence[str] = ADAPTABLE,
@@ -205,13 +197,10 @@ class ParametricHMM:
     def set_dependency(self, dependency, design: ThetaDesign | None = None,
                        theta_range=None, f_range=None):
         """Use an already fitted (e.g. shared) dependency model (moved to this device).
-
-        ``design``: the map from theta to what the dependency was fitted on (default: the
-        PHMM's current one); ``theta_range``: (min, max) of the training theta, for
-        extrapolation flags (default: the dependency's own range); ``f_range``: (min, max)
-        of the dependency's training samples of f (default: this primitive's), around which
-        predictions are bounded.
-        """
+        ``design``: theta -> what it was fitted on (default: the current one);
+        ``theta_range``: (min, max) of the training theta, for extrapolation flags (default:
+        the dependency's); ``f_range``: (min, max) of its training f (default: this
+        primitive's), around which predictions are bounded."""
         if getattr(dependency, "n_f_", None) != self.layout.size:
             raise ValueError(f"the dependency predicts {getattr(dependency, 'n_f_', None)} "
                              f"values, this PHMM needs {self.layout.size}")
@@ -279,10 +268,9 @@ class ParametricHMM:
         if getattr(self, "speed_coef_", None) is None:
             raise RuntimeError("speed='pooled' but no pooled speed model was fitted; fit the "
                                "library (fit_dependency) first")
-        known = None
-        if given is not None:
-            known = torch.zeros(theta.shape[1], dtype=torch.bool, device=theta.device)
-            known[list(given)] = True
+        known = None if given is None else torch.isin(
+            torch.arange(theta.shape[1], device=theta.device),
+            torch.as_tensor(list(given), dtype=torch.long, device=theta.device))
         return pooled_speed(f, self._tensor(theta), self.speed_coef_, self.speed_centre_,
                             self.speed_intercept_[0], known)
 
