@@ -197,3 +197,22 @@ def test_lasa_duration_as_continuous_theta():
         table = leave_one_out(data, data.primitives)
     print(table.round(2).to_string(index=False))
     assert (table.phmm_duration_error_pct < table.thmm_duration_error_pct).all()
+
+
+def test_adapted_parameters_are_the_demo_models(plain):
+    """The contract the online recognizer uses: ``adapted_parameters()`` is each demo's
+    lambda_d (here the one-step adaptation, decoded from its f and projected), on the
+    model's device, and ``lambda_bar`` the trained tHMM."""
+    p = plain.phmms["turn left"]
+    got = p.adapted_parameters()
+    assert got.means.shape[0] == len(p.f_) and got.means.device == p.device
+    torch.testing.assert_close(got.means, p.adapted_.means, rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(torch.diagonal(got.trans, dim1=-2, dim2=-1),
+                               torch.diagonal(p.adapted_.trans, dim1=-2, dim2=-1),
+                               rtol=1e-9, atol=1e-12)
+    # Covariances: the demo's own, or raised to the eigenvalue floor.
+    floor = p.eig_floor * torch.linalg.eigvalsh(p.lambda_bar.covs)[..., 0]
+    own = torch.linalg.eigvalsh(p.adapted_.covs)[..., 0] >= floor
+    torch.testing.assert_close(got.covs[own], p.adapted_.covs[own], rtol=1e-9, atol=1e-12)
+    assert torch.all(torch.linalg.eigvalsh(got.covs)[..., 0] >= floor * (1 - 1e-9))
+    assert p.lambda_bar is p.thmm.params_

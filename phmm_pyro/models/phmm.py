@@ -227,6 +227,15 @@ class ParametricHMM:
             self.f_anchor_ = self.predict_f(self._tensor(self.theta_)).mean(0)
         lo, hi = self.f_range_
         self._f_bounds = (lo - F_BOUND * (hi - lo), hi + F_BOUND * (hi - lo))
+        if not self.layout.needs_adaptation:
+            # The demo models' durations span what the dependency was trained on: this
+            # primitive's own range with a per-primitive model, every training primitive's
+            # (around this one's offset) with a shared one, so a primitive taught from a few
+            # plain demos is not held to their narrow range.
+            ends = self.layout.decode(torch.stack([lo, hi]) + self.f_offset_,
+                                      self.thmm.params_)[0]
+            dur = torch.exp(ends)
+            self.state_duration_range_ = (dur.min(0).values, dur.max(0).values)
         return self
 
     def _tensor(self, x) -> torch.Tensor:
