@@ -53,12 +53,12 @@ from omegaconf import OmegaConf
 
 from phmm_pyro.data import ADVERBS, make_navigation_dataset
 from phmm_pyro.data.navigation import ScenarioConfig, ground_truth
-from phmm_pyro.parametrisation.dependency import GMMDependency, LinearDependency, NoDependency
 from phmm_pyro.evaluation import trajectory_errors
 from phmm_pyro.invariants import InvariantEncoder
 from phmm_pyro.language import Vocabulary
 from phmm_pyro.library import few_demo_dataset, fit_library
 from phmm_pyro.models import ConvergenceWarning, TimeBasedHMM, fit_thmms
+from phmm_pyro.parametrisation.dependency import GMMDependency, LinearDependency, NoDependency
 
 HELD_OUT = "go behind the box left"
 METRICS = ["position_error_pct", "endpoint_error_m", "duration_error_pct"]

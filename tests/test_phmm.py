@@ -78,8 +78,9 @@ def test_dependencies_recover_an_exact_linear_function(rng):
     gmm = GMMDependency(n_components=8, reg=1e-3).fit(theta, f)
     err = np.abs(gmm.predict(q) - (q @ W + 0.3)).max()
     assert err < 0.05 * np.abs(f).max(), err
-    # The fitted mixture's training log-likelihood (scikit-learn's EM) equals an
-    # independent evaluation of the mixture density in standardised units.
+    assert np.all(np.diff(gmm.history_) >= -1e-8 * np.abs(gmm.history_[1:]).max())
+    # The last log-likelihood is the fitted mixture's (an independent evaluation of the
+    # mixture density in standardised units).
     z = torch.as_tensor((np.c_[f, theta] - gmm.mean_.numpy()) / gmm.std_.numpy())
     lp = torch.logsumexp(torch.log(gmm.weights_) + mvn_log_prob(z[:, None], gmm.means_,
                                                                  gmm.covs_), -1).sum()

@@ -9,14 +9,10 @@ features make blocks of the covariance singular. The mixture is scikit-learn's
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import torch
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.mixture import GaussianMixture
 
-from ...ops import gmr
+from ...ops import gmr, mvn_log_prob
 from .base import DependencyModel, state_array
 
 __all__ = ["GMMDependency"]
@@ -35,9 +31,9 @@ class GMMDependency(DependencyModel):
         Mixture components (paper: 8); capped at the number of samples.
     reg : float
         Added to every covariance's diagonal, in standardised units.
-    max_iter, tol : EM stopping (scikit-learn's: ``tol`` on the mean log-likelihood gain).
+    max_iter, tol : EM stopping (relative gain of the log-likelihood below ``tol``).
     seed : int
-        Seeds the k-means++ initialisation (scikit-learn's ``init_params="k-means++"``).
+        Seeds the k-means++ initialisation.
     init : {"kmeans", "groups"}
         ``kmeans``: seeded k-means++ (the paper's mixture; its components need not follow
         primitives). ``groups``: one component per group label passed to :meth:`fit` (one per
@@ -50,8 +46,7 @@ class GMMDependency(DependencyModel):
     Attributes
     ----------
     weights_ (K,), means_ (K, M + P), covs_ (K, M + P, M + P) in standardised units
-    (tensors); history_ : total log-likelihood of the training samples after EM (empty
-    without EM); train_resp_ (S, K) responsibilities of the training samples; groups_ their
+    (tensors); history_ : log-likelihood per EM iteration; train_resp_ (S, K) responsibilities of the training samples; groups_ their
     labels (for :meth:`group_weights`).
     """
 
@@ -80,9 +75,6 @@ class GMMDependency(DependencyModel):
         std[std < 1e-12] = 1.0
         z = (x - mean) / std
         S, D = z.shape
-        kw = dict(covariance_type="full", reg_covar=float(self.reg), tol=float(self.tol),
-                  random_state=int(self.seed))
-        history = []
         if self.init == "groups":
             if groups is None:
                 raise ValueError("init='groups' needs the group label of every sample")
@@ -91,34 +83,34 @@ class GMMDependency(DependencyModel):
                 raise ValueError(f"expected {S} group labels, got shape {labels.shape}")
             uniq = list(dict.fromkeys(labels.tolist()))
             resp = (labels[:, None] == np.array(uniq, dtype=labels.dtype)[None]).astype(float)
-            nk = resp.sum(0)
+        else:
+            resp = _kmeans_resp(z, min(self.n_components, S), np.random.default_rng(self.seed))
+        eye = np.eye(D)
+        zt = torch.as_tensor(z)[:, None]  # (S, 1, D)
+
+        def m_step(resp):
+            nk = resp.sum(0) + 1e-12
             mu = (resp.T @ z) / nk[:, None]
             diff = z[None] - mu[:, None]  # (K, S, D)
-            cov = np.einsum("sk,ksd,kse->kde", resp, diff, diff) / nk[:, None, None] + \
-                self.reg * np.eye(D)
-            w = nk / S
-            if self.max_iter > 0:
-                gm = GaussianMixture(len(uniq), max_iter=int(self.max_iter), weights_init=w,
-                                     means_init=mu, precisions_init=np.linalg.inv(cov), **kw)
-                w, mu, cov, resp, history = self._em(gm, z)
-        else:
-            gm = GaussianMixture(min(self.n_components, S), max_iter=max(int(self.max_iter), 1),
-                                 init_params="k-means++", **kw)
-            w, mu, cov, resp, history = self._em(gm, z)
+            cov = np.einsum("sk,ksd,kse->kde", resp, diff, diff) / nk[:, None, None]
+            return nk / S, mu, cov + self.reg * eye
+
+        w, mu, cov = m_step(resp)
+        history = []
+        for _ in range(self.max_iter):
+            logp = mvn_log_prob(zt, torch.as_tensor(mu), torch.as_tensor(cov)).numpy() + \
+                np.log(w)  # (S, K)
+            ll = np.logaddexp.reduce(logp, axis=1)
+            history.append(float(ll.sum()))
+            resp = np.exp(logp - ll[:, None])
+            if len(history) > 1 and abs(history[-1] - history[-2]) <= self.tol * abs(history[-2]):
+                break
+            w, mu, cov = m_step(resp)
         self.mean_, self.std_ = self._tensor(mean), self._tensor(std)
-        self.weights_, self.means_, self.covs_ = self._tensor(w), self._tensor(mu), \
-            self._tensor(cov)
+        self.weights_, self.means_, self.covs_ = (self._tensor(a) for a in (w, mu, cov))
         self.history_ = history
         self.train_resp_ = self._tensor(resp)
         self.groups_ = None if groups is None else np.asarray(groups)
-
-    @staticmethod
-    def _em(gm, z):
-        with warnings.catch_warnings():  # max_iter is a setting, not an accident
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            gm.fit(z)
-        return (gm.weights_, gm.means_, gm.covariances_, gm.predict_proba(z),
-                [float(gm.score(z) * len(z))])
 
     def hyperparameters(self) -> dict:
         return {"n_components": int(self.n_components), "reg": float(self.reg),
@@ -203,3 +195,23 @@ class GMMDependency(DependencyModel):
             order = np.argsort(-wts)
             out.append({labels[i]: float(wts[i]) for i in order})
         return out
+
+
+def _kmeans_resp(z, K, rng, n_iter=25):
+    """Hard responsibilities from seeded k-means++ / Lloyd iterations."""
+    S = z.shape[0]
+    centres = [z[rng.integers(S)]]
+    for _ in range(1, K):
+        d2 = np.min(((z[:, None] - np.array(centres)[None]) ** 2).sum(-1), axis=1)
+        p = d2 / d2.sum() if d2.sum() > 0 else np.full(S, 1 / S)
+        centres.append(z[rng.choice(S, p=p)])
+    c = np.array(centres)
+    for _ in range(n_iter):
+        lab = np.argmin(((z[:, None] - c[None]) ** 2).sum(-1), axis=1)
+        for k in range(K):
+            if (lab == k).any():
+                c[k] = z[lab == k].mean(0)
+    lab = np.argmin(((z[:, None] - c[None]) ** 2).sum(-1), axis=1)
+    resp = np.zeros((S, K))
+    resp[np.arange(S), lab] = 1.0
+    return resp
