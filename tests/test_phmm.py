@@ -217,3 +217,27 @@ def test_adapted_parameters_are_the_demo_models(plain):
     torch.testing.assert_close(got.covs[own], p.adapted_.covs[own], rtol=1e-9, atol=1e-12)
     assert torch.all(torch.linalg.eigvalsh(got.covs)[..., 0] >= floor * (1 - 1e-9))
     assert p.lambda_bar is p.thmm.params_
+
+
+def test_parametrisation_and_infer_import_no_higher_layer():
+    """theta -> lambda (parametrisation/) and the inference routines (infer/) import only
+    ops, distributions and each other: never the estimators (models/), the library or the
+    system."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "phmm_pyro"
+    allowed = {"parametrisation": ("ops", "parametrisation"),
+               "infer": ("ops", "distributions", "infer")}
+    for layer, ok in allowed.items():
+        for path in (root / layer).rglob("*.py"):
+            depth = len(path.relative_to(root).parts) - 1
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ImportFrom) and node.level:
+                    parts = path.relative_to(root).parts[:depth - node.level + 1]
+                    target = ".".join([*parts, *(node.module or "").split(".")]).strip(".")
+                    assert target.split(".")[0] in ok, (str(path), target)
+                if isinstance(node, ast.Import | ast.ImportFrom) and not getattr(node, "level", 0):
+                    names = [a.name for a in node.names] if isinstance(node, ast.Import) \
+                        else [node.module]
+                    assert not any(n.startswith("phmm_pyro") for n in names), (str(path), names)
