@@ -86,7 +86,9 @@ class GMMDependency(DependencyModel):
         else:
             resp = _kmeans_resp(z, min(self.n_components, S), np.random.default_rng(self.seed))
         eye = np.eye(D)
-        zt = torch.as_tensor(z)[:, None]  # (S, 1, D)
+        # The EM runs on the CPU (NumPy, float64); the fitted tensors go to the device.
+        cpu = torch.device("cpu")
+        zt = torch.as_tensor(z, device=cpu)[:, None]  # (S, 1, D)
 
         def m_step(resp):
             nk = resp.sum(0) + 1e-12
@@ -98,7 +100,8 @@ class GMMDependency(DependencyModel):
         w, mu, cov = m_step(resp)
         history = []
         for _ in range(self.max_iter):
-            logp = mvn_log_prob(zt, torch.as_tensor(mu), torch.as_tensor(cov)).numpy() + \
+            logp = mvn_log_prob(zt, torch.as_tensor(mu, device=cpu),
+                                torch.as_tensor(cov, device=cpu)).numpy() + \
                 np.log(w)  # (S, K)
             ll = np.logaddexp.reduce(logp, axis=1)
             history.append(float(ll.sum()))
