@@ -141,6 +141,9 @@ def _stay_to_transition(fn):
             return "1 / (1 - a)"
         if isinstance(n, ast.Assign) and any(_superdiagonal(t) for t in n.targets):
             return "A[i, i+1] = ... (a banded matrix written by hand)"
+        if isinstance(n, ast.Call) and getattr(n.func, "attr", None) == "diag_embed" and \
+                any(k.arg == "offset" for k in n.keywords):
+            return "diag_embed(..., offset=1) (a banded matrix written by hand)"
         if isinstance(n, ast.Assign) and any(isinstance(t, ast.Subscript) for t in n.targets):
             v = n.value
             if isinstance(v, ast.BinOp) and isinstance(v.op, ast.Sub) and _is_one(v.left) and \
@@ -256,6 +259,10 @@ def build(stay, N):
     trans[idx[:-1], idx[:-1] + 1] = 1.0 - stay[:-1]
     return trans
 ''',
+    "stay_to_transition#diag_embed": '''
+def build(stay):
+    return torch.diag_embed(stay) + torch.diag_embed(1.0 - stay[:, :-1], offset=1)
+''',
     "path_length": '''
 def length(xy):
     return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
@@ -271,7 +278,7 @@ def lse(a):
 @pytest.mark.parametrize("what", sorted(COPIES))
 def test_patterns_catch_a_copy(what):
     found = violations(COPIES[what], "somewhere.py")
-    assert [f for f in found if f[0] == what], found
+    assert [f for f in found if f[0] == what.split("#")[0]], found
 
 
 def test_patterns_catch_durations_and_gmr_by_name():

@@ -14,8 +14,8 @@ import torch
 
 from .backend import namespace
 
-__all__ = ["expected_state_durations", "expected_steps", "remaining_steps", "stay_of",
-           "stay_to_transition"]
+__all__ = ["expected_state_durations", "expected_steps", "remaining_steps",
+           "stay_from_durations", "stay_of", "stay_to_transition"]
 
 #: Stay probabilities are clipped below ``1 - STAY_EPS`` where a duration is taken.
 STAY_EPS = 1e-12
@@ -56,6 +56,12 @@ def expected_state_durations(stay):
     """Expected samples spent in each state, ``1 / (1 - a_ii)``, (..., N)."""
     xp = namespace(stay)
     return 1.0 / (1.0 - xp.minimum(stay, xp.full_like(stay, 1.0 - STAY_EPS)))
+
+
+def stay_from_durations(durations):
+    """The stay probabilities ``a_ii = 1 - 1 / d_i`` whose expected state durations are
+    ``durations`` (..., N) samples (each > 1): the inverse of :func:`expected_state_durations`."""
+    return 1.0 - 1.0 / durations
 
 
 def expected_steps(stay, end_state: bool = True):
