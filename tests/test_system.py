@@ -139,13 +139,23 @@ def test_load_on_a_device(trained):
         MotionLanguageSystem.load(path, device="nonsense")
 
 
-@pytest.mark.xfail(strict=True, reason="issue 18, core-phmm: ParametricHMM.from_state(device=) "
-                   "puts the PHMM's tensors on the device; drop this mark after the merge")
-def test_load_on_the_meta_device_places_every_tensor_there(trained):
-    """torch's meta device: a tensor the model file's loading creates on the CPU shows."""
-    system = MotionLanguageSystem.load(trained[1] / "model.safetensors", device="meta")
+def test_load_generate_and_online_set_up_create_no_tensor_on_the_default_device(trained):
+    """Loading a model file, generating and setting up online recognition make every tensor
+    with the model's device (the device trap of tests/test_device.py: on a GPU a factory
+    call without ``device`` would land on the CPU). torch's ``meta`` device cannot hold a
+    loaded model: loading checks values (Cholesky factors, f's anchor), which meta tensors
+    do not have."""
+    from test_device import WrongDeviceTrap
+
+    from phmm_pyro.online import OnlineRecognizer
+
+    with WrongDeviceTrap() as trap:
+        system = MotionLanguageSystem.load(trained[1] / "model.safetensors", device="cpu")
+        system.generate("turn left slow", {"box_size": 2.0})
+        OnlineRecognizer(system, env={"box_size": 2.0}, sentence="turn left")
+    assert trap.calls == [], sorted(set(trap.calls))
     tensors = _tensors(system)
-    assert tensors and all(t.device.type == "meta" for t in tensors)
+    assert tensors and all(t.device.type == "cpu" for t in tensors)
 
 
 def test_every_command_takes_a_device(trained, tmp_path):

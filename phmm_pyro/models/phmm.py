@@ -380,10 +380,11 @@ class ParametricHMM:
         return phmm_state_dict(self)
 
     @classmethod
-    def from_state(cls, arrays, meta) -> ParametricHMM:
+    def from_state(cls, arrays, meta, device=None) -> ParametricHMM:
         """Rebuild from :meth:`state_dict` (without its dependency model: call
-        :meth:`set_dependency`), checking every shape (``ValueError`` otherwise)."""
-        return phmm_from_state(cls, arrays, meta)
+        :meth:`set_dependency`) with its tensors on ``device`` (default: the CPU), checking
+        every shape (``ValueError`` otherwise)."""
+        return phmm_from_state(cls, arrays, meta, device=device)
 
     def pyro_model(self, sequence, theta_words, env_low, env_high, temperature: float = 1.0,
                    env_fixed=None):

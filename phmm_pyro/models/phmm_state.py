@@ -44,11 +44,13 @@ def phmm_state_dict(p) -> tuple[dict, dict]:
     return arrays, meta
 
 
-def phmm_from_state(cls, arrays, meta):
-    """A ``cls`` (ParametricHMM) from :func:`phmm_state_dict`'s output, on the CPU; call
-    ``set_dependency`` next. ``ValueError`` naming the entry for a wrong shape or value."""
+def phmm_from_state(cls, arrays, meta, device=None):
+    """A ``cls`` (ParametricHMM) from :func:`phmm_state_dict`'s output, its tensors on
+    ``device`` (default: the CPU); call ``set_dependency`` next. ``ValueError`` naming the
+    entry for a wrong shape or value."""
     thmm = TimeBasedHMM.from_state(
-        {k[5:]: v for k, v in arrays.items() if k.startswith("thmm/")}, meta["thmm"])
+        {k[5:]: v for k, v in arrays.items() if k.startswith("thmm/")}, meta["thmm"],
+        device=device)
     p = cls(thmm, adapt=meta["adapt"], n_adapt_iter=int(meta["n_adapt_iter"]),
             relevance=float(meta["relevance"]), duration_bound=float(meta["duration_bound"]),
             eig_floor=float(meta["eig_floor"]), theta_names=meta["theta_names"],

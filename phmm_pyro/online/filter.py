@@ -88,20 +88,21 @@ class FilterBank:
         self.end_state = bool(end_state)
         # Each hypothesis as a Gaussian over (t, features): tau = t / T_j scales the time
         # mean and the time rows / columns of the covariance by T_j.
-        T = torch.as_tensor(1.0 / inv_d, dtype=DTYPE)
-        scale = torch.ones(J, D, dtype=DTYPE)
+        dev = params.means.device
+        T = torch.as_tensor(1.0 / inv_d, dtype=DTYPE, device=dev)
+        scale = torch.ones(J, D, dtype=DTYPE, device=dev)
         scale[:, 0] = T
         means = params.means[:, None] * scale[None, :, None, None, :]  # (P, J, N, K, D)
         if speed_shift is not None:
             means = means.clone()
-            means[..., 1] = means[..., 1] + torch.as_tensor(speed_shift, dtype=DTYPE)
+            means[..., 1] = means[..., 1] + torch.as_tensor(speed_shift, dtype=DTYPE, device=dev)
         covs = params.covs[:, None] * (scale[:, :, None] * scale[:, None, :])[
             None, :, None, None]
         weights = params.weights[:, None].expand(P, J, N, K)
-        bank = THMMParams(torch.zeros(P * J, N, N, dtype=DTYPE), weights.reshape(P * J, N, K),
+        bank = THMMParams(torch.zeros(P * J, N, N, dtype=DTYPE, device=dev), weights.reshape(P * J, N, K),
                           means.reshape(P * J, N, K, D), covs.reshape(P * J, N, K, D, D))
         self.shift = means.reshape(-1, D).mean(0).numpy()  # one centre for every model
-        W = emission_weights(bank, torch.as_tensor(self.shift).expand(P * J, D))
+        W = emission_weights(bank, torch.as_tensor(self.shift, device=dev).expand(P * J, D))
         W = W.reshape(P, J, N, K, -1)
         if not jacobian:  # the density of tau = t / T_j: + log T_j
             W[..., 0] = W[..., 0] + torch.log(T)[None, :, None, None]
@@ -211,7 +212,7 @@ def duration_aware_states(phmms, covs, durations, centres):
             continue
         shift, new = out
         trial = covs[i].clone()
-        trial[:, :, 1, 1] = torch.as_tensor(new)
+        trial[:, :, 1, 1] = torch.as_tensor(new, dtype=trial.dtype, device=trial.device)
         if (torch.linalg.eigvalsh(trial)[..., 0] > 0).all():
             covs[i] = trial
         shifts[i] = shift

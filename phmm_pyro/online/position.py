@@ -27,8 +27,9 @@ def mean_path_length(system, primitives) -> float:
 
 def _weights_2d(mean, cov) -> np.ndarray:
     """(..., 7) weights of ``log N(x | mean, cov)`` on ``quadratic_features(x)`` (planar)."""
-    return gaussian_weights(torch.as_tensor(mean, dtype=torch.float64),
-                            torch.as_tensor(cov, dtype=torch.float64),
+    # NumPy in, NumPy out: computed on the CPU (the recognizer's per-sample arrays live there)
+    return gaussian_weights(torch.as_tensor(mean, dtype=torch.float64, device="cpu"),
+                            torch.as_tensor(cov, dtype=torch.float64, device="cpu"),
                             what="position covariance").numpy()
 
 

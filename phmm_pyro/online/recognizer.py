@@ -151,8 +151,8 @@ class OnlineRecognizer:
         # adds its variance to every state's feature covariance (a state whose offline
         # feature is exactly constant, e.g. the heading before moving, otherwise makes
         # single samples swing the posterior by hundreds of nats).
-        idx = torch.arange(1, covs.shape[-1])
-        covs[..., idx, idx] += torch.as_tensor(noise**2)
+        idx = torch.arange(1, covs.shape[-1], device=covs.device)
+        covs[..., idx, idx] += torch.as_tensor(noise**2, dtype=covs.dtype, device=covs.device)
         self.parameters = self.parameters._replace(covs=covs)
         self.bank = FilterBank(self.parameters, self._dt0, self.end_state, inv_d,
                                self.speed_shift_, cfg.jacobian)

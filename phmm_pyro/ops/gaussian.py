@@ -153,7 +153,7 @@ def unique_quadratic_weights(W, D: int):
     D^2) on the full features: the symmetric pairs ``(i, j)``, ``(j, i)`` summed."""
     i, j = _triu(D)
     quad = W[..., 1 + D:].reshape(*W.shape[:-1], D, D)
-    folded = quad[..., i, j] + quad[..., j, i] * torch.as_tensor(i != j, dtype=W.dtype) \
+    folded = quad[..., i, j] + quad[..., j, i] * torch.as_tensor(i != j, dtype=W.dtype, device=W.device) \
         if isinstance(W, torch.Tensor) else quad[..., i, j] + quad[..., j, i] * (i != j)
     xp = namespace(W)
     return xp.concatenate([W[..., :1 + D], folded], axis=-1)
