@@ -8,8 +8,7 @@
    best theta estimates the adverb and, by maximum likelihood over the grid, any unknown
    environment feature (e.g. the box size). The grid's best value of the unknown features
    is then refined by bounded L-BFGS on the likelihood with autograd gradients through the
-   PHMM (:func:`phmm_pyro.infer.map.env_map`), within the grid's range and the training
-   range.
+   PHMM (:func:`phmm_pyro.infer.map.env_map`), within the grid's range.
 3. Say only what the training sentences license (:func:`licensed_sentences`): a training
    sentence of the primitive, or one with its variant words (the words that differ between
    the primitive's training sentences: its adverbs) placed where they were taught. Among
@@ -220,21 +219,15 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
 def refine_env(phmm, sequence, theta_words, env_names, env, unknown, start) -> tuple[dict, float]:
     """MAP of the unknown environment features of one motion by bounded L-BFGS with
     autograd gradients (:func:`phmm_pyro.infer.map.env_map`), from ``start`` (feature ->
-    value, e.g. the grid's best), within each feature's grid range intersected with the
-    PHMM's training range (the grid range where they do not overlap). Returns the env
-    (all features) and the log-likelihood there."""
+    value, e.g. the grid's best), within each feature's grid range: the candidates the
+    caller allows, and the prior box of :func:`env_uncertainty` (bounded to the training
+    range alone, the estimate sat on its edge while the posterior's MAP lay beyond it).
+    Returns the env (all features) and the log-likelihood there."""
     from .infer.map import env_map
 
     names = [n for n in env_names if n not in env]
-    n_words = len(theta_words)
-    train_lo, train_hi = (r[n_words:] for r in phmm.theta_range_)
-    low, high = [], []
-    for n in names:
-        i = list(env_names).index(n)
-        lo, hi = float(np.min(unknown[n])), float(np.max(unknown[n]))
-        a, b = max(lo, train_lo[i]), min(hi, train_hi[i])
-        low.append(a if a < b else lo)
-        high.append(b if a < b else hi)
+    low = [float(np.min(unknown[n])) for n in names]
+    high = [float(np.max(unknown[n])) for n in names]
     fixed = np.array([float(env[n]) if n in env else np.nan for n in env_names])
     values, ll = env_map(phmm, sequence, theta_words, fixed, np.array(low), np.array(high),
                          [float(start[n]) for n in names])

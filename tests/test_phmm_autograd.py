@@ -140,7 +140,7 @@ def test_describe_with_unknown_environment_refines_by_the_gradient(preset, data,
     p = lib.phmms[r.primitive]
     theta = torch.as_tensor(r.theta).clone().requires_grad_(True)
     (g,) = real_grad(p.log_likelihood(_seq(lib, d), theta[None])[0], theta)
-    lo, hi = p.theta_range_[0][-1], p.theta_range_[1][-1]
+    lo, hi = 0.5, 3.5  # the grid's range
     print(f"true box {d.env['box_size']}, grid {grid.env['box_size']}, refined {box:.4f}, "
           f"d ll / d box {g[-1].item():.3g}")
     assert lo <= box <= hi
