@@ -295,6 +295,41 @@ def test_gmr_mean_only_and_per_query_weights():
         torch.testing.assert_close(many.cov[m], one.cov, rtol=1e-12, atol=1e-12)
 
 
+def test_gmr_with_precomputed_tables_equals_gmr_and_keeps_the_input_gradient():
+    """condition_tables (the input-independent part, computed once per fitted model) gives
+    the same GMR as computing everything per query, in NumPy and torch, and the gradient
+    with respect to the input still flows (the PHMM's theta)."""
+    from phmm_pyro.ops import gmr
+    from phmm_pyro.ops.gaussian import condition_tables
+
+    rng = np.random.default_rng(6)
+    K, D = 5, 6
+    A = rng.normal(size=(K, D, D))
+    covs_np = A @ A.transpose(0, 2, 1) + 0.5 * np.eye(D)
+    means_np = rng.normal(size=(K, D))
+    w_np = rng.dirichlet(np.ones(K))
+    x_np = rng.normal(size=(4, 2))
+    ins, outs = [4, 1], [0, 2, 3, 5]
+    for means, covs, w, x in ((means_np, covs_np, w_np, x_np),
+                              tuple(map(torch.as_tensor, (means_np, covs_np, w_np, x_np)))):
+        for with_cov in (True, False):
+            tables = condition_tables(means, covs, ins, outs, with_cov=with_cov)
+            ref = gmr(w, means, covs, ins, outs, x, with_cov=with_cov)
+            got = gmr(w, means, covs, ins, outs, x, with_cov=with_cov, tables=tables)
+            np.testing.assert_allclose(np.asarray(got.mean), np.asarray(ref.mean), rtol=1e-13)
+            if with_cov:
+                np.testing.assert_allclose(np.asarray(got.cov), np.asarray(ref.cov),
+                                           rtol=1e-13, atol=1e-13)
+    tables = condition_tables(torch.as_tensor(means_np), torch.as_tensor(covs_np), ins, outs,
+                              with_cov=False)
+    with pytest.raises(ValueError, match="no conditional covariances"):
+        gmr(torch.as_tensor(w_np), None, None, ins, outs, torch.as_tensor(x_np), tables=tables)
+    x = torch.as_tensor(x_np).requires_grad_()
+    assert torch.autograd.gradcheck(
+        lambda x: gmr(torch.as_tensor(w_np), None, None, ins, outs, x, with_cov=False,
+                      tables=tables).mean, (x,))
+
+
 def test_gmr_is_differentiable():
     from phmm_pyro.ops import gmr
 

@@ -28,7 +28,9 @@ import torch
 from .backend import logsumexp, namespace
 
 __all__ = [
+    "ConditionTables",
     "GMRResult",
+    "condition_tables",
     "gaussian_condition",
     "gaussian_weights",
     "gmr",
@@ -186,7 +188,42 @@ def _split(idx, D, numpy, like):
         torch.as_tensor(idx, dtype=torch.long, device=like.device)
 
 
-def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True):
+class ConditionTables(NamedTuple):
+    """The input-independent parts of conditioning K Gaussians on some dimensions
+    (:func:`condition_tables`): reuse them for many queries of one fitted model."""
+
+    mu_i: torch.Tensor  # (K, I)
+    mu_o: torch.Tensor  # (K, O)
+    gain: torch.Tensor  # (K, O, I): S_oi S_ii^-1
+    chol: torch.Tensor  # (K, I, I): Cholesky factor of S_ii
+    cond_cov: torch.Tensor | None  # (K, O, O) or None
+
+
+def condition_tables(means, covs, in_idx, out_idx, with_cov: bool = True) -> ConditionTables:
+    """What conditioning Gaussians ``means`` (K, D), ``covs`` (K, D, D) on ``in_idx``
+    needs before any input is seen (see :func:`gaussian_condition`)."""
+    D = means.shape[-1]
+    if set(map(int, in_idx)) & set(map(int, out_idx)):
+        raise ValueError(f"input and output dimensions overlap: {in_idx} / {out_idx}")
+    numpy = isinstance(means, np.ndarray)
+    i, o = _split(in_idx, D, numpy, means), _split(out_idx, D, numpy, means)
+    mu_i, mu_o = means[:, i], means[:, o]
+    s_ii = covs[:, i][:, :, i]
+    s_oi = covs[:, o][:, :, i]
+    chol = safe_cholesky(s_ii, "input covariance")
+    # gain_k = S_oi S_ii^-1, via the Cholesky factor (torch) or a solve (NumPy).
+    gain = (np.linalg.solve(s_ii, s_oi.swapaxes(-1, -2)) if numpy else
+            torch.cholesky_solve(s_oi.transpose(-1, -2), chol)).swapaxes(-1, -2)  # (K, O, I)
+    cond_cov = None
+    if with_cov:
+        s_oo = covs[:, o][:, :, o]
+        cond_cov = s_oo - gain @ s_oi.swapaxes(-1, -2)
+        cond_cov = 0.5 * (cond_cov + cond_cov.swapaxes(-1, -2))
+    return ConditionTables(mu_i, mu_o, gain, chol, cond_cov)
+
+
+def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True,
+                       tables: ConditionTables | None = None):
     """Condition Gaussians on some of their dimensions.
 
     Parameters
@@ -200,6 +237,9 @@ def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True
     with_cov : bool
         False: skip the conditional covariances (``cond_cov`` is None), which dominate the
         cost when there are many outputs.
+    tables : ConditionTables, optional
+        :func:`condition_tables` of the same arguments, precomputed (many queries of one
+        fitted model; ``means`` and ``covs`` are then not read).
 
     Returns
     -------
@@ -208,32 +248,19 @@ def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True
     log_marginal : (M, K)
         ``log N(x_in | mu_k^in, S_k^in,in)``.
     """
-    D = means.shape[-1]
-    if set(map(int, in_idx)) & set(map(int, out_idx)):
-        raise ValueError(f"input and output dimensions overlap: {in_idx} / {out_idx}")
     if x_in.shape[-1] != len(in_idx):
         raise ValueError(f"expected x_in with {len(in_idx)} input dimensions, got "
                          f"{x_in.shape[-1]}")
-    numpy = isinstance(means, np.ndarray)
-    i, o = _split(in_idx, D, numpy, means), _split(out_idx, D, numpy, means)
-    mu_i, mu_o = means[:, i], means[:, o]
-    s_ii = covs[:, i][:, :, i]
-    s_oi = covs[:, o][:, :, i]
-    chol = safe_cholesky(s_ii, "input covariance")
-    # gain_k = S_oi S_ii^-1, via the Cholesky factor (torch) or a solve (NumPy).
-    gain = (np.linalg.solve(s_ii, s_oi.swapaxes(-1, -2)) if numpy else
-            torch.cholesky_solve(s_oi.transpose(-1, -2), chol)).swapaxes(-1, -2)  # (K, O, I)
-    diff = x_in[:, None, :] - mu_i[None]  # (M, K, I)
+    if tables is None:
+        tables = condition_tables(means, covs, in_idx, out_idx, with_cov)
+    elif with_cov and tables.cond_cov is None:
+        raise ValueError("the precomputed tables have no conditional covariances")
+    diff = x_in[:, None, :] - tables.mu_i[None]  # (M, K, I)
     # Broadcast products, not batched matmuls: M * K tiny (O, I) products are dominated
     # by per-matrix overhead.
-    cond_mean = mu_o[None] + (gain[None] * diff[:, :, None, :]).sum(-1)
-    cond_cov = None
-    if with_cov:
-        s_oo = covs[:, o][:, :, o]
-        cond_cov = s_oo - gain @ s_oi.swapaxes(-1, -2)
-        cond_cov = 0.5 * (cond_cov + cond_cov.swapaxes(-1, -2))
-    log_marginal = mvn_log_prob(x_in[:, None, :], mu_i, chol=chol)
-    return cond_mean, cond_cov, log_marginal
+    cond_mean = tables.mu_o[None] + (tables.gain[None] * diff[:, :, None, :]).sum(-1)
+    log_marginal = mvn_log_prob(x_in[:, None, :], tables.mu_i, chol=tables.chol)
+    return cond_mean, tables.cond_cov if with_cov else None, log_marginal
 
 
 class GMRResult(NamedTuple):
@@ -246,7 +273,7 @@ class GMRResult(NamedTuple):
 
 
 def gmr(weights, means, covs, in_idx, out_idx, x_in, with_cov: bool = True,
-        log_weights: bool = False) -> GMRResult:
+        log_weights: bool = False, tables: ConditionTables | None = None) -> GMRResult:
     """Gaussian mixture regression: the mixture's conditional mean and covariance.
 
     Parameters
@@ -263,12 +290,14 @@ def gmr(weights, means, covs, in_idx, out_idx, x_in, with_cov: bool = True,
         outputs).
     log_weights : bool
         ``weights`` are log weights (-inf allowed): for weights far below or above 1.
+    tables : ConditionTables, optional
+        The components' :func:`condition_tables`, precomputed for many queries.
     """
-    xp = namespace(means)
+    xp = namespace(means if tables is None else tables.mu_i)
     squeeze = x_in.ndim == 1
     x_in = x_in.reshape(1, -1) if squeeze else x_in
     cond_mean, cond_cov, log_marg = gaussian_condition(means, covs, in_idx, out_idx, x_in,
-                                                       with_cov)
+                                                       with_cov, tables=tables)
     with np.errstate(divide="ignore"):
         logh = (weights if log_weights else xp.log(weights.clip(min=0))) + log_marg
     # Far outside every component all log_marg are hugely negative; normalise in log space.

@@ -78,6 +78,7 @@ class DependencyModel:
             raise ValueError(f"theta has {theta.shape[0]} samples, f has {f.shape[0]}")
         self.n_theta_, self.n_f_ = theta.shape[1], f.shape[1]
         self.theta_min_, self.theta_max_ = theta.min(0), theta.max(0)
+        self.__dict__.pop("_cache", None)  # what was precomputed belongs to the last fit
         self._fit(theta, f, groups)
         return self
 

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from ...ops import gmr, mvn_log_prob
+from ...ops.gaussian import condition_tables
 from .base import DependencyModel, state_array
 
 __all__ = ["GMMDependency"]
@@ -154,13 +155,17 @@ class GMMDependency(DependencyModel):
             cols = torch.as_tensor([M + i for i in given], dtype=torch.long,
                                    device=self.device)
             every = given == list(range(self.n_theta_))
+            ins, outs = [M + i for i in given], list(range(M))
+            # the conditioning's input-independent parts, once per fit and set of inputs
+            tables = condition_tables(self.means_, self.covs_, ins, outs, with_cov=False)
             return (None if every else torch.as_tensor(given, dtype=torch.long,
                                                       device=self.device),
-                    self.mean_[cols], self.std_[cols], [M + i for i in given], list(range(M)))
+                    self.mean_[cols], self.std_[cols], ins, outs, tables)
 
-        pick, centre, scale, ins, outs = self._cached(("gmr", tuple(given)), make)
+        pick, centre, scale, ins, outs, tables = self._cached(("gmr", tuple(given)), make)
         zin = ((theta if pick is None else theta[:, pick]) - centre) / scale
-        return gmr(self.weights_, self.means_, self.covs_, ins, outs, zin, with_cov=False)
+        return gmr(self.weights_, self.means_, self.covs_, ins, outs, zin, with_cov=False,
+                   tables=tables)
 
     def _mean(self, theta, given):
         M = self.n_f_
