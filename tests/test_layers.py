@@ -37,7 +37,7 @@ MAX_CLASS_LINES = 300
 # Modules owned by other branches of the layout change (issue 18), still over the limits or
 # importing upwards when this test was written: the lead empties this after the merge.
 ALLOWED_UNTIL_MERGE = {
-    "module lines": {"phmm_pyro.models.thmm"},
+    "module lines": set(),
     "class lines": {"phmm_pyro.online.OnlineRecognizer", "phmm_pyro.phmm.ParametricHMM",
                     "phmm_pyro.models.thmm.TimeBasedHMM",
                     # the same classes where the other branches move them

@@ -7,7 +7,15 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-__all__ = ["TIME_AXES", "check_sequences", "time_input"]
+from ..infer.em import BACKENDS
+
+__all__ = ["HYPERPARAMETERS", "TIME_AXES", "check_hyperparameters", "check_sequences",
+           "time_input"]
+
+#: The constructor arguments of :class:`TimeBasedHMM` (its ``get_params`` keys).
+HYPERPARAMETERS = ("n_states", "n_components", "time_axis", "transition_prior",
+                   "covariance_prior", "covariance_weight", "weight_prior", "end_state", "tol",
+                   "max_iter", "device", "max_elements", "verbose", "backend")
 
 TIME_AXES = ("absolute", "phase")
 
@@ -50,3 +58,20 @@ def time_input(a: np.ndarray, time_axis: str) -> np.ndarray:
     if time_axis == "phase":
         a[:, 0] = a[:, 0] / a[-1, 0]
     return a
+
+
+def check_hyperparameters(m) -> None:
+    """One clear ``ValueError`` for a tHMM estimator's out-of-range hyper-parameter."""
+    if int(m.n_states) < 1 or int(m.n_components) < 1:
+        raise ValueError(f"n_states and n_components must be >= 1, got {m.n_states}, "
+                         f"{m.n_components}")
+    if m.time_axis not in TIME_AXES:
+        raise ValueError(f"time_axis must be one of {TIME_AXES}, got {m.time_axis!r}")
+    if m.transition_prior < 1 or m.weight_prior < 1:
+        raise ValueError("transition_prior and weight_prior must be >= 1 (Dirichlet "
+                         "concentrations; 1 is the MLE)")
+    if m.covariance_prior <= 0 or m.covariance_weight < 0:
+        raise ValueError("covariance_prior must be > 0 and covariance_weight >= 0")
+    if m.backend is not None and m.backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS} or None, got "
+                         f"{m.backend!r}")

@@ -17,7 +17,6 @@ Model (docs/design.md section 5; Lee & Ott 2011): N states, each a mixture of K 
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Mapping
 
@@ -25,12 +24,15 @@ import numpy as np
 import torch
 
 from ..distributions.thmm import TimeBasedHMMDistribution
-from ..infer.em import BACKENDS, Prior, default_backend, e_step, run_em
-from ..ops import forward_backward, gmr, posteriors_discrete_hmm, viterbi
-from ..ops.chain import expected_state_durations, expected_steps, stay_of, stay_to_transition
+from ..infer.em import Prior, default_backend, e_step, run_em
+from ..ops import forward_backward, posteriors_discrete_hmm, viterbi
+from ..ops.chain import expected_steps, stay_of
 from ..ops.packing import pack
 from ..ops.thmm import DTYPE, THMMParams, hmm_factors
-from .inputs import TIME_AXES, check_sequences, time_input
+from .generation import features_over_time
+from .inputs import HYPERPARAMETERS, check_hyperparameters, check_sequences, time_input
+from .thmm_pyro import PyroSurface
+from .thmm_state import thmm_from_state, thmm_state_dict
 
 __all__ = ["HYPERPARAMETERS", "ConvergenceWarning", "TimeBasedHMM", "fit_thmms"]
 
@@ -39,7 +41,7 @@ class ConvergenceWarning(UserWarning):
     """EM stopped at ``max_iter`` before reaching ``tol``."""
 
 
-class TimeBasedHMM:
+class TimeBasedHMM(PyroSurface):
     """Time-based left-to-right HMM with Gaussian-mixture states, fitted by EM-MAP.
 
     Follows the scikit-learn / hmmlearn surface: hyper-parameters in ``__init__``, fitted
@@ -56,8 +58,7 @@ class TimeBasedHMM:
     transition_prior : float
         Dirichlet concentration on each allowed transition (and the last state's exit);
         1 is the MLE, 2 adds one pseudo-count. Pseudo-counts shorten the expected state
-        durations (2 shortened them by ~4 % on the navigation data, where the MLE's
-        expected duration equals the mean training duration exactly), hence the weak default.
+        durations, hence the weak default.
     covariance_prior : float
         Inverse-Wishart scale as a fraction of the data variance per dimension:
         ``Psi = covariance_prior * diag(Var[o])``.
@@ -118,19 +119,7 @@ class TimeBasedHMM:
 
     # ------------------------------------------------------------------------------------
     def _check_hyper(self):
-        if int(self.n_states) < 1 or int(self.n_components) < 1:
-            raise ValueError(f"n_states and n_components must be >= 1, got {self.n_states}, "
-                             f"{self.n_components}")
-        if self.time_axis not in TIME_AXES:
-            raise ValueError(f"time_axis must be one of {TIME_AXES}, got {self.time_axis!r}")
-        if self.transition_prior < 1 or self.weight_prior < 1:
-            raise ValueError("transition_prior and weight_prior must be >= 1 (Dirichlet "
-                             "concentrations; 1 is the MLE)")
-        if self.covariance_prior <= 0 or self.covariance_weight < 0:
-            raise ValueError("covariance_prior must be > 0 and covariance_weight >= 0")
-        if self.backend is not None and self.backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {BACKENDS} or None, got "
-                             f"{self.backend!r}")
+        check_hyperparameters(self)
 
     def resolved_backend(self, device=None) -> str:
         """The E-step backend used on ``device`` (default: the estimator's)."""
@@ -145,17 +134,11 @@ class TimeBasedHMM:
 
     def prepare(self, sequences, where="sequences"):
         """Validated sequences in the model's time axis, and the raw float64 arrays."""
-        return self._prepare(sequences, where)
-
-    def _prepare(self, sequences, where="sequences"):
         arrays = check_sequences(sequences, self.n_states, where)
         return [time_input(a, self.time_axis) for a in arrays], arrays
 
     def prior_for(self, arrays_by_group, dev) -> Prior:
         """The MAP prior of one model per group of (prepared) sequences."""
-        return self._prior_for(arrays_by_group, dev)
-
-    def _prior_for(self, arrays_by_group, dev):
         psi, shift = [], []
         for arrays in arrays_by_group:
             allx = np.concatenate(arrays)
@@ -190,54 +173,52 @@ class TimeBasedHMM:
 
     def check_fitted(self):
         """Raise a clear error if :meth:`fit` has not run."""
-        self._check_fitted()
-
-    def _check_fitted(self):
         if not hasattr(self, "params_"):
             raise RuntimeError("this TimeBasedHMM is not fitted yet; call fit first")
 
     def training_durations(self) -> np.ndarray:
         """Durations (s) of the training sequences, (n_sequences,) (a copy)."""
-        self._check_fitted()
+        self.check_fitted()
         return np.array(self.durations_, dtype=np.float64)
 
     def sample_period(self) -> float:
         """The training data's median sample period (s): generation samples at this rate."""
-        self._check_fitted()
+        self.check_fitted()
         return float(self.dt_)
 
     # Scoring ----------------------------------------------------------------------------
     def score_samples(self, sequences) -> np.ndarray:
         """Log-likelihood of each sequence, shape (n_sequences,); one batched pass."""
-        self._check_fitted()
-        arrays, _ = self._prepare(sequences)
-        if arrays[0].shape[1] != self.params_.means.shape[-1]:
-            raise ValueError(f"expected sequences with {self.params_.means.shape[-1]} columns "
-                             f"(time + {self.n_features_in_} features), got "
-                             f"{arrays[0].shape[1]}")
-        dev = self.params_.means.device
-        packed = pack(arrays, np.zeros(len(arrays), dtype=int), dev)
-        params = THMMParams(*(p[None] for p in self.params_))
-        stats = e_step(params, packed, 1, self.end_state, self.max_elements, need_stats=False,
-                       backend=self.resolved_backend(dev))
-        out = np.empty(len(arrays))
-        out[packed.order] = stats.seq_log_lik.cpu().numpy()
-        return out
+        arrays = self._scored(sequences)
+        return self._log_likelihoods(arrays, THMMParams(*(p[None] for p in self.params_)),
+                                     np.zeros(len(arrays), dtype=int))
 
     def score_under(self, sequence, params: THMMParams) -> np.ndarray:
         """Log-likelihood of one sequence under Q parameter sets (leading dimension Q), in
         one batched pass: e.g. a PHMM's models for many candidate thetas."""
-        self._check_fitted()
-        arrays, _ = self._prepare(sequence)
+        arrays = self._scored(sequence)
         if len(arrays) != 1:
             raise ValueError("score_under takes one sequence")
         Q = params.trans.shape[0]
+        return self._log_likelihoods(arrays * Q, params, np.arange(Q))
+
+    def _scored(self, sequences):
+        self.check_fitted()
+        arrays, _ = self.prepare(sequences)
+        if arrays[0].shape[1] != self.params_.means.shape[-1]:
+            raise ValueError(f"expected sequences with {self.params_.means.shape[-1]} columns "
+                             f"(time + {self.n_features_in_} features), got "
+                             f"{arrays[0].shape[1]}")
+        return arrays
+
+    def _log_likelihoods(self, arrays, params, groups) -> np.ndarray:
+        """One E-step pass without statistics: sequence ``arrays[i]`` under model
+        ``params[groups[i]]``."""
         dev = self.params_.means.device
-        packed = pack(arrays * Q, np.arange(Q), dev)
-        stats = e_step(params.to(dev), packed, Q, self.end_state, self.max_elements,
-                        need_stats=False,
-                       backend=self.resolved_backend(dev))
-        out = np.empty(Q)
+        packed = pack(arrays, groups, dev)
+        stats = e_step(params.to(dev), packed, params.trans.shape[0], self.end_state,
+                       self.max_elements, need_stats=False, backend=self.resolved_backend(dev))
+        out = np.empty(len(arrays))
         out[packed.order] = stats.seq_log_lik.cpu().numpy()
         return out
 
@@ -270,8 +251,8 @@ class TimeBasedHMM:
 
     def transform(self, sequence) -> torch.Tensor:
         """A (T, 1+F) sequence as the model observes it: time replaced by the time axis."""
-        self._check_fitted()
-        arrays, _ = self._prepare(sequence)
+        self.check_fitted()
+        arrays, _ = self.prepare(sequence)
         if len(arrays) != 1:
             raise ValueError("expected one sequence")
         return torch.as_tensor(arrays[0], dtype=DTYPE, device=self.params_.means.device)
@@ -285,7 +266,7 @@ class TimeBasedHMM:
         leading batch dimensions (e.g. a PHMM's models for many thetas) give a batch of
         models. ``log_prob`` equals :meth:`score`.
         """
-        self._check_fitted()
+        self.check_fitted()
         p = self.params_ if params is None else params
         return TimeBasedHMMDistribution(p, self.end_state, duration=duration)
 
@@ -299,106 +280,20 @@ class TimeBasedHMM:
         ``means``, ``covs``) and JSON-able metadata (hyper-parameters and the other fitted
         attributes). Raises if the estimator has a fitted attribute it does not know how
         to store, so that a new attribute cannot be lost silently."""
-        self._check_fitted()
-        unknown = sorted(k for k in vars(self) if k.endswith("_") and not k.startswith("_")
-                         and k not in self.FITTED)
-        if unknown:
-            raise RuntimeError(f"TimeBasedHMM.state_dict does not store {unknown}; add them "
-                               "to FITTED and to state_dict / from_state")
-        hyper = {k: getattr(self, k) for k in HYPERPARAMETERS if k not in ("device", "verbose")}
-        meta = {"hyper": hyper, "dt": self.dt_, "n_features_in": self.n_features_in_,
-                "durations": self.durations_.tolist(), "n_samples": self.n_samples_.tolist(),
-                "history": list(map(float, self.history_)), "converged": bool(self.converged_),
-                "n_iter": int(self.n_iter_)}
-        arrays = {k: v.detach().cpu().numpy() for k, v in self.params_._asdict().items()}
-        return arrays, meta
+        return thmm_state_dict(self)
 
     @classmethod
     def from_state(cls, arrays: Mapping, meta: Mapping, device=None) -> TimeBasedHMM:
         """Rebuild a fitted estimator from :meth:`state_dict`'s output, checking every
         shape (``ValueError`` naming the entry otherwise). Tensors go to ``device``
         (default: CPU)."""
-        hyper = dict(meta["hyper"])
-        unknown = set(hyper) - set(HYPERPARAMETERS)
-        if unknown:
-            raise ValueError(f"unknown tHMM settings {sorted(unknown)}")
-        m = cls(**hyper, device="cpu" if device is None else device)
-        m._check_hyper()
-        N, K = int(m.n_states), int(m.n_components)
-        D = int(meta["n_features_in"]) + 1
-        shapes = {"trans": (N, N), "weights": (N, K), "means": (N, K, D), "covs": (N, K, D, D)}
-        p = {}
-        for k, shape in shapes.items():
-            if k not in arrays:
-                raise ValueError(f"missing tensor {k!r}")
-            a = np.asarray(arrays[k])
-            if tuple(a.shape) != shape:
-                raise ValueError(f"{k}: expected shape {shape}, got {tuple(a.shape)}")
-            if not np.isfinite(a).all():
-                raise ValueError(f"{k}: contains NaN or inf")
-            p[k] = torch.as_tensor(a, dtype=DTYPE, device=m._device())
-        m.params_ = THMMParams(**p)
-        m.dt_ = float(meta["dt"])
-        m.n_features_in_ = D - 1
-        m.durations_ = np.asarray(meta["durations"], dtype=np.float64)
-        m.n_samples_ = np.asarray(meta["n_samples"])
-        m.history_ = list(meta["history"])
-        m.converged_ = bool(meta["converged"])
-        m.n_iter_ = int(meta["n_iter"])
-        return m
-
-    # Pyro -------------------------------------------------------------------------------
-    def pyro_inputs(self, sequences):
-        """``(packed, prior)``: the sequences as one padded batch and the MAP prior, as
-        :meth:`fit` builds them (cached for repeated calls on the same list)."""
-        self._check_hyper()
-        key = id(sequences)
-        cache = getattr(self, "_pyro_cache", None)
-        if cache is not None and cache[0] == key and cache[1] is sequences:
-            return cache[2]
-        arrays, _ = self._prepare(sequences)
-        dev = self._device()
-        out = (pack(arrays, np.zeros(len(arrays), dtype=int), dev),
-               self._prior_for([arrays], dev))
-        self._pyro_cache = (key, sequences, out)
-        return out
-
-    def pyro_model(self, sequences):
-        """The tHMM as a Pyro model of ``sequences`` (what :meth:`fit` takes), with the
-        priors EM-MAP uses as sample sites (:func:`phmm_pyro.models.pyro_models.thmm_model`).
-
-        ``pyro.infer.SVI(model.pyro_model, AutoDelta(...), ...)``: MAP as a second
-        inference beside EM (:meth:`pyro_init_values` gives EM's starting point).
-        Returns the THMMParams of the sampled sites.
-        """
-        from .pyro_models import thmm_model
-
-        packed, prior = self.pyro_inputs(sequences)
-        return thmm_model(packed, int(self.n_states), int(self.n_components), prior,
-                          self.end_state)
-
-    def pyro_init_values(self, sequences) -> dict:
-        """Site values of EM's initialisation (equal time segments) for ``init_to_value``."""
-        from .pyro_models import thmm_init_values
-
-        packed, prior = self.pyro_inputs(sequences)
-        return thmm_init_values(packed, int(self.n_states), int(self.n_components), prior,
-                                self.end_state)
-
-    def log_posterior(self, sequences, params: THMMParams | None = None) -> float:
-        """EM-MAP's objective: log-likelihood of ``sequences`` plus the log prior, at
-        ``params`` (default the fitted ones)."""
-        from .pyro_models import thmm_log_posterior
-
-        packed, prior = self.pyro_inputs(sequences)
-        p = self.params_ if params is None else params
-        return thmm_log_posterior(p.to(packed.x.device), packed, prior, self.end_state)
+        return thmm_from_state(cls, arrays, meta, device)
 
     # Generation -------------------------------------------------------------------------
     def expected_duration(self, params: THMMParams | None = None) -> float:
         """Expected duration (s): ``(sum_i 1 / (1 - a_ii) - 1) * dt`` samples of the
         left-to-right chain (the last state's exit included when ``end_state``)."""
-        self._check_fitted()
+        self.check_fitted()
         p = self.params_ if params is None else params
         steps = expected_steps(stay_of(p.trans), self.end_state)
         return float((steps - 1.0) * self.dt_)
@@ -424,55 +319,12 @@ class TimeBasedHMM:
         mean : ndarray (M, F)
         cov : ndarray (M, F, F)
         """
-        self._check_fitted()
+        self.check_fitted()
         p = self.params_ if params is None else params
         if duration is None:
             duration = self.expected_duration(p)
-        duration = float(duration)
-        if not np.isfinite(duration) or duration <= 0:
-            raise ValueError(f"duration must be a positive finite number, got {duration!r}")
-        M = max(int(round(duration / self.dt_)) + 1, 2)
-        t = np.linspace(0.0, duration, M)
-        tau = t / duration if self.time_axis == "phase" else t
-        N, K, D = p.means.shape
-        out = list(range(1, D))
-        if weighting == "gmr" and p.means.device.type == "cpu":
-            # NumPy: a few small arrays, where torch's per-op cost would dominate.
-            q = [a.detach().numpy() for a in p]
-            share = expected_state_durations(stay_of(q[0]))
-            w = ((share / share.sum())[:, None] * q[1]).reshape(-1)
-            res = gmr(w, q[2].reshape(N * K, D), q[3].reshape(N * K, D, D), [0], out,
-                      tau[:, None])
-            return t, res.mean, res.cov
-        share = expected_state_durations(stay_of(p.trans))
-        share = share / share.sum()
-        w = (share[:, None] * p.weights).reshape(-1)
-        means = p.means.reshape(N * K, D)
-        covs = p.covs.reshape(N * K, D, D)
-        x_in = torch.as_tensor(tau, dtype=DTYPE, device=means.device)[:, None]
-        if weighting == "gmr":
-            res = gmr(w, means, covs, [0], out, x_in)
-            return t, res.mean.cpu().numpy(), res.cov.cpu().numpy()
-        if weighting != "forward":
-            raise ValueError(f"weighting must be 'gmr' or 'forward', got {weighting!r}")
-        from ..ops import gaussian_condition
-
-        _, _, logm = gaussian_condition(means, covs, [0], out, x_in, with_cov=False)
-        # Forward variable of the chain over states with time-only emissions.
-        comp = (torch.log(p.weights.reshape(N * K)) + logm).reshape(M, N, K)
-        log_state = torch.logsumexp(comp, -1)  # (M, N)
-        log_init = torch.full((N,), -math.inf, dtype=DTYPE, device=means.device)
-        log_init[0] = 0.0
-        A = stay_to_transition(stay_of(p.trans), end_state=False) if self.end_state else p.trans
-        post = forward_backward(log_init, torch.log(A), log_state[None])
-        # h_ik(t) = P(state i at t) w_ik N_ik(t) / sum_k' w_ik' N_ik'(t): GMR with the
-        # component prior weights P(state i at t) w_ik / p_i(t).
-        with torch.no_grad():
-            log_h_state = torch.log(post.gamma[0])
-        log_w = (log_h_state - log_state)[:, :, None] + torch.log(p.weights)[None]
-        res = gmr(log_w.reshape(M, N * K), means, covs, [0], out, x_in, log_weights=True)
-        mean, cov = res.mean, res.cov
-        return t, mean.cpu().numpy(), cov.cpu().numpy()
+        return features_over_time(p, duration, self.dt_, self.time_axis, self.end_state,
+                                  weighting)
 
 
 def fit_thmms(sequences_by_model: Mapping, template: TimeBasedHMM | None = None,
@@ -503,7 +355,7 @@ def fit_thmms(sequences_by_model: Mapping, template: TimeBasedHMM | None = None,
     by_group = []
     for g, name in enumerate(names):
         where = "sequences" if name == _SINGLE else f"sequences[{name!r}]"
-        a, raw = template._prepare(sequences_by_model[name], where=where)
+        a, raw = template.prepare(sequences_by_model[name], where=where)
         arrays += a
         raws.append(raw)
         groups += [g] * len(a)
@@ -513,7 +365,7 @@ def fit_thmms(sequences_by_model: Mapping, template: TimeBasedHMM | None = None,
         raise ValueError(f"all models must see the same number of features, got {widths}")
     dev = template._device()
     packed = pack(arrays, groups, dev)
-    prior = template._prior_for(by_group, dev)
+    prior = template.prior_for(by_group, dev)
     with torch.no_grad():
         res = run_em(packed, len(names), int(template.n_states), int(template.n_components),
                      prior, template.end_state, int(template.max_iter), float(template.tol),
@@ -531,7 +383,3 @@ def fit_thmms(sequences_by_model: Mapping, template: TimeBasedHMM | None = None,
 
 
 _SINGLE = "<one model>"
-#: The constructor arguments of :class:`TimeBasedHMM` (its ``get_params`` keys).
-HYPERPARAMETERS = ("n_states", "n_components", "time_axis", "transition_prior",
-                   "covariance_prior", "covariance_weight", "weight_prior", "end_state", "tol",
-                   "max_iter", "device", "max_elements", "verbose", "backend")
