@@ -15,10 +15,42 @@ from pyro.distributions import Categorical, DiscreteHMM, Unit, constraints
 from pyro.distributions.hmm import HiddenMarkovModel
 
 from ..ops.chain import stay_of
+from ..ops.gaussian import gmr
 from ..ops.hmm import filter_start, filter_step
 from ..ops.thmm import THMMParams, hmm_factors, left_to_right_mask
 
 __all__ = ["TimeBasedHMMDistribution"]
+
+
+class _TransitionRows(constraints.Constraint):
+    """Rows of a chain's transition matrix (event_dim 2): entries in [0, 1], every row
+    summing to one, except with an end state the last row, which sums to at most one (its
+    remainder ``1 - a_NN`` is the exit). Tolerance 1e-6 on the sums, as
+    ``constraints.simplex``."""
+
+    event_dim = 2
+
+    def __init__(self, last_row_exits: bool):
+        self.last_row_exits = bool(last_row_exits)
+        super().__init__()
+
+    def check(self, value):
+        entries = ((value >= 0) & (value <= 1)).all(-1)  # (..., N)
+        total = value.sum(-1)
+        rows = (total - 1).abs() <= 1e-6
+        if self.last_row_exits:
+            rows = torch.cat([rows[..., :-1], total[..., -1:] <= 1 + 1e-6], -1)
+        return (entries & rows).all(-1)
+
+    def __repr__(self):
+        last = (", the last row at most one (the rest is the exit)" if self.last_row_exits
+                else "")
+        return f"TransitionRows(entries in [0, 1], rows summing to one{last})"
+
+
+_WEIGHTS = constraints.independent(constraints.simplex, 1)
+_MEANS = constraints.independent(constraints.real, 3)
+_COVS = constraints.independent(constraints.positive_definite, 2)
 
 
 class TimeBasedHMMDistribution(HiddenMarkovModel):
@@ -58,9 +90,23 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
     observations, the time channel included, are drawn from each state's mixture.
     """
 
-    arg_constraints = {}
     support = constraints.independent(constraints.real, 2)
     has_rsample = False
+
+    @property
+    def arg_constraints(self) -> dict:
+        """Constraints of the parameters, checked at construction when validation is on
+        (``validate_args=True``, or Pyro's / torch's default): ``trans`` stochastic rows
+        (the last one sub-stochastic with an end state), ``weights`` simplex rows,
+        ``means`` real, ``covs`` positive definite."""
+        return {"trans": _TransitionRows(self.end_state), "weights": _WEIGHTS,
+                "means": _MEANS, "covs": _COVS}
+
+    # The parameters by name, for the constraint checks (``self.params`` holds them).
+    trans = property(lambda self: self.params.trans, doc="``batch_shape + (N, N)``")
+    weights = property(lambda self: self.params.weights, doc="``batch_shape + (N, K)``")
+    means = property(lambda self: self.params.means, doc="``batch_shape + (N, K, D)``")
+    covs = property(lambda self: self.params.covs, doc="``batch_shape + (N, K, D, D)``")
 
     def __init__(self, params: THMMParams, end_state: bool = True, duration: int | None = None,
                  lengths=None, validate_args=None):
@@ -97,8 +143,10 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
         batch_shape = torch.Size(batch_shape)
         p = THMMParams(*(q.expand(*batch_shape, *q.shape[len(self.batch_shape):])
                          for q in self.params))
-        return TimeBasedHMMDistribution(p, self.end_state, self.duration, self.lengths,
-                                        validate_args=False)
+        new = TimeBasedHMMDistribution(p, self.end_state, self.duration, self.lengths,
+                                       validate_args=False)
+        new._validate_args = self._validate_args  # checked already: pass the setting on
+        return new
 
     # Factors -------------------------------------------------------------------------------
     def _flat(self, value, terminal=True, any_length=False, end_state=None):
@@ -125,6 +173,14 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
             if int(lengths.min()) < 1 or int(lengths.max()) > T:
                 raise ValueError(f"lengths must lie in [1, {T}], got "
                                  f"{int(lengths.min())}..{int(lengths.max())}")
+        # Always (validation on or off): a NaN would otherwise come back as a NaN log_prob,
+        # or as an error naming an internal site. Steps past ``lengths`` are padding.
+        bad = torch.isnan(x).any(-1) & (torch.arange(T, device=x.device) < lengths[:, None])
+        if bool(bad.any()):
+            b, t = (int(i) for i in bad.nonzero()[0])
+            raise ValueError(f"value contains NaN at {int(bad.sum())} time step(s) (first: "
+                             f"sequence {b} of the flattened batch, step {t}); the tHMM's "
+                             "likelihood is undefined there")
         log_init, log_trans, log_factors, offset, _ = hmm_factors(
             p, x, lengths, self.end_state if end_state is None else end_state,
             terminal=terminal)
@@ -142,8 +198,29 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
                            Unit(log_factor=log_factors))
 
     # Distribution API ----------------------------------------------------------------------
+    def _validate_sample(self, value):
+        """Shape checks of ``value`` (``(..., T, D)``, T = ``duration`` when given, leading
+        dimensions broadcasting with ``batch_shape``), each a ``ValueError`` naming
+        ``value``. NaN entries are refused by every call, validation on or off."""
+        if not isinstance(value, torch.Tensor):
+            raise ValueError(f"value must be a torch.Tensor, got {type(value).__name__}")
+        D = self.params.means.shape[-1]
+        if value.dim() < 2 or value.shape[-1] != D:
+            raise ValueError(f"expected value of shape (..., T, {D}) (event_shape "
+                             f"{tuple(self.event_shape)}), got {tuple(value.shape)}")
+        if self.duration is not None and value.shape[-2] != self.duration:
+            raise ValueError(f"expected value with T={self.duration} samples (event_shape "
+                             f"{tuple(self.event_shape)}), got {value.shape[-2]}")
+        try:
+            torch.broadcast_shapes(value.shape[:-2], self.batch_shape)
+        except RuntimeError:
+            raise ValueError(f"value's batch dimensions {tuple(value.shape[:-2])} do not "
+                             f"broadcast with batch_shape {tuple(self.batch_shape)}") from None
+
     def log_prob(self, value):
         """``log p(o_{1:T})``, shape ``broadcast(value.shape[:-2], batch_shape)``."""
+        if self._validate_args:
+            self._validate_sample(value)
         batch, _, log_init, log_trans, log_factors, offset = self._flat(value)
         B, T, _ = log_factors.shape
         hmm = self._discrete_hmm(log_init, log_trans, log_factors)
@@ -190,8 +267,87 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
     def to(self, device) -> TimeBasedHMMDistribution:
         """The same distribution with its parameters (and lengths) on ``device``."""
         lengths = None if self.lengths is None else self.lengths.to(device)
-        return TimeBasedHMMDistribution(self.params.to(device), self.end_state, self.duration,
-                                        lengths, validate_args=False)
+        new = TimeBasedHMMDistribution(self.params.to(device), self.end_state, self.duration,
+                                       lengths, validate_args=False)
+        new._validate_args = self._validate_args
+        return new
+
+    def _need_duration(self, what: str) -> int:
+        if self.duration is None:
+            raise ValueError(f"{what} needs a distribution built with duration=T")
+        return self.duration
+
+    def _backward(self):
+        """``(log_a, betas)``: the chain's own (sub-stochastic) log matrix, batch + (N, N),
+        and the backward messages ``log beta_t(i) = log P(end at T | s_t = i)``, a list of
+        T tensors batch + (N,) (t = 1..T), of the path semantics of :meth:`sample`."""
+        T, N = self.duration, self.n_states
+        trans = self.params.trans
+        dev, dt = trans.device, trans.dtype
+        log_a = torch.log(trans)
+        if self.end_state:
+            log_end = torch.full((*self.batch_shape, N), -math.inf, dtype=dt, device=dev)
+            log_end[..., N - 1] = torch.log1p(-trans[..., N - 1, N - 1])
+        else:
+            log_end = torch.zeros(*self.batch_shape, N, dtype=dt, device=dev)
+        betas = [log_end]
+        for _ in range(T - 1):
+            betas.append(torch.logsumexp(log_a + betas[-1][..., None, :], -1))
+        betas.reverse()
+        if not torch.isfinite(betas[0][..., 0]).all():
+            raise ValueError(f"no left-to-right path of {T} samples ends in the last state")
+        return log_a, betas
+
+    def state_marginals(self) -> torch.Tensor:
+        """``P(s_t = i)`` of the paths :meth:`sample` draws (start in state 1, and with
+        ``end_state`` leave the last state right after sample T), ``batch_shape + (T, N)``
+        (requires ``duration``); forward times backward messages, normalised."""
+        T = self._need_duration("state_marginals")
+        log_a, betas = self._backward()
+        la = torch.full_like(betas[0], -math.inf)
+        la[..., 0] = 0.0
+        alphas = [la]
+        for _ in range(T - 1):
+            alphas.append(torch.logsumexp(alphas[-1][..., :, None] + log_a, -2))
+        log_m = torch.stack(alphas, -2) + torch.stack(betas, -2)  # batch + (T, N)
+        return torch.softmax(log_m, -1)
+
+    def _moments(self):
+        """Per-step mean and covariance of ``o_t``, ``batch + (T, D)`` and ``batch + (T, D,
+        D)``: the GMR of :func:`~phmm_pyro.ops.gaussian.gmr` with no input dimension over
+        the N * K components, the prior weight of component (i, k) at t being
+        ``P(s_t = i) w_ik`` (:meth:`state_marginals`)."""
+        p = self.params
+        N, K, D = p.means.shape[-3:]
+        T = self.duration
+        w = (self.state_marginals()[..., :, :, None] * p.weights[..., None, :, :])
+        w = w.reshape(-1, T, N * K)
+        means = p.means.reshape(-1, N * K, D)
+        covs = p.covs.reshape(-1, N * K, D, D)
+        no_input = means.new_zeros(T, 0)
+        res = [gmr(w[b], means[b], covs[b], [], list(range(D)), no_input)
+               for b in range(w.shape[0])]
+        mean = torch.stack([r.mean for r in res]).reshape(*self.batch_shape, T, D)
+        cov = torch.stack([r.cov for r in res]).reshape(*self.batch_shape, T, D, D)
+        return mean, cov
+
+    @property
+    def mean(self) -> torch.Tensor:
+        """``E[o_t]`` for t = 1..T, ``batch_shape + (T, D)`` (requires ``duration``): the
+        exact expectation of :meth:`sample`, the time channel included.
+
+        This is the GMR with no input (the mixture's moments) under the state marginals of
+        the sampled paths, not :meth:`TimeBasedHMM.generate
+        <phmm_pyro.models.TimeBasedHMM.generate>`'s GMR path, which conditions the features
+        on the time channel (a regression curve ``E[features | tau]``, not a moment of the
+        distribution)."""
+        return self._moments()[0]
+
+    @property
+    def variance(self) -> torch.Tensor:
+        """``Var[o_t]`` per dimension, ``batch_shape + (T, D)`` (the diagonal of the
+        per-step covariance of :attr:`mean`'s mixture; requires ``duration``)."""
+        return torch.diagonal(self._moments()[1], dim1=-2, dim2=-1)
 
     @torch.no_grad()
     def sample_states(self, sample_shape=()):
@@ -200,26 +356,10 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
         With ``end_state`` the path is conditioned on leaving the last state right after
         sample T (it ends in state N); without, the last state is absorbing.
         """
-        if self.duration is None:
-            raise ValueError("sample_states needs a distribution built with duration=T")
-        T, N = self.duration, self.n_states
+        T, N = self._need_duration("sample_states"), self.n_states
         shape = torch.Size(sample_shape) + self.batch_shape
-        trans = self.params.trans
-        dev, dt = trans.device, trans.dtype
-        log_a = torch.log(trans)  # batch + (N, N), the chain's own (sub-stochastic) matrix
-        if self.end_state:
-            log_end = torch.full((*self.batch_shape, N), -math.inf, dtype=dt, device=dev)
-            log_end[..., N - 1] = torch.log1p(-trans[..., N - 1, N - 1])
-        else:
-            log_end = torch.zeros(*self.batch_shape, N, dtype=dt, device=dev)
-        # Backward messages log beta_t(i) = log P(end at T | s_t = i).
-        betas = [log_end]
-        for _ in range(T - 1):
-            betas.append(torch.logsumexp(log_a + betas[-1][..., None, :], -1))
-        betas.reverse()
-        if not torch.isfinite(betas[0][..., 0]).all():
-            raise ValueError(f"no left-to-right path of {T} samples ends in the last state")
-        s = torch.zeros(shape, dtype=torch.long, device=dev)
+        log_a, betas = self._backward()
+        s = torch.zeros(shape, dtype=torch.long, device=log_a.device)
         path = [s]
         for t in range(1, T):
             rows = torch.gather(log_a.expand(*shape, N, N), -2,

@@ -276,18 +276,19 @@ class TimeBasedHMM:
             raise ValueError("expected one sequence")
         return torch.as_tensor(arrays[0], dtype=DTYPE, device=self.params_.means.device)
 
-    def distribution(self, duration: int | None = None,
-                     params: THMMParams | None = None) -> TimeBasedHMMDistribution:
+    def distribution(self, duration: int | None = None, params: THMMParams | None = None,
+                     lengths=None) -> TimeBasedHMMDistribution:
         """The fitted model as a ``pyro.distributions`` HMM (observations in the model's
         time axis, see :meth:`transform`).
 
         ``duration`` (samples) fixes ``event_shape = (duration, 1 + F)``; ``params`` with
         leading batch dimensions (e.g. a PHMM's models for many thetas) give a batch of
-        models. ``log_prob`` equals :meth:`score`.
+        models; ``lengths`` the real lengths of a padded batch (ragged ``log_prob``).
+        ``log_prob`` equals :meth:`score`.
         """
         self._check_fitted()
         p = self.params_ if params is None else params
-        return TimeBasedHMMDistribution(p, self.end_state, duration=duration)
+        return TimeBasedHMMDistribution(p, self.end_state, duration=duration, lengths=lengths)
 
     # State ------------------------------------------------------------------------------
     #: Fitted attributes and how :meth:`state_dict` stores them.
