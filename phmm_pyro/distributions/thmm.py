@@ -8,16 +8,14 @@ log-factors (see :mod:`phmm_pyro.ops.thmm` for why the exit never enters the mat
 
 from __future__ import annotations
 
-import math
-
 import torch
 from pyro.distributions import Categorical, DiscreteHMM, Unit, constraints
 from pyro.distributions.hmm import HiddenMarkovModel
 
 from ..ops.chain import stay_of
-from ..ops.gaussian import gmr
 from ..ops.hmm import filter_start, filter_step
 from ..ops.thmm import THMMParams, hmm_factors, left_to_right_mask
+from .paths import backward_messages, emissions_for_paths, path_moments, state_marginals
 
 __all__ = ["TimeBasedHMMDistribution"]
 
@@ -173,14 +171,15 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
             if int(lengths.min()) < 1 or int(lengths.max()) > T:
                 raise ValueError(f"lengths must lie in [1, {T}], got "
                                  f"{int(lengths.min())}..{int(lengths.max())}")
-        # Always (validation on or off): a NaN would otherwise come back as a NaN log_prob,
-        # or as an error naming an internal site. Steps past ``lengths`` are padding.
-        bad = torch.isnan(x).any(-1) & (torch.arange(T, device=x.device) < lengths[:, None])
+        # Always (validation on or off): a NaN or an infinity would otherwise come back as a
+        # NaN log_prob, or as an error naming an internal site. Steps past ``lengths`` are
+        # padding and may hold anything.
+        bad = ~torch.isfinite(x).all(-1) & (torch.arange(T, device=x.device) < lengths[:, None])
         if bool(bad.any()):
             b, t = (int(i) for i in bad.nonzero()[0])
-            raise ValueError(f"value contains NaN at {int(bad.sum())} time step(s) (first: "
-                             f"sequence {b} of the flattened batch, step {t}); the tHMM's "
-                             "likelihood is undefined there")
+            raise ValueError(f"value has NaN or infinite entries at {int(bad.sum())} time "
+                             f"step(s) (first: sequence {b} of the flattened batch, step {t}); "
+                             "the tHMM's likelihood is undefined there")
         log_init, log_trans, log_factors, offset, _ = hmm_factors(
             p, x, lengths, self.end_state if end_state is None else end_state,
             terminal=terminal)
@@ -201,7 +200,8 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
     def _validate_sample(self, value):
         """Shape checks of ``value`` (``(..., T, D)``, T = ``duration`` when given, leading
         dimensions broadcasting with ``batch_shape``), each a ``ValueError`` naming
-        ``value``. NaN entries are refused by every call, validation on or off."""
+        ``value``. NaN and infinite entries (before ``lengths``) are refused by every
+        :meth:`log_prob` and :meth:`filter`, validation on or off."""
         if not isinstance(value, torch.Tensor):
             raise ValueError(f"value must be a torch.Tensor, got {type(value).__name__}")
         D = self.params.means.shape[-1]
@@ -277,59 +277,14 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
             raise ValueError(f"{what} needs a distribution built with duration=T")
         return self.duration
 
-    def _backward(self):
-        """``(log_a, betas)``: the chain's own (sub-stochastic) log matrix, batch + (N, N),
-        and the backward messages ``log beta_t(i) = log P(end at T | s_t = i)``, a list of
-        T tensors batch + (N,) (t = 1..T), of the path semantics of :meth:`sample`."""
-        T, N = self.duration, self.n_states
-        trans = self.params.trans
-        dev, dt = trans.device, trans.dtype
-        log_a = torch.log(trans)
-        if self.end_state:
-            log_end = torch.full((*self.batch_shape, N), -math.inf, dtype=dt, device=dev)
-            log_end[..., N - 1] = torch.log1p(-trans[..., N - 1, N - 1])
-        else:
-            log_end = torch.zeros(*self.batch_shape, N, dtype=dt, device=dev)
-        betas = [log_end]
-        for _ in range(T - 1):
-            betas.append(torch.logsumexp(log_a + betas[-1][..., None, :], -1))
-        betas.reverse()
-        if not torch.isfinite(betas[0][..., 0]).all():
-            raise ValueError(f"no left-to-right path of {T} samples ends in the last state")
-        return log_a, betas
-
     def state_marginals(self) -> torch.Tensor:
-        """``P(s_t = i)`` of the paths :meth:`sample` draws (start in state 1, and with
-        ``end_state`` leave the last state right after sample T), ``batch_shape + (T, N)``
-        (requires ``duration``); forward times backward messages, normalised."""
-        T = self._need_duration("state_marginals")
-        log_a, betas = self._backward()
-        la = torch.full_like(betas[0], -math.inf)
-        la[..., 0] = 0.0
-        alphas = [la]
-        for _ in range(T - 1):
-            alphas.append(torch.logsumexp(alphas[-1][..., :, None] + log_a, -2))
-        log_m = torch.stack(alphas, -2) + torch.stack(betas, -2)  # batch + (T, N)
-        return torch.softmax(log_m, -1)
+        """``P(s_t = i)`` of the paths :meth:`sample` draws, ``batch_shape + (T, N)``
+        (requires ``duration``; :func:`.paths.state_marginals`)."""
+        return state_marginals(self.params.trans, self.end_state,
+                               self._need_duration("state_marginals"))
 
     def _moments(self):
-        """Per-step mean and covariance of ``o_t``, ``batch + (T, D)`` and ``batch + (T, D,
-        D)``: the GMR of :func:`~phmm_pyro.ops.gaussian.gmr` with no input dimension over
-        the N * K components, the prior weight of component (i, k) at t being
-        ``P(s_t = i) w_ik`` (:meth:`state_marginals`)."""
-        p = self.params
-        N, K, D = p.means.shape[-3:]
-        T = self.duration
-        w = (self.state_marginals()[..., :, :, None] * p.weights[..., None, :, :])
-        w = w.reshape(-1, T, N * K)
-        means = p.means.reshape(-1, N * K, D)
-        covs = p.covs.reshape(-1, N * K, D, D)
-        no_input = means.new_zeros(T, 0)
-        res = [gmr(w[b], means[b], covs[b], [], list(range(D)), no_input)
-               for b in range(w.shape[0])]
-        mean = torch.stack([r.mean for r in res]).reshape(*self.batch_shape, T, D)
-        cov = torch.stack([r.cov for r in res]).reshape(*self.batch_shape, T, D, D)
-        return mean, cov
+        return path_moments(self.params, self.state_marginals())
 
     @property
     def mean(self) -> torch.Tensor:
@@ -341,7 +296,7 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
         <phmm_pyro.models.TimeBasedHMM.generate>`'s GMR path, which conditions the features
         on the time channel (a regression curve ``E[features | tau]``, not a moment of the
         distribution)."""
-        return self._moments()[0]
+        return self._moments()[0]  # (the GMR of :func:`.paths.path_moments`)
 
     @property
     def variance(self) -> torch.Tensor:
@@ -358,7 +313,7 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
         """
         T, N = self._need_duration("sample_states"), self.n_states
         shape = torch.Size(sample_shape) + self.batch_shape
-        log_a, betas = self._backward()
+        log_a, betas = backward_messages(self.params.trans, self.end_state, T)
         s = torch.zeros(shape, dtype=torch.long, device=log_a.device)
         path = [s]
         for t in range(1, T):
@@ -371,29 +326,9 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
     @torch.no_grad()
     def sample_emissions(self, states):
         """Observations for state paths ``states`` (``sample_shape + batch_shape + (T,)``)."""
-        p = self.params
-        shape = states.shape  # S + batch + (T,)
-        lead = shape[:-1]
-        N, K, D = p.means.shape[-3:]
-
-        def gather(q, tail):
-            q = q.expand(*lead, *q.shape[len(self.batch_shape):])
-            idx = states.reshape(*states.shape, *([1] * len(tail))).expand(*states.shape, *tail)
-            return torch.gather(q, len(lead), idx)
-
-        if K == 1:
-            k = torch.zeros_like(states)
-        else:
-            k = Categorical(probs=gather(p.weights, (K,))).sample()  # S + batch + (T,)
-        mu = gather(p.means, (K, D))
         if getattr(self, "_chol", None) is None:
-            self._chol = torch.linalg.cholesky(p.covs)
-        chol = gather(self._chol, (K, D, D))
-        mu = torch.gather(mu, -2, k[..., None, None].expand(*k.shape, 1, D))[..., 0, :]
-        chol = torch.gather(chol, -3, k[..., None, None, None].expand(*k.shape, 1, D, D))[
-            ..., 0, :, :]
-        z = torch.randn(*k.shape, D, dtype=mu.dtype, device=mu.device)
-        return mu + (chol @ z[..., None])[..., 0]
+            self._chol = torch.linalg.cholesky(self.params.covs)
+        return emissions_for_paths(self.params, self._chol, len(self.batch_shape), states)
 
     @torch.no_grad()
     def sample(self, sample_shape=()):
