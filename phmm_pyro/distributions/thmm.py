@@ -51,6 +51,18 @@ _MEANS = constraints.independent(constraints.real, 3)
 _COVS = constraints.independent(constraints.positive_definite, 2)
 
 
+def _discrete_hmm(log_init, log_trans, log_factors):
+    """Pyro's ``DiscreteHMM`` of the textbook factors (B sequences). Pyro applies one
+    transition before the first observation: the initial distribution goes in every row of
+    the time-0 matrix (docs/design.md section 5)."""
+    B, T, N = log_factors.shape
+    trans = log_trans[:, None].expand(B, T, N, N).clone()
+    trans[:, 0] = log_init[:, None, :].expand(B, N, N)
+    return DiscreteHMM(torch.zeros(B, N, dtype=log_factors.dtype,
+                                   device=log_factors.device), trans,
+                       Unit(log_factor=log_factors))
+
+
 class TimeBasedHMMDistribution(HiddenMarkovModel):
     r"""Time-based left-to-right HMM over sequences ``o_{1:T}``, ``o_t = [tau_t, features_t]``.
 
@@ -185,17 +197,6 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
             terminal=terminal)
         return batch, p, log_init, log_trans, log_factors, offset
 
-    @staticmethod
-    def _discrete_hmm(log_init, log_trans, log_factors):
-        # Pyro applies one transition before the first observation: put the initial
-        # distribution in every row of the time-0 matrix (docs/design.md section 5).
-        B, T, N = log_factors.shape
-        trans = log_trans[:, None].expand(B, T, N, N).clone()
-        trans[:, 0] = log_init[:, None, :].expand(B, N, N)
-        return DiscreteHMM(torch.zeros(B, N, dtype=log_factors.dtype,
-                                       device=log_factors.device), trans,
-                           Unit(log_factor=log_factors))
-
     # Distribution API ----------------------------------------------------------------------
     def _validate_sample(self, value):
         """Shape checks of ``value`` (``(..., T, D)``, T = ``duration`` when given, leading
@@ -223,7 +224,7 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
             self._validate_sample(value)
         batch, _, log_init, log_trans, log_factors, offset = self._flat(value)
         B, T, _ = log_factors.shape
-        hmm = self._discrete_hmm(log_init, log_trans, log_factors)
+        hmm = _discrete_hmm(log_init, log_trans, log_factors)
         lp = hmm.log_prob(log_factors.new_empty(B, T, 0)) + offset
         return lp.reshape(batch)
 
@@ -283,26 +284,24 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
         return state_marginals(self.params.trans, self.end_state,
                                self._need_duration("state_marginals"))
 
-    def _moments(self):
-        return path_moments(self.params, self.state_marginals())
-
     @property
     def mean(self) -> torch.Tensor:
         """``E[o_t]`` for t = 1..T, ``batch_shape + (T, D)`` (requires ``duration``): the
         exact expectation of :meth:`sample`, the time channel included.
 
-        This is the GMR with no input (the mixture's moments) under the state marginals of
-        the sampled paths, not :meth:`TimeBasedHMM.generate
+        The GMR with no input (:func:`.paths.path_moments`) under the sampled paths'
+        :meth:`state_marginals`, not :meth:`TimeBasedHMM.generate
         <phmm_pyro.models.TimeBasedHMM.generate>`'s GMR path, which conditions the features
         on the time channel (a regression curve ``E[features | tau]``, not a moment of the
         distribution)."""
-        return self._moments()[0]  # (the GMR of :func:`.paths.path_moments`)
+        return path_moments(self.params, self.state_marginals())[0]
 
     @property
     def variance(self) -> torch.Tensor:
         """``Var[o_t]`` per dimension, ``batch_shape + (T, D)`` (the diagonal of the
         per-step covariance of :attr:`mean`'s mixture; requires ``duration``)."""
-        return torch.diagonal(self._moments()[1], dim1=-2, dim2=-1)
+        cov = path_moments(self.params, self.state_marginals())[1]
+        return torch.diagonal(cov, dim1=-2, dim2=-1)
 
     @torch.no_grad()
     def sample_states(self, sample_shape=()):
