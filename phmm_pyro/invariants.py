@@ -287,6 +287,20 @@ class InvariantEncoder:
         """Names of the observed features for ``dim``-D motions."""
         return self.names + (("elevation",) if dim == 3 else ())
 
+    def kinds(self, dim: int = 2) -> tuple:
+        """What each observed feature of ``dim``-D motions is (one of
+        :data:`~phmm_pyro.parametrisation.effects.KINDS` per :meth:`value_names` entry): the
+        speed is ``"speed"``, a heading or elevation ``"angle"``, a curvature or angular rate
+        ``"signed"``. ``ValueError`` (one line) for a dimension this encoder cannot encode."""
+        if dim not in (2, 3):
+            raise ValueError(f"features={self.features}: motions must be 2-D or 3-D, got "
+                             f"{dim}-D (use features=position)")
+        if dim == 3 and self.features != "heading":
+            raise ValueError(f"features={self.features} is planar only; 3-D motions take "
+                             f"features=direction3d (or heading) or features=position")
+        return ("speed", "angle" if self.features == "heading" else "signed") + (
+            ("angle",) if dim == 3 else ())
+
     def mean_start(self, starts) -> np.ndarray:
         """The mean of start poses ``(n, D + 1)``: positions averaged, reference heading by
         circular mean."""
@@ -401,6 +415,10 @@ class PositionEncoder:
 
     def value_names(self, dim: int = 2) -> tuple:
         return ("x", "y", "z")[:dim] if dim <= 3 else tuple(f"p{i}" for i in range(dim))
+
+    def kinds(self, dim: int = 2) -> tuple:
+        """``("position",) * dim``: every observed feature is a task-frame coordinate."""
+        return ("position",) * int(dim)
 
     def encode(self, t, pos) -> EncodedTrajectory:
         t = np.asarray(t, dtype=np.float64)

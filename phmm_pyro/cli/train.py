@@ -47,16 +47,26 @@ def _features_name(cfg) -> str:
     return str(cfg.features.features)
 
 
-def _phmm_kwargs(cfg) -> dict:
+def _phmm_kwargs(cfg, features=None, dim: int = 2) -> dict:
     """``cfg.phmm`` for :class:`~phmm_pyro.phmm.ParametricHMM`; ``speed: auto`` (what
-    ``model=generalized`` sets) is ``pooled`` with the effects parametrisation, which has a
-    speed coordinate to pool, and ``dependency`` with the others (so that sweeps over
-    ``parametrisation`` run)."""
+    ``model=generalized`` sets) is ``pooled`` with the effects parametrisation when the
+    features have a speed to pool, and ``dependency`` otherwise (so that sweeps over
+    ``parametrisation`` run). With effects, ``kinds`` is what the encoder ``features``
+    declares its ``dim``-D features to be (``ValueError``, one line, for a combination it
+    cannot encode: refused here, before any fitting)."""
     from omegaconf import OmegaConf
 
     kw = OmegaConf.to_container(cfg.phmm, resolve=True)
+    effects = kw.get("parametrisation") == "effects"
+    kinds = tuple(features.kinds(dim)) if effects and features is not None else None
+    if kinds is not None:
+        kw["kinds"] = list(kinds)
+    has_speed = kinds is None or "speed" in kinds
     if kw.get("speed") == "auto":
-        kw["speed"] = "pooled" if kw.get("parametrisation") == "effects" else "dependency"
+        kw["speed"] = "pooled" if effects and has_speed else "dependency"
+    elif kw.get("speed") == "pooled" and not has_speed:
+        raise ValueError(f"phmm.speed=pooled needs a speed feature; features "
+                         f"{list(kinds)} have none (use phmm.speed=dependency)")
     return kw
 
 
@@ -92,6 +102,7 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
         data = scenario.load()
         check_fit_inputs(data, list(cfg.holdout), cfg.sharing.mode)
         features = instantiate(cfg.features)
+        phmm_kwargs = _phmm_kwargs(cfg, features, data.dim)
     log.info(f"      {len(data)} demonstrations, {len(data.primitives)} primitives, "
              f"{data.dim}-D, environment {list(data.env_names)}")
     with_truth, with_cv = _evaluation_plan(cfg.get("evaluate", "auto"), scenario)
@@ -100,7 +111,7 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
                     time_axis=cfg.time_axis.name, dependency=instantiate(cfg.dependency),
                     sharing=cfg.sharing.mode, holdout=list(cfg.holdout),
                     language=instantiate(cfg.language), thmm_kwargs=thmm_kwargs,
-                    phmm_kwargs=_phmm_kwargs(cfg))
+                    phmm_kwargs=phmm_kwargs)
 
     def fit(dataset, config=None, obstacles=None):
         with warnings.catch_warnings():
@@ -124,7 +135,7 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
                               "_groups" if getattr(dep, "init", None) == "groups" else ""),
                           "parametrisation": cfg.phmm.get("parametrisation", "state"),
                           "theta_words": cfg.phmm.get("theta_words", "all"),
-                          "speed": _phmm_kwargs(cfg).get("speed", "dependency"),
+                          "speed": phmm_kwargs.get("speed", "dependency"),
                           "protocol": cfg.get("protocol", "complete"),
                           "sharing": cfg.sharing.mode, "n_states": int(cfg.n_states),
                           "features": _features_name(cfg), "time_axis": cfg.time_axis.name,

@@ -114,6 +114,9 @@ class ParametricHMM:
     speed : {"dependency", "pooled"}, ``effects`` only; ``"pooled"``: the log speed gain is
         one linear effect of theta's modifiers shared by every primitive
         (:func:`~phmm_pyro.models.phmm_fit.fit_pooled_speed`), the dependency keeps the path.
+    kinds : ``effects`` only: what each observed feature is (the encoder's ``kinds(dim)``,
+        :data:`~phmm_pyro.parametrisation.effects.KINDS`); ``None``: speed first, then
+        signed features (the original layout).
     """
 
     def __init__(self, thmm: TimeBasedHMM, adapt: Sequence[str] = ADAPTABLE,
@@ -121,7 +124,8 @@ class ParametricHMM:
                  eig_floor: float = 0.1, theta_names: Sequence[str] | None = None,
                  parametrisation: str = "state", signed_floor: float | None = None,
                  theta_words: str = "all", anchor: bool = False,
-                 signed_gain: str = "slope", speed: str = "dependency"):
+                 signed_gain: str = "slope", speed: str = "dependency",
+                 kinds: Sequence[str] | None = None):
         thmm.check_fitted()
         if speed not in SPEED_MODELS:
             raise ValueError(f"speed must be one of {list(SPEED_MODELS)}, got {speed!r}")
@@ -137,8 +141,11 @@ class ParametricHMM:
         self.signed_floor = float(SIGNED_FLOOR.get(parametrisation, 0.1)
                                   if signed_floor is None else signed_floor)
         self.signed_gain = signed_gain
+        self.kinds = None if kinds is None else list(kinds)
         self.layout = make_layout(thmm.params_, adapt, parametrisation, self.signed_floor,
-                                  signed_gain)
+                                  signed_gain, kinds)
+        if speed == "pooled" and not self.layout.has_speed:
+            raise ValueError("speed='pooled' needs a feature of kind 'speed'")
         self.theta_words = theta_words
         self.anchor = bool(anchor)
         self.design = ThetaDesign("all")

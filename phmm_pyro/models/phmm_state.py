@@ -41,6 +41,8 @@ def phmm_state_dict(p) -> tuple[dict, dict]:
             "parametrisation": p.parametrisation, "signed_floor": p.signed_floor,
             "signed_gain": p.signed_gain, "theta_words": p.theta_words, "anchor": p.anchor,
             "speed": p.speed, "design": p.design.state_dict()}
+    if getattr(p, "kinds", None) is not None:
+        meta["kinds"] = list(p.kinds)
     return arrays, meta
 
 
@@ -56,7 +58,8 @@ def phmm_from_state(cls, arrays, meta, device=None):
             eig_floor=float(meta["eig_floor"]), theta_names=meta["theta_names"],
             parametrisation=meta["parametrisation"], signed_floor=float(meta["signed_floor"]),
             signed_gain=meta["signed_gain"], theta_words=meta["theta_words"],
-            anchor=bool(meta["anchor"]), speed=meta.get("speed", "dependency"))
+            anchor=bool(meta["anchor"]), speed=meta.get("speed", "dependency"),
+            kinds=meta.get("kinds"))
     p.design = ThetaDesign.from_state(meta["design"])
     dev = p.device
 

@@ -22,6 +22,19 @@ step from lambda_bar mis-estimates such global gains (a fast demo's samples are 
 towards the trained model's fast states: the adapted speed gain came out at 0.2 where the
 demo's is 0.5, and the path length with it). So this layout needs no adaptation
 (``needs_adaptation = False``): its demo models lambda_d are ``decode(f_d)``.
+
+Which coordinate a feature gets is what the encoder declares it to be (``kinds``, one of
+:data:`KINDS` per observed feature, e.g. ``InvariantEncoder.kinds(dim)``), not its index:
+
+- ``"speed"`` (positive, at most one): the log speed gain;
+- ``"angle"``: a gain per ``signed_gain`` (``"slope"``: on tan(angle), ``"scale"``: on the angle);
+- ``"signed"`` (curvature, angular rate): a gain on the value (``"scale"``);
+- ``"position"`` (a task-frame coordinate): a gain on the displacement from the trained
+  profile's start, ``u = x - x_bar(0)`` (a detour's extent scales about where the motion
+  begins; ``decode`` maps a state mean ``mu`` to ``x_bar(0) + c (mu - x_bar(0))``).
+
+Without ``kinds`` the layout is the original one: speed first, every further feature per
+``signed_gain`` (what the heading encoder declares, so its numbers are unchanged).
 """
 
 from __future__ import annotations
@@ -35,7 +48,9 @@ import torch
 from ..ops.thmm import DTYPE, THMMParams
 from .layouts import ADAPTABLE, check_adapt, log_duration
 
-__all__ = ["EffectsLayout", "profile_speed"]
+__all__ = ["EffectsLayout", "KINDS", "profile_speed"]
+
+KINDS = ("speed", "angle", "signed", "position")
 
 
 def profile_speed(thmm, params: THMMParams | None = None) -> float:
@@ -51,31 +66,58 @@ class EffectsLayout:
     needs_adaptation = False
 
     def __init__(self, bar: THMMParams, adapt: Sequence[str] = ADAPTABLE,
-                 signed_floor: float = 0.1, signed_gain: str = "slope"):
+                 signed_floor: float = 0.1, signed_gain: str = "slope",
+                 kinds: Sequence[str] | None = None):
         self.adapt = check_adapt(adapt)
         if signed_gain not in ("slope", "scale"):
             raise ValueError(f"signed_gain must be 'slope' or 'scale', got {signed_gain!r}")
         self.N, self.K, self.D = bar.means.shape[-3:]
-        if self.D < 3:
-            raise ValueError("relative parametrisations need time, speed and a signed feature")
         self.e2 = float(signed_floor) ** 2
         self.signed_gain = signed_gain
+        self.kinds = check_kinds(kinds, self.D)
+        if self.kinds is None:
+            if self.D < 3:
+                raise ValueError("relative parametrisations need time, speed and a signed "
+                                 "feature")
+            self.kinds = ("speed",) + ("angle",) * (self.D - 2)
+            self.declared = False
+        else:
+            self.declared = True
+        # feature column (1-based in the model's dimensions) of each kind
+        self.speed_dim = [d + 1 for d, k in enumerate(self.kinds) if k == "speed"]
+        self.gain_dims = [d + 1 for d, k in enumerate(self.kinds) if k != "speed"]
 
     def to(self, device) -> EffectsLayout:
         return self
 
     @property
     def size(self) -> int:
-        return self.D
+        return 1 + len(self.speed_dim) + len(self.gain_dims)
+
+    @property
+    def has_speed(self) -> bool:
+        """Whether f[:, 1] is a log speed gain (what ``speed="pooled"`` pools)."""
+        return bool(self.speed_dim)
+
+    def _gain_name(self, d: int) -> str:
+        k = self.kinds[d - 1]
+        g = self.signed_gain if k == "angle" else "scale"
+        return (f"{g}_gain_minus_1[{d}]" if not self.declared or k != "position"
+                else f"position_gain_minus_1[{d}]")
 
     def names(self) -> list[str]:
-        return ["log_duration_ratio", "log_speed_gain"] + [
-            f"{self.signed_gain}_gain_minus_1[{d}]" for d in range(2, self.D)]
+        return (["log_duration_ratio"] + ["log_speed_gain"] * len(self.speed_dim)
+                + [self._gain_name(d) for d in self.gain_dims])
+
+    def _slope(self, d: int) -> bool:
+        return self.kinds[d - 1] == "angle" and self.signed_gain == "slope"
 
     profile_speed = staticmethod(profile_speed)
 
-    def _u(self, x):
-        if self.signed_gain == "scale":
+    def _u(self, x, d: int, origin: float = 0.0):
+        if self.kinds[d - 1] == "position":
+            return x - origin
+        if not self._slope(d):
             return x
         return np.tan(np.clip(x, -self._SLOPE_CLIP, self._SLOPE_CLIP))
 
@@ -88,53 +130,88 @@ class EffectsLayout:
         t_bar, mean_bar, _ = thmm.generate(params=bar)
         T_bar = float(t_bar[-1])
         phase_bar = t_bar / T_bar
-        v_bar = profile_speed(thmm, bar)
+        v_bar = profile_speed(thmm, bar) if self.speed_dim else None
+        origin = bar.means[0].mean(0).detach().cpu().numpy()
         rows = []
         for seq in sequences:
             seq = np.asarray(seq, dtype=np.float64)
             t = seq[:, 0] - seq[0, 0]
             T = float(t[-1])
-            v = float(np.trapezoid(seq[:, 1], t) / T)
+            speed = []
+            for j in self.speed_dim:
+                v = float(np.trapezoid(seq[:, j], t) / T)
+                speed.append(math.log(max(v, 1e-12) / v_bar))
             gains = []
-            for j in range(2, self.D):
+            for j in self.gain_dims:
                 ref = np.interp(t / T, phase_bar, mean_bar[:, j - 1])
-                ud, ub = self._u(seq[:, j]), self._u(ref)
+                o = origin[j]
+                ud, ub = self._u(seq[:, j], j, o), self._u(ref, j, o)
                 c = (float(np.mean(ud * ub)) + self.e2) / (float(np.mean(ub ** 2)) + self.e2)
                 gains.append(max(c, 0.05) - 1.0)
-            rows.append([math.log(T / T_bar), math.log(max(v, 1e-12) / v_bar), *gains])
+            rows.append([math.log(T / T_bar), *speed, *gains])
         return torch.as_tensor(np.array(rows), dtype=DTYPE, device=bar.means.device)
 
     def _loadings(self, bar: THMMParams):
         """What decode needs of ``bar`` alone (computed once per bar): its log durations
-        (N,), time means (N, K, 1), speed means (N, K, 1), signed means (N, K, D-2), the
-        mask of signed means inside (-90, 90) degrees and their tangents."""
+        (N,), the means (N, K, D), the mask of means inside (-90, 90) degrees and their
+        tangents (for the angle features), and each position feature's origin (D,): the
+        first state's mean over its components, where the profile starts."""
         cached = self.__dict__.get("_bar_cache")
         if cached is not None and cached[0] is bar.means and cached[1] is bar.trans:
             return cached[2]
-        h = bar.means[..., 2:]
+        h = bar.means
         inside = h.abs() < 0.5 * math.pi
-        out = (log_duration(torch.diagonal(bar.trans)), bar.means[..., :1],
-               bar.means[..., 1:2], h, inside,
-               torch.tan(torch.where(inside, h, torch.zeros_like(h))))
+        out = (log_duration(torch.diagonal(bar.trans)), h, inside,
+               torch.tan(torch.where(inside, h, torch.zeros_like(h))), h[0].mean(0))
         self._bar_cache = (bar.means, bar.trans, out)
         return out
 
     def decode(self, f: torch.Tensor, bar: THMMParams):
-        """Raw parameters for f (Q, size), torch end to end (see the module docstring)."""
+        """Raw parameters for f (Q, size), torch end to end (see the module docstring):
+        log durations (Q, N), means (Q, N, K, D), covariances (Q, N, K, D, D)."""
         Q = f.shape[0]
-        N, K, D = self.N, self.K, self.D
-        bar_log_dur, time, speed, h, inside, tan = self._loadings(bar)
+        N, K = self.N, self.K
+        bar_log_dur, h, inside, tan, origin = self._loadings(bar)
         log_dur = bar_log_dur + f[:, :1]  # (Q, N)
-        c = (1.0 + f[:, 2:]).clamp_min(0.05)[:, None, None, :]  # (Q, 1, 1, D-2)
-        speed_gain = torch.exp(f[:, 1:2])[:, None, None, :]  # (Q, 1, 1, 1)
-        if self.signed_gain == "scale":
-            signed, dsigned = h * c, c.expand(Q, N, K, D - 2)
-        else:
-            ct = c * tan
-            signed = torch.where(inside, torch.atan(ct), h)
-            dsigned = torch.where(inside, c * (1 + tan ** 2) / (1 + ct ** 2), 1.0)
-        means = torch.cat([time.expand(Q, N, K, 1), speed * speed_gain, signed], -1)
-        scale = torch.cat([torch.ones_like(speed_gain).expand(Q, N, K, 1),
-                           speed_gain.expand(Q, N, K, 1), dsigned], -1)
+        cols = [h[..., :1].expand(Q, N, K, 1)]
+        scales = [torch.ones(Q, N, K, 1, dtype=h.dtype, device=h.device)]
+        for d in range(1, self.D):
+            hd = h[..., d:d + 1]
+            if d in self.speed_dim:
+                g = torch.exp(f[:, 1:2])[:, None, None, :]  # (Q, 1, 1, 1)
+                cols.append(hd * g)
+                scales.append(g.expand(Q, N, K, 1))
+                continue
+            i = 1 + len(self.speed_dim) + self.gain_dims.index(d)
+            c = (1.0 + f[:, i:i + 1]).clamp_min(0.05)[:, None, None, :]  # (Q, 1, 1, 1)
+            if self._slope(d):
+                ins, td = inside[..., d:d + 1], tan[..., d:d + 1]
+                ct = c * td
+                cols.append(torch.where(ins, torch.atan(ct), hd))
+                scales.append(torch.where(ins, c * (1 + td ** 2) / (1 + ct ** 2), 1.0))
+            elif self.kinds[d - 1] == "position":
+                cols.append(origin[d] + c * (hd - origin[d]))
+                scales.append(c.expand(Q, N, K, 1))
+            else:
+                cols.append(hd * c)
+                scales.append(c.expand(Q, N, K, 1))
+        means = torch.cat(cols, -1)
+        scale = torch.cat(scales, -1)
         covs = bar.covs * (scale[..., :, None] * scale[..., None, :])
         return log_dur, means, covs
+
+
+def check_kinds(kinds, D: int):
+    """``kinds`` as a tuple of :data:`KINDS`, one per observed feature (``D - 1``: the
+    model's dimensions less time), at most one ``"speed"``; ``None`` stays ``None``."""
+    if kinds is None:
+        return None
+    kinds = tuple(str(k) for k in kinds)
+    bad = [k for k in kinds if k not in KINDS]
+    if bad:
+        raise ValueError(f"unknown feature kinds {bad}; expected some of {KINDS}")
+    if len(kinds) != D - 1:
+        raise ValueError(f"{len(kinds)} feature kinds for a model of {D - 1} features")
+    if kinds.count("speed") > 1:
+        raise ValueError("at most one feature of kind 'speed'")
+    return kinds

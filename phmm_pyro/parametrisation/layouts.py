@@ -231,8 +231,9 @@ class RelativeLayout(StateLayout):
 
 def make_layout(bar: THMMParams, adapt: Sequence[str] = ADAPTABLE,
                 parametrisation: str = "state", signed_floor: float = 0.1,
-                signed_gain: str = "slope"):
-    """The map between tHMM parameters and f for a parametrisation (module docstring)."""
+                signed_gain: str = "slope", kinds: Sequence[str] | None = None):
+    """The map between tHMM parameters and f for a parametrisation (module docstring);
+    ``kinds`` (``effects`` only): what each observed feature is, as its encoder declares."""
     if parametrisation == "state":
         return StateLayout(bar, adapt)
     if parametrisation == "relative":
@@ -240,6 +241,6 @@ def make_layout(bar: THMMParams, adapt: Sequence[str] = ADAPTABLE,
     if parametrisation == "effects":
         from .effects import EffectsLayout
 
-        return EffectsLayout(bar, adapt, signed_floor, signed_gain)
+        return EffectsLayout(bar, adapt, signed_floor, signed_gain, kinds)
     raise ValueError(f"unknown parametrisation {parametrisation!r}; expected one of "
                      f"{list(PARAMETRISATIONS)}")
