@@ -96,6 +96,10 @@ class OnlineRecognizer:
             raise TypeError(f"config must be a RecognizerConfig, got {type(cfg).__name__}")
         self.config = cfg
         lib = system.library
+        if getattr(lib, "dim", 2) != 2 or not hasattr(lib.encoder, "moving_fraction"):
+            raise ValueError("online recognition takes planar motions encoded as speed and "
+                             "heading, curvature or angular rate (not features=position or "
+                             "3-D models: describe recognises those offline)")
         self.system, self.library = system, lib
         self.env = dict(env or {})
         self.sentence = sentence
