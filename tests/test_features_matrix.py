@@ -185,3 +185,63 @@ def test_features_matrix_larger(features, data, tmp_path):
                          tmp_path)
     _check_all(cfg, system, tmp_path, features, n_queries=4)
     assert _own_demo_error(system, _demos(cfg)) < 0.10
+
+
+def _bar(rng, D, N=4, K=1):
+    """A random tHMM parameter set with D dimensions (time first)."""
+    import torch
+
+    from phmm_pyro.ops.thmm import DTYPE, THMMParams
+
+    means = torch.as_tensor(rng.normal(size=(N, K, D)) * 0.5, dtype=DTYPE)
+    A = rng.normal(size=(N, K, D, D))
+    covs = torch.as_tensor(A @ np.swapaxes(A, -1, -2) + np.eye(D), dtype=DTYPE)
+    stay = torch.as_tensor(rng.uniform(0.5, 0.95, N), dtype=DTYPE)
+    trans = torch.diag(stay) + torch.diag(1 - stay[:-1], 1)
+    weights = torch.ones(N, K, dtype=DTYPE) / K
+    return THMMParams(trans, weights, means, covs)
+
+
+def test_declared_kinds_decode_as_the_original_layout(rng):
+    """kinds=(speed, angle, angle) is what the original (index) layout assumed: the same
+    parameters to the last bit, for slope and scale gains."""
+    import torch
+
+    from phmm_pyro.parametrisation.effects import EffectsLayout
+
+    bar = _bar(rng, 4)
+    f = torch.as_tensor(rng.normal(size=(5, 4)) * 0.3, dtype=bar.means.dtype)
+    for gain in ("slope", "scale"):
+        old = EffectsLayout(bar, signed_floor=0.03, signed_gain=gain).decode(f, bar)
+        new = EffectsLayout(bar, signed_floor=0.03, signed_gain=gain,
+                            kinds=("speed", "angle", "angle")).decode(f, bar)
+        for a, b in zip(old, new, strict=True):
+            assert torch.equal(a, b)
+
+
+def test_position_gain_scales_about_the_profile_start(rng):
+    """features=position: no speed coordinate; a gain c maps each state mean mu to
+    o + c (mu - o), o the first state's mean; covariances scale by c^2; f = 0 is lambda_bar."""
+    import torch
+
+    from phmm_pyro.parametrisation.effects import EffectsLayout
+
+    bar = _bar(rng, 3)
+    lay = EffectsLayout(bar, kinds=("position", "position"))
+    assert lay.size == 3 and not lay.has_speed
+    assert lay.names() == ["log_duration_ratio", "position_gain_minus_1[1]",
+                           "position_gain_minus_1[2]"]
+    zero = lay.decode(torch.zeros(1, 3, dtype=bar.means.dtype), bar)
+    torch.testing.assert_close(zero[1][0], bar.means, rtol=0, atol=1e-15)
+    torch.testing.assert_close(zero[2][0], bar.covs, rtol=0, atol=1e-15)
+    f = torch.tensor([[0.2, 0.5, -0.25]], dtype=bar.means.dtype)
+    _, means, covs = lay.decode(f, bar)
+    o = bar.means[0].mean(0)
+    c = torch.tensor([1.0, 1.5, 0.75], dtype=bar.means.dtype)
+    torch.testing.assert_close(means[0], torch.cat([bar.means[..., :1], o[1:] + c[1:] * (
+        bar.means[..., 1:] - o[1:])], -1))
+    torch.testing.assert_close(covs[0], bar.covs * c[:, None] * c[None, :])
+    with pytest.raises(ValueError, match="feature kinds"):
+        EffectsLayout(bar, kinds=("position",))
+    with pytest.raises(ValueError, match="unknown feature kinds"):
+        EffectsLayout(bar, kinds=("position", "velocity"))
