@@ -22,29 +22,31 @@ Decoding integrates from a start pose ``(x0, y0, phi0)``::
 
 With ``smoothing=None`` and ``moving_fraction=0`` the round trip is exact up to rounding.
 
-3-D motions (docs/design.md section 4). ``heading`` extends to 3-D as the direction of travel
-in the start frame: the frame turned by the reference heading about the vertical (z) axis,
-which keeps what gravity fixes. Each step's direction is its horizontal heading relative to
-the reference (as in the plane) and its elevation ``el_k = atan2(dz_k, |dxy_k|)``; the HMM
-observes ``[speed, heading, elevation]`` and decoding integrates
-``p_{k+1} = p_k + v_k dt_k [cos el_k cos phi_k, cos el_k sin phi_k, sin el_k]``. This was
-chosen over speed + curvature + torsion because it is first order like the planar heading
-(torsion is a third derivative of noisy positions; errors in it accumulate twice), and
-measured: on the 3-D reaching scenario with the default smoothing the round trip stays well
-within 1 % of the path length (``tests/test_invariants.py``). The derivative features
-(curvature, angular rate) are planar only.
+3-D motions (docs/design.md section 4). ``heading`` extends to 3-D as the direction of travel in
+the start frame: the frame turned by the reference heading about the vertical (z) axis, which keeps
+what gravity fixes. Each step's direction is its horizontal heading relative to the reference (as
+in the plane) and its elevation ``el_k = atan2(dz_k, |dxy_k|)``; the HMM observes ``[speed,
+heading, elevation]`` and decoding integrates ``p_{k+1} = p_k + v_k dt_k [cos el_k cos phi_k, cos
+el_k sin phi_k, sin el_k]``. This was chosen over speed + curvature + torsion because it is first
+order like the planar heading (torsion is a third derivative of noisy positions; errors in it
+accumulate twice), and measured: on the 3-D reaching scenario with the default smoothing the round
+trip stays well within 1 % of the path length (``tests/test_invariants.py``). The derivative
+features (curvature, angular rate) are planar only.
 
 :class:`PositionEncoder` (``features="position"``) skips all of this: the HMM observes the
-task-space coordinates themselves, in any dimension, and decoding is the identity.
+task-space coordinates themselves, in any dimension, and decoding is the identity. Each encoder's
+``kinds(dim)`` says what each observed feature is (speed, angle, signed, position), which the
+``effects`` parametrisation's coordinates follow.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import savgol_filter
 
+from ._encoder_state import _settings_from_state, _settings_state
 from .ops.kinematics import path_length
 
 __all__ = [
@@ -208,33 +210,6 @@ def _curvature_turns(dphi, moving, step, t, smoothing, polyorder):
     return out
 
 
-def _settings_state(enc) -> tuple[dict, dict]:
-    """An encoder's state: no arrays, its settings (the dataclass fields) as metadata."""
-    names = {f.name for f in fields(enc)}
-    unknown = sorted(k for k in vars(enc) if k not in names and not k.startswith("_"))
-    if unknown:
-        raise RuntimeError(f"{type(enc).__name__}.state_dict does not store {unknown}; make "
-                           "them dataclass fields")
-    return {}, {f.name: getattr(enc, f.name) for f in fields(enc)}
-
-
-def _settings_from_state(cls, arrays, meta):
-    if arrays:
-        raise ValueError(f"{cls.__name__} has no tensors, got {sorted(arrays)}")
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(meta) - names)
-    if unknown:
-        raise ValueError(f"unknown {cls.__name__} settings {unknown}")
-    for k, v in meta.items():
-        if k == "features":
-            if not isinstance(v, str):
-                raise ValueError(f"features: expected a name, got {v!r}")
-        elif v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
-                                or not np.isfinite(v)):
-            raise ValueError(f"{k}: expected a finite number, got {v!r}")
-    return cls(**meta)
-
-
 @dataclass(frozen=True)
 class InvariantEncoder:
     """Encode/decode trajectories with fixed settings (what a config selects).
@@ -288,18 +263,14 @@ class InvariantEncoder:
         return self.names + (("elevation",) if dim == 3 else ())
 
     def kinds(self, dim: int = 2) -> tuple:
-        """What each observed feature of ``dim``-D motions is (one of
-        :data:`~phmm_pyro.parametrisation.effects.KINDS` per :meth:`value_names` entry): the
-        speed is ``"speed"``, a heading or elevation ``"angle"``, a curvature or angular rate
-        ``"signed"``. ``ValueError`` (one line) for a dimension this encoder cannot encode."""
-        if dim not in (2, 3):
-            raise ValueError(f"features={self.features}: motions must be 2-D or 3-D, got "
-                             f"{dim}-D (use features=position)")
-        if dim == 3 and self.features != "heading":
-            raise ValueError(f"features={self.features} is planar only; 3-D motions take "
-                             f"features=direction3d (or heading) or features=position")
-        return ("speed", "angle" if self.features == "heading" else "signed") + (
-            ("angle",) if dim == 3 else ())
+        """What each of :meth:`value_names` is (``parametrisation.effects.KINDS``): speed
+        ``"speed"``, heading and elevation ``"angle"``, curvature and rate ``"signed"``;
+        ``ValueError`` (one line) for 3-D derivative features or another dimension."""
+        if dim not in (2, 3) or (dim == 3 and self.features != "heading"):
+            raise ValueError(f"features={self.features} is planar only; {dim}-D motions take "
+                             "features=direction3d (or heading, 3-D) or features=position")
+        angle = "angle" if self.features == "heading" else "signed"
+        return ("speed", angle) + (("angle",) if dim == 3 else ())
 
     def mean_start(self, starts) -> np.ndarray:
         """The mean of start poses ``(n, D + 1)``: positions averaged, reference heading by
@@ -416,8 +387,7 @@ class PositionEncoder:
     def value_names(self, dim: int = 2) -> tuple:
         return ("x", "y", "z")[:dim] if dim <= 3 else tuple(f"p{i}" for i in range(dim))
 
-    def kinds(self, dim: int = 2) -> tuple:
-        """``("position",) * dim``: every observed feature is a task-frame coordinate."""
+    def kinds(self, dim: int = 2) -> tuple:  # every feature a task-frame coordinate
         return ("position",) * int(dim)
 
     def encode(self, t, pos) -> EncodedTrajectory:
