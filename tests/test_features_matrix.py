@@ -251,3 +251,24 @@ def test_position_gain_scales_about_the_profile_start(rng):
         EffectsLayout(bar, kinds=("position",))
     with pytest.raises(ValueError, match="unknown feature kinds"):
         EffectsLayout(bar, kinds=("position", "velocity"))
+
+
+def test_python_api_fit_takes_the_encoders_kinds_for_effects():
+    """``MotionLanguageSystem.fit`` (no Hydra) with ``features=position`` and the effects
+    parametrisation: the layout gets the encoder's kinds (positions are not speeds), so the
+    fit is finite and the layout has no speed coordinate."""
+    from phmm_pyro import MotionLanguageSystem
+    from phmm_pyro.data import make_navigation_dataset
+    from phmm_pyro.models import ConvergenceWarning
+
+    data = make_navigation_dataset(seed=3, n_per_primitive=6,
+                                   primitives=("turn left", "go straight"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        system = MotionLanguageSystem.fit(
+            data, features="position", n_states=4, dependency="linear",
+            phmm_kwargs={"parametrisation": "effects"}, thmm_kwargs={"max_iter": 10})
+    phmm = system.library.phmms["turn left"]
+    assert not phmm.layout.has_speed
+    res = system.generate("turn left", {"box_size": 2.0})
+    assert np.isfinite(res.positions).all() and res.duration > 0

@@ -213,6 +213,9 @@ def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "h
     phmm_kwargs = dict(phmm_kwargs or {})
     # A gain on the lateral slope, tan(heading), means something for headings only.
     phmm_kwargs.setdefault("signed_gain", "slope" if encoder.features == "heading" else "scale")
+    if phmm_kwargs.get("parametrisation") == "effects":
+        # the effect coordinates follow what each feature means, as the encoder declares it
+        phmm_kwargs.setdefault("kinds", list(encoder.kinds(dataset.dim)))
     phmms = {}
     for name in dataset.primitives:
         p = ParametricHMM(thmms[name], adapt=adapt, theta_names=names, **phmm_kwargs)
