@@ -1,5 +1,5 @@
 # phmm-recognize model_path=PATH trajectory=FILE.csv env.NAME=VALUE ...
-#   [sentence="go behind the box left"] [out=recognized.csv] [plot=recognized.png]
+#   [sentence="go behind the box left"] out=recognized.csv [plot=recognized.png]
 defaults:
   - override hydra/job_logging: console
   - _self_
@@ -10,7 +10,7 @@ trajectory: null        # required: a CSV of one trajectory (t, x, y)
 demo_id: null           # which demonstration, when the file holds several
 sentence: null          # the spoken command, if any: enables the disagreement flag
 env: {}                 # env.NAME=VALUE for every feature the model was trained with
-out: recognized.csv
+out: null              # required: the CSV written (one row per sample)
 plot: null              # .png, .pdf or .svg
 # disagreement: the named primitive's tempered posterior (one independent observation per
 # correlation_time seconds) below threshold for hold seconds; the position evidence

@@ -21,13 +21,10 @@ __all__ = ["AppModel", "DrawSession", "error_line", "parse_env"]
 def error_line(exc: BaseException) -> str | None:
     """The one line the command line prints for ``exc`` (``error: ...``), or ``None`` when
     ``exc`` is not a user error (a bug: the server logs its traceback)."""
-    from phmm_pyro.cli.common import _user_error_types
+    from phmm_pyro.cli.common import error_message
 
-    if not isinstance(exc, _user_error_types()):
-        return None
-    text = str(exc).strip()
-    msg = text.splitlines()[0] if text else type(exc).__name__
-    return f"error: {msg}"
+    msg = error_message(exc)
+    return None if msg is None else f"error: {msg}"
 
 
 def parse_env(texts: Mapping[str, object]) -> dict:

@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import re
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-__all__ = ["CONFIG_DIR", "UserError", "check_output_path", "compose_config", "config_dir",
-           "env_from", "load_system", "normalise_overrides", "one_line_errors", "required",
-           "run_command"]
-
+__all__ = ["BOUNDARY_ERRORS", "CONFIG_DIR", "UserError", "check_output_path", "check_run_dir",
+           "compose_config", "config_dir", "env_from", "error_message", "load_system",
+           "normalise_overrides", "one_line_errors", "required", "run_command",
+           "user_error_types"]
 
 
 def config_dir() -> str:
@@ -51,9 +52,15 @@ def _quote_text(o: str) -> str:
         return o
     value = m.group(2)
     if len(value) >= 2 and value[0] == value[-1] and value[0] in "'\"":
-        return o  # already quoted for Hydra
-    escaped = value.replace("'", "\\'")
+        # already quoted for Hydra: its text still is text (no interpolation)
+        inner = _NO_INTERPOLATION.sub(r"\\${", value[1:-1])
+        return f"{m.group(1)}={value[0]}{inner}{value[0]}"
+    escaped = _NO_INTERPOLATION.sub(r"\\${", value.replace("'", "\\'"))
     return f"{m.group(1)}='{escaped}'"
+
+
+_NO_INTERPOLATION = re.compile(r"(?<!\\)\$\{")
+"""``${`` in a sentence: escaped, so OmegaConf keeps ``${oc.env:HOME}`` as the text it is."""
 
 
 def normalise_overrides(overrides: Sequence[str]) -> list[str]:
@@ -71,29 +78,41 @@ def compose_config(config_name: str, overrides: Sequence[str] = ()):
         return compose(config_name, overrides=normalise_overrides(list(overrides)))
 
 
-def _user_error_types() -> tuple[type[BaseException], ...]:
-    """The exceptions that mean bad input, not a bug. The library's own types are looked up
-    only where their module is loaded already (nothing raised them otherwise), so entering
-    :func:`one_line_errors` imports nothing heavy."""
-    types: list[type[BaseException]] = [UserError, FileNotFoundError, KeyError, TypeError,
-                                         ValueError]
-    for module, name in (("phmm_pyro.errors", "PhmmError"),
-                         ("phmm_pyro.io.errors", "ModelFileError"),
-                         ("phmm_pyro.data.format", "DemonstrationFormatError")):
-        if module in sys.modules:
-            types.append(getattr(sys.modules[module], name))
-    return tuple(types)
+BOUNDARY_ERRORS: tuple[type[BaseException], ...] = (FileNotFoundError,)
+"""The standard exceptions the library raises deliberately at its boundary for bad input,
+reported as user errors besides the library's own types: a model, data or trajectory file
+that is not there. Nothing else of the standard types is: a ``KeyError``, ``TypeError`` or
+``ValueError`` out of the library is a bug and keeps its traceback."""
+
+
+def user_error_types() -> tuple[type[BaseException], ...]:
+    """The exceptions that mean bad input, not a bug: :class:`UserError`, the library's own
+    :class:`~phmm_pyro.errors.PhmmError` hierarchy (data, query, model file, configuration,
+    output path) and :data:`BOUNDARY_ERRORS`."""
+    from phmm_pyro.errors import PhmmError
+
+    return (UserError, PhmmError, *BOUNDARY_ERRORS)
+
+
+def error_message(exc: BaseException) -> str | None:
+    """The one line (without ``error: ``) the command line prints for ``exc``, or ``None``
+    when ``exc`` is not a user error (a bug: it keeps its traceback)."""
+    if not isinstance(exc, user_error_types()):
+        return None
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 @contextlib.contextmanager
 def one_line_errors():
-    """Turn the library's input errors into ``error: ...`` on stderr and exit code 2."""
+    """Turn the library's input errors into ``error: ...`` on stderr and exit code 2;
+    anything else propagates (a traceback, exit 1)."""
     try:
         yield
     except Exception as e:
-        if not isinstance(e, _user_error_types()):
+        msg = error_message(e)
+        if msg is None:
             raise
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         print(f"error: {msg}", file=sys.stderr)
         sys.exit(2)
 
@@ -122,8 +141,12 @@ def required(cfg, key: str, example: str) -> str:
 
 
 def check_output_path(path, what: str, suffixes: Sequence[str]):
-    """An output path, checked before any work: not a directory, a known extension.
-    ``None``/empty -> ``None``."""
+    """An output path, checked before any work: not a directory, a known extension, an
+    existing parent directory that is writable, not an existing read-only file (a symbolic
+    link is checked through to its target, which is what is written). ``None``/empty ->
+    ``None``."""
+    from phmm_pyro.io.files import check_writable
+
     if path is None or str(path) == "":
         return None
     p = Path(str(path))
@@ -133,13 +156,62 @@ def check_output_path(path, what: str, suffixes: Sequence[str]):
     if p.suffix.lower() not in suffixes:
         raise UserError(f"{what}={path}: unsupported file type {p.suffix or '(none)'!r}; "
                         f"use {' or '.join(suffixes)}")
+    check_writable(p, what)
     return p
+
+
+def check_run_dir(path) -> Path:
+    """A training's run directory, checked before any work: not an existing file, and
+    creatable or writable (its nearest existing ancestor a writable directory)."""
+    from phmm_pyro.io.errors import OutputPathError
+
+    p = Path(str(path))
+    if p.exists() and not p.is_dir():
+        raise OutputPathError(f"run directory {p} is a file; give another hydra.run.dir")
+    existing = p if p.exists() else next(a for a in p.parents if a.exists())
+    if not existing.is_dir():
+        raise OutputPathError(f"run directory {p}: {existing} is a file")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise OutputPathError(f"run directory {p}: {existing} is not writable")
+    return p
+
+
+def instantiate_config(node, what: str):
+    """``hydra.utils.instantiate(node)`` for a config group of the package's own configs
+    (``data``, ``features``, ...): a missing mandatory value (``data.path=???``) or a user
+    error raised by the class (wrapped by Hydra in ``InstantiationException``) comes out as
+    the library's :class:`~phmm_pyro.errors.ConfigError` / the class's own error, in one
+    line; anything else keeps its traceback."""
+    from hydra.errors import InstantiationException
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+    from omegaconf.errors import MissingMandatoryValue
+
+    from phmm_pyro.errors import ConfigError
+
+    missing = sorted(k for k in node if OmegaConf.is_missing(node, k)) if node else []
+    if missing:
+        raise ConfigError(f"{what}: missing {', '.join(f'{what}.{k}=' for k in missing)} "
+                          f"(e.g. {what}.{missing[0]}=demos.csv)")
+    try:
+        return instantiate(node)
+    except MissingMandatoryValue as e:
+        raise ConfigError(f"{what}: {str(e).splitlines()[0]}") from e
+    except InstantiationException as e:
+        cause = e.__cause__
+        if cause is not None and error_message(cause) is not None:
+            raise cause from None
+        raise
 
 
 def load_system(model_path, device="cpu"):
     """The model file at ``model_path`` on ``device``, with the obstacles of the scenario it
     was trained on (its config's ``data``; none for a scenario that has none): what every
-    command generates with. Returns ``(system, scenario or None)``."""
+    command generates with. Returns ``(system, scenario or None)``.
+
+    The scenario is one of the package's own classes picked by name from a fixed table
+    (:func:`~phmm_pyro.scenarios.scenario_from_config`), built with its defaults: nothing in
+    the file chooses what code runs or with which arguments."""
     from phmm_pyro import MotionLanguageSystem
     from phmm_pyro.scenarios import scenario_from_config
 
@@ -147,6 +219,9 @@ def load_system(model_path, device="cpu"):
     scenario = scenario_from_config(system.config)
     if scenario is not None:
         system.obstacles = scenario.obstacles
+    elif isinstance(system.config.get("data"), dict):
+        print(f"warning: {model_path}: the scenario it was trained on is not one of this "
+              "package's; no obstacles are known", file=sys.stderr)
     return system, scenario
 
 

@@ -9,10 +9,11 @@ one demo of a dataset. Environment features left unset are estimated by maximum 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 from .common import UserError, env_from, required, run_command
 
-__all__ = ["describe", "main", "one_trajectory"]
+__all__ = ["describe", "main", "one_trajectory", "read_trajectory"]
 
 log = logging.getLogger(__name__)
 
@@ -37,20 +38,31 @@ def one_trajectory(table, path, demo_id=None):
     return rows
 
 
-def describe(cfg):
-    """Describe the trajectory file ``cfg.trajectory`` with the model ``cfg.model_path``."""
-    from pathlib import Path
-
+def read_trajectory(path):
+    """The table of a trajectory file, or one clear error: no file, an empty file, a file
+    that is not CSV, a header without any sample."""
     import pandas as pd
 
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"no trajectory file at {path}")
+    try:
+        table = pd.read_csv(path)
+    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError) as e:
+        raise UserError(f"trajectory={path}: not a CSV table "
+                        f"({str(e).strip().splitlines()[0] if str(e).strip() else e})") from None
+    if table.empty:
+        raise UserError(f"trajectory={path} has no samples (a header only?)")
+    return table
+
+
+def describe(cfg):
+    """Describe the trajectory file ``cfg.trajectory`` with the model ``cfg.model_path``."""
     from phmm_pyro import MotionLanguageSystem
 
     model_path = required(cfg, "model_path", "PATH/model.safetensors")
     path = Path(required(cfg, "trajectory", "FILE.csv (columns t, x, y)"))
-    if not path.is_file():
-        raise UserError(f"no trajectory file at {path}")
-    traj = pd.read_csv(path)
-    traj = one_trajectory(traj, path, cfg.get("demo_id"))
+    traj = one_trajectory(read_trajectory(path), path, cfg.get("demo_id"))
     system = MotionLanguageSystem.load(model_path, device=cfg.get("device") or "cpu")
     res = system.describe(traj, env=env_from(cfg))
     log.info(f"primitive:   {res.primitive} (p = {res.probabilities[res.primitive]:.3f})")

@@ -30,7 +30,7 @@ def generate(cfg):
     A query the policy refuses exits 2 with one ``error:`` line; one it bounds or flags
     writes its outputs and prints one ``warning:`` line per flag (``strict=true``: exit 2).
     """
-    from phmm_pyro.io.files import atomic_write
+    from phmm_pyro.io.files import write_together
     from phmm_pyro.system import GenerationPolicy
 
     model_path = required(cfg, "model_path", "PATH/model.safetensors")
@@ -51,16 +51,17 @@ def generate(cfg):
         log.info(f"unknown words (ignored): {list(res.unknown_words)}")
     for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
+    writers = []
     if out:
-        with atomic_write(out, "w") as fh:
-            res.trajectory.to_csv(fh, index=False)
-        log.info(f"wrote {out}")
+        writers.append((out, lambda tmp: res.trajectory.to_csv(tmp, index=False)))
     if plot:
         from phmm_pyro.plotting import plot_generated
 
-        plot_generated(res, plot, scenario, env,
-                       demos=system.nearest_demos(res.primitive, res.theta))
-        log.info(f"wrote {plot}")
+        demos = system.nearest_demos(res.primitive, res.theta)
+        writers.append((plot, lambda tmp: plot_generated(res, tmp, scenario, env,
+                                                          demos=demos)))
+    for path in write_together(writers):  # the CSV and the plot together, or neither
+        log.info(f"wrote {path}")
     return res
 
 

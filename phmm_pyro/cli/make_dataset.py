@@ -17,19 +17,22 @@ log = logging.getLogger(__name__)
 def make_dataset(cfg):
     """Write the navigation scenario's demonstrations to ``cfg.out`` (CSV or Parquet)."""
     from phmm_pyro.data import make_navigation_dataset, save_demonstrations
+    from phmm_pyro.io.files import write_together
 
     out = check_output_path(required(cfg, "out", "demos.csv"), "out", (".csv", ".parquet"))
     plot = check_output_path(cfg.get("plot"), "plot", (".png", ".pdf", ".svg"))
     dataset = make_navigation_dataset(seed=int(cfg.seed), n_per_primitive=int(cfg.n_per_primitive))
-    path = save_demonstrations(dataset, out)
-    lengths = [len(d) for d in dataset]
-    log.info(f"wrote {len(dataset)} demonstrations ({len(dataset.primitives)} primitives, "
-             f"{sum(lengths)} samples, {min(lengths)}-{max(lengths)} per demo) to {path}")
+    writers = [(out, lambda tmp: save_demonstrations(dataset, tmp))]
     if plot:
         from phmm_pyro.scenarios.navigation_figures import plot_dataset_figure
 
-        plot_dataset_figure(dataset, plot)
-        log.info(f"wrote figure to {plot}")
+        writers.append((plot, lambda tmp: plot_dataset_figure(dataset, tmp)))
+    path, *figure = write_together(writers)  # the data and its figure together, or neither
+    lengths = [len(d) for d in dataset]
+    log.info(f"wrote {len(dataset)} demonstrations ({len(dataset.primitives)} primitives, "
+             f"{sum(lengths)} samples, {min(lengths)}-{max(lengths)} per demo) to {path}")
+    if figure:
+        log.info(f"wrote figure to {figure[0]}")
     return dataset
 
 

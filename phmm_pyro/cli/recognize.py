@@ -2,9 +2,10 @@
 and disagreement with what was said.
 
     phmm-recognize model_path=PATH trajectory=FILE.csv env.NAME=VALUE ... \
-        [sentence="go behind the box left"] [out=recognized.csv] [plot=recognized.png]
+        [sentence="go behind the box left"] out=recognized.csv [plot=recognized.png]
 
-FILE.csv has columns t, x, y (one trajectory; ``demo_id=ID`` picks one from a dataset file).
+``out=`` is required (nothing is written into the working directory unasked). FILE.csv
+has columns t, x, y (and z for a 3-D model; one trajectory; ``demo_id=ID`` picks one from a dataset file).
 The samples are streamed one at a time through :class:`phmm_pyro.online.OnlineRecognizer`
 (what a control loop would do); the output CSV has one row per sample: t, the posterior of
 every primitive, best, phase, elapsed, duration and disagreement (against the primitive the
@@ -26,36 +27,40 @@ def recognize(cfg):
     """Stream the trajectory file ``cfg.trajectory`` through an online recognizer."""
     from pathlib import Path
 
-    import pandas as pd
     from omegaconf import OmegaConf
 
     from phmm_pyro import MotionLanguageSystem
-    from phmm_pyro._io import atomic_write
+    from phmm_pyro.io.files import write_together
     from phmm_pyro.online import DisagreementRule, OnlineRecognizer, recognize_trajectory
+    from phmm_pyro.system.query import check_env_window, check_trajectory
 
-    from .describe import one_trajectory
+    from .describe import one_trajectory, read_trajectory
 
     model_path = required(cfg, "model_path", "PATH/model.safetensors")
     path = Path(required(cfg, "trajectory", "FILE.csv (columns t, x, y)"))
-    out = check_output_path(cfg.get("out"), "out", (".csv",))
+    out = check_output_path(required(cfg, "out", "recognized.csv"), "out", (".csv",))
     plot = check_output_path(cfg.get("plot"), "plot", (".png", ".pdf", ".svg"))
-    if not path.is_file():
-        raise UserError(f"no trajectory file at {path}")
-    traj = one_trajectory(pd.read_csv(path), path, cfg.get("demo_id"))
-    missing = [c for c in ("t", "x", "y") if c not in traj.columns]
-    if missing:
-        raise UserError(f"{path}: missing column(s) {missing}")
+    traj = one_trajectory(read_trajectory(path), path, cfg.get("demo_id"))
     system = MotionLanguageSystem.load(model_path, device=cfg.get("device") or "cpu")
+    cols = ["x", "y", "z"][: system.library.dim]
+    missing = [c for c in ("t", *cols) if c not in traj.columns]
+    if missing:
+        raise UserError(f"{path}: missing column(s) {missing} (a {system.library.dim}-D "
+                        f"model needs t, {', '.join(cols)})")
+    t, pos = check_trajectory(traj["t"].to_numpy(float), traj[cols].to_numpy(float),
+                              system.library.dim)
+    # the one environment check (generate's and describe's): a box of -5 is refused here too
+    env = system.query_parser.check_env(env_from(cfg))
+    check_env_window(env, system.env_ranges, system.policy.extrapolation_limit, "recognize")
     rule = DisagreementRule(**OmegaConf.to_container(cfg.rule, resolve=True))
     options = cfg.get("recognizer")
     options = {} if options is None else OmegaConf.to_container(options, resolve=True)
     try:
-        rec = OnlineRecognizer(system, env=env_from(cfg), sentence=cfg.get("sentence"),
+        rec = OnlineRecognizer(system, env=env, sentence=cfg.get("sentence"),
                                rule=rule, **options)
     except TypeError as err:  # an unknown recognizer.NAME
         raise UserError(f"recognizer: {err}") from None
-    xy = traj[["x", "y"]].to_numpy(float)
-    table = recognize_trajectory(rec, traj["t"].to_numpy(float), xy)
+    table = recognize_trajectory(rec, t, pos)
     last = table.iloc[-1]
     log.info(f"best at the end: {last.best} (p = {last[f'p[{last.best}]']:.3f}), "
              f"phase {last.phase:.2f}")
@@ -63,15 +68,14 @@ def recognize(cfg):
         flagged = table.t[table.disagreement]
         log.info(f"sentence names: {rec.named}; disagreement: "
                  + (f"from t = {flagged.iloc[0]:.2f} s" if len(flagged) else "none"))
-    if out is not None:
-        with atomic_write(out, "w") as fh:
-            table.to_csv(fh, index=False)
-        log.info(f"wrote {out}")
+    writers = [(out, lambda tmp: table.to_csv(tmp, index=False))]
     if plot is not None:
         from phmm_pyro.online import plot_recognition
 
-        plot_recognition(table, xy, plot, named=rec.named)
-        log.info(f"wrote {plot}")
+        writers.append((plot, lambda tmp: plot_recognition(table, pos[:, :2], tmp,
+                                                           named=rec.named)))
+    for written in write_together(writers):  # the CSV and the plot together, or neither
+        log.info(f"wrote {written}")
     return table
 
 

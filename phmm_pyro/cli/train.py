@@ -31,7 +31,9 @@ def _evaluation_plan(mode, scenario) -> tuple[bool, bool]:
     plans = {"auto": (True, scenario.cross_validate), "cv": (True, True),
              "ground_truth": (True, False), "false": (False, False)}
     if mode not in plans:
-        raise ValueError(f"evaluate={mode!r}: expected auto, cv, ground_truth or false")
+        from phmm_pyro.errors import ConfigError
+
+        raise ConfigError(f"evaluate={mode!r}: expected auto, cv, ground_truth or false")
     return plans[mode]
 
 
@@ -60,6 +62,38 @@ def _phmm_kwargs(cfg) -> dict:
     return kw
 
 
+def _check_trainable(data) -> None:
+    """Refuse, before fitting, demonstrations the model file could not hold (the data
+    layer's :func:`~phmm_pyro.data.check_trainable`, where present), and print the data
+    layer's teaching gaps (a primitive taught from one demonstration or one environment
+    value) as warnings."""
+    import sys
+
+    import phmm_pyro.data as data_layer
+
+    check = getattr(data_layer, "check_trainable", None)
+    if check is not None:
+        check(data)
+    gaps = getattr(data_layer, "teaching_gaps", None)
+    for line in (gaps(data) if gaps is not None else ()):
+        print(f"warning: {line}", file=sys.stderr)
+
+
+def _check_loads(model_path) -> None:
+    """Load the model file just written, with every check a later load makes: a run that
+    exits 0 never leaves a model that cannot be read (the file is removed otherwise, and
+    the error names what the loader refused)."""
+    from phmm_pyro import MotionLanguageSystem
+    from phmm_pyro.errors import DataError, ModelFileError
+
+    try:
+        MotionLanguageSystem.load(model_path)
+    except ModelFileError as e:
+        Path(model_path).unlink(missing_ok=True)
+        raise DataError(f"the trained model does not load back, so nothing was kept: "
+                        f"{e}") from e
+
+
 def train(cfg, out_dir: str | Path | None = None) -> dict:
     """Train from a composed config; returns ``{"system", "metrics", "model_path"}``.
 
@@ -71,8 +105,21 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
 
         out_dir = HydraConfig.get().runtime.output_dir
     out_dir = Path(out_dir)
+    from .common import check_run_dir, one_line_errors
+
+    with one_line_errors():
+        check_run_dir(out_dir)
+    from phmm_pyro.io.files import lock_run_dir
+
+    with one_line_errors(), lock_run_dir(out_dir):
+        return _train_locked(cfg, out_dir)
+
+
+def _train_locked(cfg, out_dir: Path) -> dict:
+    """:func:`train` while holding the run directory's lock."""
     n = 4
-    t0 = _stage(1, n, f"loading data ({cfg.data._target_.rsplit('.', 1)[-1]})")
+    target = str(cfg.data.get("_target_", "?"))
+    t0 = _stage(1, n, f"loading data ({target.rsplit('.', 1)[-1]})")
 
     import warnings
 
@@ -85,21 +132,22 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
     from phmm_pyro.models import ConvergenceWarning
     from phmm_pyro.system import check_fit_inputs
 
-    from .common import one_line_errors
+    from .common import instantiate_config
 
-    with one_line_errors():  # configuration and data checked before any fitting
-        scenario = instantiate(cfg.data)
-        data = scenario.load()
-        check_fit_inputs(data, list(cfg.holdout), cfg.sharing.mode)
-        features = instantiate(cfg.features)
+    # configuration and data checked before any fitting
+    scenario = instantiate_config(cfg.data, "data")
+    data = scenario.load()
+    check_fit_inputs(data, list(cfg.holdout), cfg.sharing.mode)
+    features = instantiate_config(cfg.features, "features")
+    _check_trainable(data)
     log.info(f"      {len(data)} demonstrations, {len(data.primitives)} primitives, "
              f"{data.dim}-D, environment {list(data.env_names)}")
     with_truth, with_cv = _evaluation_plan(cfg.get("evaluate", "auto"), scenario)
     thmm_kwargs = {**OmegaConf.to_container(cfg.thmm, resolve=True), "verbose": bool(cfg.get("verbose"))}
     settings = dict(features=features, n_states=int(cfg.n_states),
-                    time_axis=cfg.time_axis.name, dependency=instantiate(cfg.dependency),
+                    time_axis=cfg.time_axis.name, dependency=instantiate_config(cfg.dependency, "dependency"),
                     sharing=cfg.sharing.mode, holdout=list(cfg.holdout),
-                    language=instantiate(cfg.language), thmm_kwargs=thmm_kwargs,
+                    language=instantiate_config(cfg.language, "language"), thmm_kwargs=thmm_kwargs,
                     phmm_kwargs=_phmm_kwargs(cfg))
 
     def fit(dataset, config=None, obstacles=None):
@@ -115,7 +163,8 @@ def train(cfg, out_dir: str | Path | None = None) -> dict:
     fit_s = time.perf_counter() - t1
     out_dir.mkdir(parents=True, exist_ok=True)
     model_path = system.save(out_dir / "model.safetensors")
-    log.info(f"      saved {model_path}")
+    _check_loads(model_path)
+    log.info(f"      saved {model_path} (loaded back with every check)")
     t2 = _stage(3, n, "evaluating" + (f" ({int(cfg.cv_folds)}-fold cross-validation by "
                                       "demonstration)" if with_cv else ""))
     dep = instantiate(cfg.dependency)()

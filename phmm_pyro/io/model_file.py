@@ -44,8 +44,8 @@ from .errors import ModelFileError
 from .files import atomic_write
 from .semantics import check_semantics
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "SystemState", "check_depth",
-           "check_targets", "load_system", "save_system", "state_from_arrays",
+__all__ = ["FORMAT", "FORMAT_VERSION", "INT_TENSORS", "ModelFileError", "SystemState",
+           "check_depth", "check_dtypes", "check_targets", "load_system", "save_system", "state_from_arrays",
            "system_arrays", "tensor_digests", "verify_digests"]
 
 FORMAT = "phmm-pyro-model"
@@ -84,6 +84,23 @@ def check_targets(node, where="config"):
     elif isinstance(node, list):
         for i, v in enumerate(node):
             check_targets(v, f"{where}[{i}]")
+
+
+INT_TENSORS = ("/lengths",)
+"""The tensors stored as int64 (by the end of their key); every other tensor is float64."""
+
+
+def check_dtypes(arrays: Mapping[str, np.ndarray]) -> None:
+    """Refuse a tensor of another dtype than the one this library writes (float64; int64
+    for the ``/lengths`` of the stored demonstrations): an edited file with int64 or
+    float16 tensors and recomputed digests would load and change every motion."""
+    for k, v in arrays.items():
+        want = np.dtype(np.int64 if k.endswith(INT_TENSORS) else np.float64)
+        if v.dtype != want:
+            raise ModelFileError(f"tensor {k!r} is {v.dtype}, expected {want} (an edited "
+                                 "file?)")
+        if want == np.float64 and np.isnan(v).any():
+            raise ModelFileError(f"tensor {k!r} holds NaN")
 
 
 def _sha256(data: bytes) -> str:
@@ -246,12 +263,13 @@ def load_system(path: str | os.PathLike, build: Callable[[SystemState], object],
     try:
         check_depth(meta)
         check_targets(meta)
+        check_dtypes(arrays)
         system = build(state_from_arrays(arrays, meta, device))
         check_semantics(system)
         return system
     except ModelFileError as e:
         raise ModelFileError(f"{path}: {e}") from e
-    except (KeyError, TypeError, ValueError, IndexError) as e:
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
         raise ModelFileError(f"{path}: inconsistent model file: {type(e).__name__}: "
                              f"{e}") from e
 

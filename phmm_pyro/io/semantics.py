@@ -11,7 +11,36 @@ import numpy as np
 
 from .errors import ModelFileError
 
-__all__ = ["check_pd", "check_probabilities", "check_semantics"]
+__all__ = ["check_env_ranges", "check_pd", "check_probabilities", "check_range",
+           "check_semantics"]
+
+
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
+def check_range(r, what: str, positive: bool = False) -> tuple[float, float]:
+    """A stored ``[lowest, highest]``: two finite numbers in order (and > 0 with
+    ``positive``); what generation clamps and bounds by, so ``[3, 1]`` or ``[NaN, 1]``
+    would switch a bound off or turn it inside out."""
+    if not isinstance(r, list | tuple) or len(r) != 2 or not all(_number(v) for v in r):
+        raise ModelFileError(f"{what}: expected [lowest, highest] as two finite numbers, "
+                             f"got {r!r}")
+    lo, hi = float(r[0]), float(r[1])
+    if lo > hi:
+        raise ModelFileError(f"{what}: range [{lo:g}, {hi:g}] is not ordered")
+    if positive and lo <= 0:
+        raise ModelFileError(f"{what}: range [{lo:g}, {hi:g}] must be positive")
+    return lo, hi
+
+
+def check_env_ranges(env_ranges, env_names) -> None:
+    """One ordered, finite training range per environment feature (no more, no fewer)."""
+    if not isinstance(env_ranges, dict) or sorted(env_ranges) != sorted(env_names):
+        raise ModelFileError(f"environment ranges {sorted(env_ranges or {})!r} do not match "
+                             f"the environment features {sorted(env_names)!r}")
+    for name, r in env_ranges.items():
+        check_range(r, f"training range of environment feature {name!r}")
 
 
 def _host(tensor) -> np.ndarray:
@@ -52,6 +81,7 @@ def check_semantics(system) -> None:
     the library, the language model, the training sentences and the bounds."""
     lib = system.library
     prims = list(lib.primitives)
+    check_env_ranges(system.env_ranges, lib.env_names)
     for other, names in (("language model", list(system.language_model.symbols_)),
                          ("training sentences", list(system.training_sentences)),
                          ("demonstration statistics", list(system.demo_stats))):
@@ -70,13 +100,18 @@ def check_semantics(system) -> None:
             raise ModelFileError(f"primitive {name!r}: state duration range invalid")
         deps[id(p.dependency)] = p.dependency
         st = system.demo_stats[name]
+        if not isinstance(st, dict):
+            raise ModelFileError(f"demonstration statistics of {name!r}: not a mapping")
         vals = [*st["duration"], st["peak_speed"], *st["path_length"]]
-        if not all(isinstance(v, int | float) and np.isfinite(v) and v > 0 for v in vals):
+        if not all(_number(v) and v > 0 for v in vals):
             raise ModelFileError(f"demonstration statistics of {name!r}: not positive numbers")
+        check_range(st["duration"], f"demonstration durations of {name!r}", positive=True)
+        check_range(st["path_length"], f"demonstration path lengths of {name!r}",
+                    positive=True)
         durs = st.get("durations")  # per stored demo (files before it lack them)
         if durs is not None and (
                 len(durs) != len(system.demos.get(name, [])) or not all(
-                    isinstance(v, int | float) and np.isfinite(v) and v > 0 for v in durs)):
+                    _number(v) and v > 0 for v in durs)):
             raise ModelFileError(f"demonstration statistics of {name!r}: durations are not "
                                  "one positive number per stored demonstration")
     for dep in deps.values():

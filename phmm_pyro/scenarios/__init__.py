@@ -17,10 +17,17 @@ from __future__ import annotations
 
 import importlib
 
-from .base import FileScenario, LasaScenario, Scenario, scenario_from_config
+from .base import (
+    SCENARIO_NAMES,
+    FileScenario,
+    LasaScenario,
+    Scenario,
+    scenario_from_config,
+    scenario_name,
+)
 
-__all__ = ["FileScenario", "LasaScenario", "NavigationScenario", "Reach3DScenario",
-           "Scenario", "scenario_from_config"]
+__all__ = ["SCENARIO_NAMES", "FileScenario", "LasaScenario", "NavigationScenario",
+           "Reach3DScenario", "Scenario", "scenario_from_config", "scenario_name"]
 
 _LAZY = {"NavigationScenario": ".navigation", "Reach3DScenario": ".reach3d"}
 

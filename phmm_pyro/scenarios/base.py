@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-__all__ = ["FileScenario", "LasaScenario", "Scenario", "scenario_from_config"]
+__all__ = ["SCENARIO_NAMES", "FileScenario", "LasaScenario", "Scenario", "scenario_from_config",
+           "scenario_name"]
 
 
 class Scenario:
@@ -60,6 +61,11 @@ class FileScenario(Scenario):
     name = "file"
 
     def __init__(self, path: str | Path, min_samples: int = 2):
+        from ..errors import ConfigError
+
+        if isinstance(min_samples, bool) or not isinstance(min_samples, int) or min_samples < 2:
+            raise ConfigError(f"data.min_samples={min_samples!r}: a demonstration needs at "
+                              "least 2 samples (give an integer >= 2)")
         self.path = path
         self.min_samples = int(min_samples)
 
@@ -86,20 +92,44 @@ class LasaScenario(Scenario):
         return load_lasa(self.shapes, rate=self.rate, **self.kwargs)
 
 
+SCENARIO_NAMES = {"file": "FileScenario", "lasa": "LasaScenario",
+                  "navigation": "NavigationScenario", "reach3d": "Reach3DScenario"}
+"""The scenarios a model file may name (by ``data._target_`` or ``data.name``): a fixed
+table of this package's own classes, each rebuilt with its defaults only."""
+
+_TARGETS = {f"phmm_pyro.scenarios{sub}.{cls}": name for name, cls in SCENARIO_NAMES.items()
+            for sub in ("", "." + ("base" if name in ("file", "lasa") else name))}
+
+
+def scenario_name(config: Mapping | None) -> str | None:
+    """The scenario a resolved training config's ``data`` node names, as a key of
+    :data:`SCENARIO_NAMES`, or ``None``: the ``_target_`` text is only compared with a fixed
+    table, never imported."""
+    node = config.get("data") if isinstance(config, Mapping) else None
+    if not isinstance(node, Mapping):
+        return None
+    target = node.get("_target_")
+    return _TARGETS.get(target) if isinstance(target, str) else None
+
+
 def scenario_from_config(config: Mapping | None) -> Scenario | None:
     """The scenario named by a resolved training config's ``data`` node (as saved in a model
-    file), without loading any data; ``None`` when the config names none. Only
-    ``phmm_pyro.scenarios`` targets are accepted."""
-    import importlib
+    file), without loading any data; ``None`` when the config names none of
+    :data:`SCENARIO_NAMES`.
 
-    node = (config or {}).get("data") if isinstance(config, Mapping) else None
-    if not isinstance(node, Mapping) or not isinstance(node.get("_target_"), str):
+    Nothing from the config chooses what code runs or how much: the ``_target_`` text picks
+    one of this package's scenario classes from a fixed table (:func:`scenario_name`) and
+    the class is built with its defaults, never with the file's arguments (a file naming
+    ``n_per_primitive=3000`` does no extra work). What loading needs of the scenario (its
+    obstacles, its ground truth) depends on the class alone.
+    """
+    name = scenario_name(config)
+    if name is None:
         return None
-    module, _, cls = node["_target_"].rpartition(".")
-    if not module.startswith("phmm_pyro.scenarios"):
-        return None
-    kwargs = {k: v for k, v in node.items() if k != "_target_"}
-    try:
-        return getattr(importlib.import_module(module), cls)(**kwargs)
-    except (ImportError, AttributeError, TypeError, ValueError):
-        return None
+    if name == "file":
+        return FileScenario(path="")
+    if name == "lasa":
+        return LasaScenario()
+    from . import NavigationScenario, Reach3DScenario
+
+    return NavigationScenario() if name == "navigation" else Reach3DScenario()

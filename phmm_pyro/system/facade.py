@@ -22,10 +22,11 @@ import pandas as pd
 
 from ..data import DemonstrationSet
 from ..describe import Description, describe_motion
+from ..errors import ConfigError, QueryError
 from ..io.model_file import SystemState, load_system, save_system
 from ..language import BigramModel, make_language_model
 from ..language.motion_language import Recognition
-from .errors import GenerationError
+from .errors import GenerationError, QueryKeyError, QueryTypeError
 from .library import PrimitiveLibrary, check_fit_inputs, columns_frame, fit_library
 from .policy import (
     GenerationPolicy,
@@ -37,7 +38,13 @@ from .policy import (
     nearest_demos,
     path_invariants,
 )
-from .query import PreparedQuery, QueryParser
+from .query import (
+    PreparedQuery,
+    QueryParser,
+    check_env_window,
+    check_trajectory,
+    recognize_sentence,
+)
 
 __all__ = ["GenerationResult", "MotionLanguageSystem"]
 
@@ -234,18 +241,18 @@ class MotionLanguageSystem:
         :meth:`~phmm_pyro.system.query.QueryParser.ambiguity`); raises
         :class:`~phmm_pyro.system.AmbiguousQueryError` for a sentence whose known words
         are all stop-words."""
-        recog = recognition or self.language_model.recognize(sentence)
+        recog = recognition or recognize_sentence(self.language_model, sentence)
         return self.query_parser.ambiguity(sentence, recog, self.policy.min_probability)
 
     def _prepare(self, sentence, env, primitive, strict) -> PreparedQuery:
         strict = self.policy.strict if strict is None else strict
         if not isinstance(strict, bool):
-            raise TypeError(f"strict must be True or False, got {strict!r}")
+            raise QueryTypeError(f"strict must be True or False, got {strict!r}")
         parser = self.query_parser
         env = parser.check_env(env)
-        recog = self.language_model.recognize(sentence)
+        recog = recognize_sentence(self.language_model, sentence)
         if primitive is not None and primitive not in self.library.phmms:
-            raise KeyError(f"unknown primitive {primitive!r}; have {list(self.primitives)}")
+            raise QueryKeyError(f"unknown primitive {primitive!r}; have {list(self.primitives)}")
         return parser.prepare(sentence, env, recog, primitive, self.policy, strict)
 
     def _result(self, q: PreparedQuery, motion, obstacles) -> GenerationResult:
@@ -344,12 +351,14 @@ class MotionLanguageSystem:
             pos_cols = ["x", "y", "z"][: self.library.dim]
             missing = [c for c in ("t", *pos_cols) if c not in trajectory.columns]
             if missing:
-                raise ValueError(f"trajectory is missing column(s) {missing}")
+                raise QueryError(f"trajectory is missing column(s) {missing}")
             t = trajectory["t"].to_numpy(np.float64)
             xy = trajectory[pos_cols].to_numpy(np.float64)
         else:
             t, xy = trajectory
+        t, xy = check_trajectory(t, xy, self.library.dim)
         env = self.query_parser.check_env(env, require_all=False)
+        check_env_window(env, self.env_ranges, self.policy.extrapolation_limit, "describe")
         grids = dict(unknown or {})
         for name in self.env_names:
             if name not in env and name not in grids:
@@ -386,7 +395,7 @@ class MotionLanguageSystem:
         try:
             dev = torch.device(device)
         except (RuntimeError, TypeError, ValueError) as e:
-            raise ValueError(f"device={device!r} is not a torch device (e.g. cpu, cuda, "
+            raise ConfigError(f"device={device!r} is not a torch device (e.g. cpu, cuda, "
                              f"cuda:1): {e}") from None
 
         def build(state: SystemState) -> MotionLanguageSystem:

@@ -18,11 +18,13 @@ import pandas as pd
 
 from ..data import DemonstrationSet
 from ..dependency import theta_names
+from ..errors import ConfigError, DataError
 from ..invariants import InvariantEncoder, PositionEncoder, mean_start_pose
 from ..language import Vocabulary
 from ..models import TimeBasedHMM, fit_thmms
 from ..ops.kinematics import step_speed
 from ..phmm import ADAPTABLE, Parameterisation, ParametricHMM, fit_dependency
+from .errors import QueryKeyError
 from .query import check_env_values
 
 __all__ = ["GeneratedMotion", "PrimitiveLibrary", "check_fit_inputs", "columns_frame",
@@ -108,7 +110,7 @@ class PrimitiveLibrary:
         try:
             return self.theta_names.index(name)
         except ValueError:
-            raise KeyError(f"no theta component {name!r}; have {self.theta_names}") from None
+            raise QueryKeyError(f"no theta component {name!r}; have {self.theta_names}") from None
 
     def generate(self, primitive: str, theta, given=None, duration=None) -> GeneratedMotion:
         """Generate ``primitive`` for one theta (P,); ``given``: known components only."""
@@ -118,7 +120,7 @@ class PrimitiveLibrary:
                       duration=None) -> list[GeneratedMotion]:
         """Generate ``primitive`` for many thetas (Q, P), parameterised in one batch."""
         if primitive not in self.phmms:
-            raise KeyError(f"unknown primitive {primitive!r}; have {list(self.phmms)}")
+            raise QueryKeyError(f"unknown primitive {primitive!r}; have {list(self.phmms)}")
         phmm = self.phmms[primitive]
         par = phmm.parameters(thetas, given)
         out = []
@@ -145,9 +147,9 @@ def few_demo_dataset(dataset: DemonstrationSet, primitive: str, n_demos: int = 3
     this way gets the effect of the other words and of the environment from the shared
     dependency model only (hold it out of it)."""
     if primitive not in dataset.primitives:
-        raise ValueError(f"unknown primitive {primitive!r}; have {list(dataset.primitives)}")
+        raise ConfigError(f"unknown primitive {primitive!r}; have {list(dataset.primitives)}")
     if n_demos < 1:
-        raise ValueError(f"n_demos must be >= 1, got {n_demos}")
+        raise ConfigError(f"n_demos must be >= 1, got {n_demos}")
     sentence = primitive if sentence is None else sentence
     env = dict(env or {})
 
@@ -157,7 +159,7 @@ def few_demo_dataset(dataset: DemonstrationSet, primitive: str, n_demos: int = 3
 
     kept = [d for d in dataset.by_primitive(primitive) if match(d)][:n_demos]
     if len(kept) < n_demos:
-        raise ValueError(f"{primitive!r} has {len(kept)} demonstrations described as "
+        raise DataError(f"{primitive!r} has {len(kept)} demonstrations described as "
                          f"{sentence!r} with environment {env}, fewer than n_demos={n_demos}")
     return DemonstrationSet([d for d in dataset if d.primitive != primitive] + kept)
 
@@ -233,15 +235,15 @@ def check_fit_inputs(dataset, holdout: Sequence[str] = (), sharing: str = "share
         raise TypeError(f"expected a DemonstrationSet, got {type(dataset).__name__}")
     prims = list(dataset.primitives)
     if not prims:
-        raise ValueError("the dataset has no primitive (no demonstrations to learn from)")
+        raise DataError("the dataset has no primitive (no demonstrations to learn from)")
     if isinstance(holdout, str) or not all(isinstance(h, str) for h in holdout):
-        raise TypeError(f"holdout must be a list of primitive names, got {holdout!r}")
+        raise ConfigError(f"holdout must be a list of primitive names, got {holdout!r}")
     for h in holdout:
         if h not in prims:
             near = difflib.get_close_matches(h, prims, n=1)
             hint = f"; did you mean {near[0]!r}?" if near else f"; have {prims}"
-            raise ValueError(f"holdout names an unknown primitive {h!r}{hint}")
+            raise ConfigError(f"holdout names an unknown primitive {h!r}{hint}")
     if sharing not in ("shared", "per_primitive"):
-        raise ValueError(f"sharing must be 'shared' or 'per_primitive', got {sharing!r}")
+        raise ConfigError(f"sharing must be 'shared' or 'per_primitive', got {sharing!r}")
     if sharing == "shared" and set(prims) <= set(holdout):
-        raise ValueError("every primitive is held out; nothing to fit the shared model on")
+        raise ConfigError("every primitive is held out; nothing to fit the shared model on")

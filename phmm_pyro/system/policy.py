@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..data import DemonstrationSet
+from ..errors import ConfigError
 from ..ops.kinematics import arc_length, path_length, step_speed
 from .errors import GenerationError
 
@@ -62,19 +63,19 @@ class GenerationPolicy:
                      "peak_speed_factor", "obstacle_margin"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, numbers.Real) or not np.isfinite(v):
-                raise ValueError(f"generation policy: {name} must be a finite number, "
+                raise ConfigError(f"generation policy: {name} must be a finite number, "
                                  f"got {v!r}")
         if self.extrapolation_limit < 0 or self.obstacle_margin < 0:
-            raise ValueError("generation policy: extrapolation_limit and obstacle_margin "
+            raise ConfigError("generation policy: extrapolation_limit and obstacle_margin "
                              "must be >= 0")
         if not 0 <= self.min_probability <= 1:
-            raise ValueError(f"generation policy: min_probability must be in [0, 1], got "
+            raise ConfigError(f"generation policy: min_probability must be in [0, 1], got "
                              f"{self.min_probability!r}")
         if self.duration_factor < 1 or self.peak_speed_factor < 1:
-            raise ValueError("generation policy: duration_factor and peak_speed_factor must "
+            raise ConfigError("generation policy: duration_factor and peak_speed_factor must "
                              "be >= 1")
         if not isinstance(self.strict, bool):
-            raise ValueError(f"generation policy: strict must be true or false, got "
+            raise ConfigError(f"generation policy: strict must be true or false, got "
                              f"{self.strict!r}")
 
 

@@ -18,10 +18,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import QueryError
 from ..language import tokenize
-from .errors import AmbiguousQueryError, GenerationError
+from .errors import AmbiguousQueryError, GenerationError, QueryTypeError
 
-__all__ = ["STOP_WORDS", "PreparedQuery", "QueryParser", "check_env_values"]
+__all__ = ["STOP_WORDS", "PreparedQuery", "QueryParser", "check_env_values",
+           "check_env_window", "check_trajectory", "recognize_sentence"]
 
 # Function words that never name a motion on their own (English); with the words that occur
 # in every primitive's training sentences (e.g. the adverbs) they are a system's stop-words.
@@ -30,32 +32,111 @@ STOP_WORDS = frozenset(
     "this that is be you robot".split())
 
 
-def check_env_values(env, env_names, require_all: bool = True) -> dict:
+def check_env_values(env, env_names, require_all: bool = True,
+                     ranges: Mapping | None = None) -> dict:
     """Environment features as floats; refuses booleans, text, None and non-finite values,
     naming the feature (``env`` must be a mapping of feature name -> number), names outside
-    ``env_names`` and, with ``require_all``, missing ones."""
+    ``env_names`` and, with ``require_all``, missing ones.
+
+    ``ranges`` (feature -> (lowest, highest) training value): a value <= 0 of a feature that
+    was positive in every demonstration is refused too (the one check generation,
+    description and online recognition share: a box of -5 is no scene any of them was
+    taught). Raises :class:`~phmm_pyro.errors.QueryError` (``QueryTypeError`` for a value
+    that is not a number).
+    """
     if env is None:
         env = {}
     if not isinstance(env, Mapping):
-        raise TypeError(f"env must be a mapping of feature name -> number, got "
-                        f"{type(env).__name__}")
+        raise QueryTypeError(f"env must be a mapping of feature name -> number, got "
+                             f"{type(env).__name__}")
     out = {}
     for k, v in env.items():
         if isinstance(v, bool | np.bool_) or not isinstance(v, numbers.Real):
-            raise TypeError(f"environment feature {k!r} must be a number, got "
-                            f"{type(v).__name__} {v!r}")
+            raise QueryTypeError(f"environment feature {k!r} must be a number, got "
+                                 f"{type(v).__name__} {v!r}")
         out[k] = float(v)
     missing = [e for e in env_names if e not in out]
     if missing and require_all:
-        raise ValueError(f"missing environment feature(s) {missing}; expected "
+        raise QueryError(f"missing environment feature(s) {missing}; expected "
                          f"{list(env_names)}")
     extra = [e for e in out if e not in env_names]
     if extra:
-        raise ValueError(f"unknown environment feature(s) {extra}; expected {list(env_names)}")
+        raise QueryError(f"unknown environment feature(s) {extra}; expected "
+                         f"{list(env_names)}")
     bad = {k: v for k, v in out.items() if not np.isfinite(v)}
     if bad:
-        raise ValueError(f"environment features must be finite, got {bad}")
+        raise QueryError(f"environment features must be finite, got {bad}")
+    for name, v in out.items():
+        lo, hi = (ranges or {}).get(name, (None, None))
+        if lo is not None and lo > 0 and v <= 0:
+            raise GenerationError(
+                f"environment feature {name!r} = {v:g}: every demonstration had it "
+                f"positive ({lo:g} to {hi:g}); a value <= 0 is not a scene the system "
+                f"was taught")
     return out
+
+
+def check_env_window(env: Mapping[str, float], ranges: Mapping, limit: float,
+                     what: str) -> None:
+    """Refuse a given feature outside the window generation clamps to (the training range
+    widened by ``limit`` times its width on each side, and >= 0 for a positive feature):
+    description and recognition score a motion under the model at that value and cannot
+    clamp it, so a box of 1e308 is one clear error instead of non-finite numbers."""
+    for name, v in env.items():
+        if name not in ranges:
+            continue
+        lo, hi = (float(x) for x in ranges[name])
+        a, b = lo - limit * (hi - lo), hi + limit * (hi - lo)
+        if lo > 0:
+            a = max(a, 0.0)
+        # a tiny positive value of a positive feature is as far from the scene as a huge one
+        if v < a - 1e-12 or v > b + 1e-12 or (lo > 0 and v < 1e-6 * lo):
+            raise QueryError(
+                f"environment feature {name!r} = {v:g} is outside what {what} can judge "
+                f"(training range {lo:g} to {hi:g}; at most extrapolation_limit {limit:g} "
+                f"widths beyond it: {max(a, 1e-6 * lo if lo > 0 else a):g} to {b:g})")
+
+
+def recognize_sentence(language_model, sentence):
+    """``language_model.recognize(sentence)``, its refusals of the sentence as the library's
+    own types: the language models raise ``TypeError`` for a sentence that is not text and
+    ``ValueError`` for an empty or wordless one (the compatibility boundary of the query
+    side: these two, from this one call, and nothing else)."""
+    if not isinstance(sentence, str):
+        raise QueryTypeError(f"the sentence must be text, got {type(sentence).__name__} "
+                             f"{sentence!r}")
+    try:
+        return language_model.recognize(sentence)
+    except TypeError as e:
+        raise QueryTypeError(str(e)) from e
+    except ValueError as e:
+        if isinstance(e, QueryError):
+            raise
+        raise QueryError(str(e)) from e
+
+
+def check_trajectory(t, positions, dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """An observed trajectory as float64 ``t`` (N,) and ``positions`` (N, dim), refused in
+    one :class:`~phmm_pyro.errors.QueryError` when it is not that: another number of
+    coordinates than the model's ``dim`` (a 3-column trajectory on a 2-D model), fewer than
+    two samples, non-finite values or times that do not increase."""
+    try:
+        t = np.asarray(t, dtype=np.float64)
+        pos = np.asarray(positions, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise QueryError(f"trajectory: not numbers ({e})") from e
+    if pos.ndim != 2 or pos.shape[1] != dim:
+        raise QueryError(f"trajectory: positions of shape {pos.shape}; this model is "
+                         f"{dim}-D and needs (N, {dim})")
+    if t.ndim != 1 or len(t) != len(pos):
+        raise QueryError(f"trajectory: {t.shape} times for {len(pos)} positions")
+    if len(t) < 2:
+        raise QueryError(f"trajectory: {len(t)} sample(s); at least 2 are needed")
+    if not (np.isfinite(t).all() and np.isfinite(pos).all()):
+        raise QueryError("trajectory: times and positions must be finite")
+    if not (np.diff(t) > 0).all():
+        raise QueryError("trajectory: times must increase")
+    return t, pos
 
 
 @dataclass
@@ -112,15 +193,21 @@ class QueryParser:
         self.occurs = occurs
         everywhere = {w for w, ps in occurs.items() if len(ps) == len(sets)}
         self.stop = STOP_WORDS | everywhere
+        # modifiers (words said with every primitive, e.g. the adverbs) and the pairs of
+        # them said together in one training sentence: two never said together contradict
+        self.modifiers = everywhere - STOP_WORDS
+        self.together = {frozenset((a, b)) for v in sets.values() for ws in v
+                         for a in ws & self.modifiers for b in ws & self.modifiers if a != b}
 
     def check_env(self, env, require_all: bool = True) -> dict:
         """:func:`check_env_values` against this fit's features (fast path for a plain
         dict of floats naming exactly them)."""
         if (type(env) is dict and len(env) == len(self.env_names)
                 and all(type(v) is float and k in self.env_set and math.isfinite(v)
+                        and (v > 0 or self.ranges.get(k, (0.0,))[0] <= 0)
                         for k, v in env.items())):
             return dict(env)
-        return check_env_values(env, self.env_names, require_all)
+        return check_env_values(env, self.env_names, require_all, self.ranges)
 
     def theta(self, tokens: Sequence[str], env: Mapping[str, float]
               ) -> tuple[np.ndarray, list[str]]:
@@ -158,6 +245,12 @@ class QueryParser:
         if len(named) > 1:
             return (f"the sentence names more than one primitive: {sorted(named)} "
                     f"(best {recog.best!r}, p = {recog.probability:.2f})")
+        mods = sorted({w for w in words if w in self.modifiers})
+        clash = [(a, b) for i, a in enumerate(mods) for b in mods[i + 1:]
+                 if frozenset((a, b)) not in self.together]
+        if clash:
+            return (f"the sentence combines words never said together in training: "
+                    f"{clash[0][0]!r} and {clash[0][1]!r} (contradictory?)")
         if recog.probability < min_probability:
             return (f"best primitive {recog.best!r} has p = {recog.probability:.2f} < "
                     f"min_probability {min_probability:g}; runner-up "
@@ -198,11 +291,6 @@ class QueryParser:
             v = env[name]
             if v < lo - 1e-12 or v > hi + 1e-12:
                 extrapolated.append(f"env:{name}")
-            if lo > 0 and v <= 0:
-                raise GenerationError(
-                    f"environment feature {name!r} = {v:g}: every demonstration had it "
-                    f"positive ({lo:g} to {hi:g}); a value <= 0 is not a scene the system "
-                    f"was taught")
             a, b = lo - lim * (hi - lo), hi + lim * (hi - lo)
             if lo > 0:
                 a = max(a, 0.0)
