@@ -1,3 +1,4 @@
+import collections
 import itertools
 
 import numpy as np
@@ -97,7 +98,9 @@ def test_motion_language_em_monotone_and_seeded(pairs):
 
 
 def test_naive_bayes_closed_form(pairs):
-    model = NaiveBayesLanguageModel(alpha=0.5).fit(*pairs)
+    # Without modifiers: add-alpha word frequencies per symbol.
+    model = NaiveBayesLanguageModel(alpha=0.5, modifier_level=None).fit(*pairs)
+    assert model.modifiers_ == ()
     j = model.symbols_.index("turn left")
     n_turn_left = sum(1 for s in pairs[0] if s == "turn left")
     # 'turn' appears once in each of the 25 'turn left' sentences
@@ -106,6 +109,26 @@ def test_naive_bayes_closed_form(pairs):
     expected = (n_turn_left + 0.5) / (words_total + 0.5 * len(model.vocabulary_))
     assert np.exp(model.word_log_prob()[j, model.vocabulary_.index["turn"]]) == \
         pytest.approx(expected)
+
+
+def test_naive_bayes_closed_form_with_modifiers(pairs):
+    """The adverbs are modifiers: one probability M q(w) for every symbol, the ordinary
+    words add-alpha frequencies among ordinary words, times 1 - M (counted here by hand)."""
+    model = NaiveBayesLanguageModel(alpha=0.5).fit(*pairs)
+    assert model.modifiers_ == ("fast", "slow")
+    tokens = [(sym, w) for sym, sen in zip(*pairs, strict=True) for w in tokenize(sen)]
+    n_mod = {m: sum(w == m for _, w in tokens) for m in ("fast", "slow")}
+    share = sum(n_mod.values()) / len(tokens)
+    ordinary = [(sym, w) for sym, w in tokens if w not in n_mod]
+    n_turn = sum(1 for sym, w in ordinary if sym == "turn left" and w == "turn")
+    n_total = sum(1 for sym, _ in ordinary if sym == "turn left")
+    V = len(model.vocabulary_)
+    j, pw = model.symbols_.index("turn left"), np.exp(model.word_log_prob())
+    assert pw[j, model.vocabulary_.index["turn"]] == pytest.approx(
+        (1 - share) * (n_turn + 0.5) / (n_total + 0.5 * (V - 2)), rel=1e-12)
+    q_fast = (n_mod["fast"] + 0.5) / (sum(n_mod.values()) + 2 * 0.5)
+    np.testing.assert_allclose(pw[:, model.vocabulary_.index["fast"]], share * q_fast,
+                               rtol=1e-12)
 
 
 def test_bigram_prefers_training_sentences_over_shuffles(pairs, rng):
@@ -164,3 +187,36 @@ def test_latent_model_recognises_lasa_shape_names():
     assert len(LASA_SHAPES) >= 30 and lm.n_latent_ == len(LASA_SHAPES)
     for name in LASA_SHAPES:
         assert tokenize(name) and lm.recognize(name).best == name
+
+
+def test_bigram_sparse_counts_match_counting_by_hand(pairs):
+    """P(b | a) = (count(a, b) + alpha) / (count(a) + alpha |V'|), counted here directly."""
+    sentences = pairs[1]
+    bigram = BigramModel(alpha=0.3).fit(sentences)
+    seqs = [["<s>", *tokenize(s), "</s>"] for s in sentences]
+    pair = collections.Counter((a, b) for q in seqs for a, b in zip(q, q[1:], strict=False))
+    first = collections.Counter(a for q in seqs for a in q[:-1])
+    n_succ = len(bigram.vocabulary_) + 2  # the vocabulary, <unk>, </s>
+    for a, b in [("<s>", "go"), ("go", "behind"), ("left", "fast"), ("fast", "</s>"),
+                 ("turn", "box"), ("</s>", "go"), ("slow", "<unk>")]:
+        expected = (pair[(a, b)] + 0.3) / (first[a] + 0.3 * n_succ)
+        assert bigram.transition(a, b) == pytest.approx(np.log(expected), rel=1e-13)
+    assert bigram.transition("go", "<s>") == -np.inf
+    # one stored entry per distinct bigram seen, nothing quadratic
+    assert len(bigram.pair_counts_) == len(pair)
+    np.testing.assert_array_equal(bigram.counts_.sum(), sum(pair.values()))
+
+
+def test_bigram_reads_the_dense_counts_of_older_files(pairs):
+    bigram = BigramModel(alpha=0.2).fit(pairs[1])
+    _, meta = bigram.state_dict()
+    old = BigramModel.from_state({"counts": bigram.counts_}, meta)
+    for sentence in ("go behind the box left fast", "zig zag", "turn"):
+        assert old.log_prob(sentence) == bigram.log_prob(sentence)
+    with pytest.raises(ValueError, match="bigram counts: negative counts"):
+        BigramModel.from_state({"counts": -bigram.counts_}, meta)
+    arrays, _ = bigram.state_dict()
+    with pytest.raises(ValueError, match="expected int64 token indices"):
+        BigramModel.from_state(dict(arrays, pairs=arrays["pairs"].astype(float)), meta)
+    with pytest.raises(ValueError, match="outside"):
+        BigramModel.from_state(dict(arrays, pairs=arrays["pairs"] + 1000), meta)
