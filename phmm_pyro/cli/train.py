@@ -63,20 +63,19 @@ def _phmm_kwargs(cfg) -> dict:
 
 
 def _check_trainable(data) -> None:
-    """Refuse, before fitting, demonstrations the model file could not hold (the data
-    layer's :func:`~phmm_pyro.data.check_trainable`, where present), and print the data
-    layer's teaching gaps (a primitive taught from one demonstration or one environment
-    value) as warnings."""
+    """Refuse, before fitting, demonstrations the model file could not hold
+    (:func:`~phmm_pyro.data.check_trainable`: a stationary or near-stationary demonstration,
+    a tiny time step, named in one line), and print the teaching gaps
+    (:func:`~phmm_pyro.data.teaching_gaps`: a primitive taught from one demonstration or one
+    environment value) as ``warning:`` lines."""
     import sys
 
-    import phmm_pyro.data as data_layer
+    from phmm_pyro.data import check_trainable, teaching_gaps
 
-    check = getattr(data_layer, "check_trainable", None)
-    if check is not None:
-        check(data)
-    gaps = getattr(data_layer, "teaching_gaps", None)
-    for line in (gaps(data) if gaps is not None else ()):
-        print(f"warning: {line}", file=sys.stderr)
+    check_trainable(data)
+    for gap in teaching_gaps(data).values():
+        for line in gap.messages():
+            print(f"warning: {line}", file=sys.stderr)
 
 
 def _check_loads(model_path) -> None:

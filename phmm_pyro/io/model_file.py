@@ -86,8 +86,9 @@ def check_targets(node, where="config"):
             check_targets(v, f"{where}[{i}]")
 
 
-INT_TENSORS = ("/lengths",)
-"""The tensors stored as int64 (by the end of their key); every other tensor is float64."""
+INT_TENSORS = ("/lengths", "bigram/pairs")
+"""The tensors stored as int64 (by the end of their key: the stored demonstrations' lengths,
+the bigram's token-index pairs); every other tensor is float64."""
 
 
 def check_dtypes(arrays: Mapping[str, np.ndarray]) -> None:

@@ -44,6 +44,7 @@ from .query import (
     check_env_window,
     check_trajectory,
     recognize_sentence,
+    stored_teaching_gap,
 )
 
 __all__ = ["GenerationResult", "MotionLanguageSystem"]
@@ -271,6 +272,9 @@ class MotionLanguageSystem:
         else:
             speed, curv = np.clip(col["speed"], 0.0, None), None
         warnings, strict, prim = list(q.warnings), q.strict, motion.primitive
+        gap = stored_teaching_gap(prim, self.demos.get(prim, []), self.env_names)
+        if gap is not None:  # "the box was never varied for this primitive"
+            warnings.extend(gap.query_warnings(q.env))
         stats = self.demo_stats.get(prim)
         if stats is not None:
             t, pos, speed, curv = bound_motion(self.policy, prim, stats, t, pos, speed, curv,

@@ -23,7 +23,8 @@ from ..language import tokenize
 from .errors import AmbiguousQueryError, GenerationError, QueryTypeError
 
 __all__ = ["STOP_WORDS", "PreparedQuery", "QueryParser", "check_env_values",
-           "check_env_window", "check_trajectory", "recognize_sentence"]
+           "check_env_window", "check_trajectory", "recognize_sentence",
+           "stored_teaching_gap"]
 
 # Function words that never name a motion on their own (English); with the words that occur
 # in every primitive's training sentences (e.g. the adverbs) they are a system's stop-words.
@@ -113,6 +114,20 @@ def recognize_sentence(language_model, sentence):
         if isinstance(e, QueryError):
             raise
         raise QueryError(str(e)) from e
+
+
+def stored_teaching_gap(primitive: str, demos: Sequence, env_names: Sequence[str]):
+    """The :class:`~phmm_pyro.data.TeachingGap` of ``primitive`` from the demonstrations a
+    model stores (``[(env (E,), positions), ...]``): taught from one demonstration, or
+    never with another value of an environment feature; ``None`` when none is stored."""
+    from ..data import TeachingGap
+
+    if not demos:
+        return None
+    envs = np.array([np.asarray(e, dtype=np.float64) for e, _ in demos])
+    const = {name: float(envs[0, j]) for j, name in enumerate(env_names)
+             if envs.shape[1] > j and (envs[:, j] == envs[0, j]).all()}
+    return TeachingGap(primitive, len(demos), const)
 
 
 def check_trajectory(t, positions, dim: int) -> tuple[np.ndarray, np.ndarray]:
