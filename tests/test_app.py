@@ -16,6 +16,8 @@ import warnings
 import numpy as np
 import pytest
 
+from phmm_pyro.errors import DataError, QueryError
+
 TINY = ["data.n_per_primitive=3", "n_states=4", "thmm.max_iter=5"]
 
 
@@ -139,8 +141,9 @@ def test_bad_command_lines_exit_2_with_one_line(override, message, capsys):
     assert cli_error(override, capsys=capsys, command="app") == message
 
 
-@pytest.mark.parametrize("exc", [ValueError("bad\nsecond line"), KeyError("k"),
-                                 TypeError(""), RuntimeError("a bug")])
+@pytest.mark.parametrize("exc", [QueryError("bad\nsecond line"), DataError(""),
+                                 ValueError("a bug"), KeyError("k"), TypeError(""),
+                                 RuntimeError("a bug")])
 def test_error_line_is_the_command_lines(exc, capsys):
     from phmm_pyro.app import error_line
     from phmm_pyro.cli.common import one_line_errors
@@ -150,7 +153,7 @@ def test_error_line_is_the_command_lines(exc, capsys):
             raise exc
     except SystemExit:
         assert error_line(exc) == capsys.readouterr().err.strip()
-    except RuntimeError:
+    except (RuntimeError, ValueError, KeyError, TypeError):
         assert error_line(exc) is None  # a bug: not turned into a message
 
 

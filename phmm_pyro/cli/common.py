@@ -171,7 +171,7 @@ def check_run_dir(path) -> Path:
     existing = p if p.exists() else next(a for a in p.parents if a.exists())
     if not existing.is_dir():
         raise OutputPathError(f"run directory {p}: {existing} is a file")
-    if not os.access(existing, os.W_OK | os.X_OK):
+    if not (os.access(existing, os.W_OK | os.X_OK) and existing.stat().st_mode & 0o222):
         raise OutputPathError(f"run directory {p}: {existing} is not writable")
     return p
 

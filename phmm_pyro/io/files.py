@@ -36,6 +36,12 @@ def _target(path: Path) -> Path:
     return Path(os.path.realpath(path)) if path.is_symlink() else path
 
 
+def _writable(p: Path) -> bool:
+    """Writable by this process and not marked read-only (no write bit at all): root may
+    write anywhere, but a file or directory the user made read-only is not overwritten."""
+    return os.access(p, os.W_OK) and bool(p.stat().st_mode & 0o222)
+
+
 def check_writable(path: str | os.PathLike, what: str = "output",
                    create_parent: bool = False) -> Path:
     """Refuse, before any work, an output that could not be written: a directory, a missing
@@ -53,9 +59,9 @@ def check_writable(path: str | os.PathLike, what: str = "output",
         parent = next(p for p in parent.parents if p.exists())
     if not parent.is_dir():
         raise OutputPathError(f"{what}={path}: {parent} is not a directory")
-    if not os.access(parent, os.W_OK | os.X_OK):
+    if not (_writable(parent) and os.access(parent, os.X_OK)):
         raise OutputPathError(f"{what}={path}: the directory {parent} is not writable")
-    if target.exists() and not os.access(target, os.W_OK):
+    if target.exists() and not _writable(target):
         raise OutputPathError(f"{what}={path} exists and is read-only; refusing to replace "
                               "it")
     return target

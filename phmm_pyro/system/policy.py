@@ -129,8 +129,10 @@ def clear_obstacles(xy, obstacles, margin: float = 0.1, max_rounds: int = 6):
     s = None
     for rect in obstacles:
         x0, y0, x1, y1 = (float(v) for v in rect)
-        if not (x1 > x0 and y1 > y0):
-            raise ValueError(f"obstacle {rect!r}: expected (x_min, y_min, x_max, y_max)")
+        if not (x1 >= x0 and y1 >= y0) or not np.isfinite([x0, y0, x1, y1]).all():
+            raise ConfigError(f"obstacle {rect!r}: expected (x_min, y_min, x_max, y_max)")
+        if x1 == x0 or y1 == y0:
+            continue  # no area (a scene of a box 1e-17 wide): nothing a path can pass through
         mx, my = margin * 0.5 * (x1 - x0), margin * 0.5 * (y1 - y0)
         x0, x1, y0, y1 = x0 - mx, x1 + mx, y0 - my, y1 + my
         for _ in range(max_rounds):
