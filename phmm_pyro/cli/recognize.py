@@ -42,7 +42,12 @@ def recognize(cfg):
     plot = check_output_path(cfg.get("plot"), "plot", (".png", ".pdf", ".svg"))
     traj = one_trajectory(read_trajectory(path), path, cfg.get("demo_id"))
     system = MotionLanguageSystem.load(model_path, device=cfg.get("device") or "cpu")
-    cols = ["x", "y", "z"][: system.library.dim]
+    dim = system.library.dim
+    if dim != 2 and dim not in getattr(OnlineRecognizer, "DIMS", (2,)):
+        # the online recognizer decodes planar invariants; one clear refusal, not a traceback
+        raise UserError(f"{model_path}: a {dim}-D model; online recognition takes planar "
+                        "(2-D) models: use phmm-describe for a 3-D trajectory")
+    cols = ["x", "y", "z"][:dim]
     missing = [c for c in ("t", *cols) if c not in traj.columns]
     if missing:
         raise UserError(f"{path}: missing column(s) {missing} (a {system.library.dim}-D "

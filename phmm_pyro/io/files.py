@@ -13,15 +13,20 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from .errors import OutputPathError
+from ..errors import PhmmError
 
-__all__ = ["STALE_TMP_SECONDS", "atomic_write", "check_writable", "lock_run_dir",
+__all__ = ["STALE_TMP_SECONDS", "OutputPathError", "atomic_write", "check_writable", "lock_run_dir",
            "write_together"]
 
 STALE_TMP_SECONDS = 600.0
 """A temporary file of :func:`atomic_write` older than this is an orphan (its writer was
 killed, e.g. by ``kill -9``): the next write of the same path removes it. A live write holds
 its temporary file for the time of one write, far less."""
+
+
+class OutputPathError(PhmmError):
+    """An output path that cannot be written as asked: a directory, a missing or read-only
+    parent, a read-only file, a run directory another training is writing into."""
 
 
 def _umask() -> int:

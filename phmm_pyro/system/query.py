@@ -87,7 +87,8 @@ def check_env_window(env: Mapping[str, float], ranges: Mapping, limit: float,
         if name not in ranges:
             continue
         lo, hi = (float(x) for x in ranges[name])
-        a, b = lo - limit * (hi - lo), hi + limit * (hi - lo)
+        width = hi - lo if hi > lo else max(abs(lo), 1.0)  # one value taught: its own scale
+        a, b = lo - limit * width, hi + limit * width
         if lo > 0:
             a = max(a, 0.0)
         # a tiny positive value of a positive feature is as far from the scene as a huge one
