@@ -195,7 +195,8 @@ class MotionLanguageSystem:
         system does not change)."""
         if self._parser is None:
             self._parser = QueryParser(self.library.vocabulary, self.env_names,
-                                       self.env_ranges, self.training_sentences)
+                                       self.env_ranges, self.training_sentences,
+                                       getattr(self.language_model, "modifiers_", ()))
         return self._parser
 
     # Sentence -> motion -----------------------------------------------------------------------

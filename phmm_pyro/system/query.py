@@ -190,10 +190,15 @@ class QueryParser:
         Feature -> (lowest, highest) value in the demonstrations.
     training_sentences : mapping
         Primitive -> its training sentences (for the core words and the stop-words).
+    modifiers : sequence of str
+        The language model's modifier words (``modifiers_``: the adverbs); with the words
+        said with every primitive, two of them never said together in one training sentence
+        (``fast`` and ``slow``) make a query ambiguous.
     """
 
     def __init__(self, vocabulary, env_names: Sequence[str], env_ranges: Mapping,
-                 training_sentences: Mapping[str, Sequence[str]]):
+                 training_sentences: Mapping[str, Sequence[str]],
+                 modifiers: Sequence[str] = ()):
         self.index = dict(vocabulary.index)
         self.n_words = len(vocabulary)
         self.env_names = tuple(env_names)
@@ -209,9 +214,12 @@ class QueryParser:
         self.occurs = occurs
         everywhere = {w for w, ps in occurs.items() if len(ps) == len(sets)}
         self.stop = STOP_WORDS | everywhere
-        # modifiers (words said with every primitive, e.g. the adverbs) and the pairs of
-        # them said together in one training sentence: two never said together contradict
-        self.modifiers = everywhere - STOP_WORDS
+        # modifiers (the adverbs: words said with every primitive, or optional words said
+        # with several, or the language model's) and the pairs of them said together in one
+        # training sentence: two never said together contradict
+        core_words = set().union(*self.core.values()) if self.core else set()
+        optional = {w for w, ps in occurs.items() if len(ps) >= 2 and w not in core_words}
+        self.modifiers = (everywhere | optional | set(modifiers)) - STOP_WORDS
         self.together = {frozenset((a, b)) for v in sets.values() for ws in v
                          for a in ws & self.modifiers for b in ws & self.modifiers if a != b}
 
