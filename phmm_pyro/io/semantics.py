@@ -11,7 +11,7 @@ import numpy as np
 
 from .errors import ModelFileError
 
-__all__ = ["check_env_ranges", "check_pd", "check_probabilities", "check_range",
+__all__ = ["check_env_ranges", "check_pd", "check_ranges_match_demos", "check_probabilities", "check_range",
            "check_semantics"]
 
 
@@ -41,6 +41,24 @@ def check_env_ranges(env_ranges, env_names) -> None:
                              f"the environment features {sorted(env_names)!r}")
     for name, r in env_ranges.items():
         check_range(r, f"training range of environment feature {name!r}")
+
+
+def check_ranges_match_demos(env_ranges, env_names, demos) -> None:
+    """The training ranges are the stored demonstrations' lowest and highest environment
+    values (:meth:`~phmm_pyro.system.MotionLanguageSystem.fit` computes both from the same
+    demonstrations): an edited range such as ``[1e153, 1e153]`` that passes the order and
+    finiteness checks is refused here."""
+    envs = [np.asarray(e, dtype=np.float64) for paths in demos.values() for e, _ in paths]
+    if not envs or not env_names:
+        return
+    envs = np.stack(envs)
+    for j, name in enumerate(env_names):
+        lo, hi = (float(v) for v in env_ranges[name])
+        want = float(envs[:, j].min()), float(envs[:, j].max())
+        if not np.allclose([lo, hi], want, rtol=1e-9, atol=1e-12):
+            raise ModelFileError(f"training range of environment feature {name!r} "
+                                 f"[{lo:g}, {hi:g}] is not that of the stored demonstrations "
+                                 f"[{want[0]:g}, {want[1]:g}]")
 
 
 def _host(tensor) -> np.ndarray:
@@ -82,6 +100,7 @@ def check_semantics(system) -> None:
     lib = system.library
     prims = list(lib.primitives)
     check_env_ranges(system.env_ranges, lib.env_names)
+    check_ranges_match_demos(system.env_ranges, lib.env_names, system.demos)
     for other, names in (("language model", list(system.language_model.symbols_)),
                          ("training sentences", list(system.training_sentences)),
                          ("demonstration statistics", list(system.demo_stats))):
