@@ -225,12 +225,28 @@ def load_system(model_path, device="cpu"):
     return system, scenario
 
 
+def _run_dir_override(overrides: Sequence[str]) -> str | None:
+    """The value of a ``hydra.run.dir=DIR`` override, unquoted, or ``None``."""
+    for o in overrides:
+        m = re.match(r"^\+{0,2}hydra\.run\.dir=(.*)$", o, flags=re.S)
+        if m:
+            value = m.group(1)
+            if len(value) >= 2 and value[0] == value[-1] and value[0] in "'\"":
+                value = value[1:-1]
+            return value if "${" not in value else None  # Hydra resolves an interpolation
+    return None
+
+
 def run_command(config_name: str, command: Callable, errors: bool = True) -> None:
     """Run ``command(cfg)`` under Hydra with the package's configs and ``sys.argv``'s overrides
     (the body of every console script's ``main``)."""
     import hydra
 
     sys.argv = [sys.argv[0], *normalise_overrides(sys.argv[1:])]
+    run_dir = _run_dir_override(sys.argv[1:])
+    if run_dir is not None and config_name == "train":
+        with one_line_errors():  # before Hydra makes it (a file there: Hydra's traceback)
+            check_run_dir(run_dir)
 
     def task(cfg) -> None:
         if errors:
