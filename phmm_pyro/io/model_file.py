@@ -91,6 +91,11 @@ INT_TENSORS = ("/lengths", "bigram/pairs")
 the bigram's token-index pairs); every other tensor is float64."""
 
 
+MAX_MAGNITUDE = 1e100
+"""No finite value a fit stores is this large (positions of 1e12 units are far below it);
+one beyond it, squared or multiplied, would overflow float64 in generation."""
+
+
 def check_dtypes(arrays: Mapping[str, np.ndarray]) -> None:
     """Refuse a tensor of another dtype than the one this library writes (float64; int64
     for the ``/lengths`` of the stored demonstrations): an edited file with int64 or
@@ -102,6 +107,10 @@ def check_dtypes(arrays: Mapping[str, np.ndarray]) -> None:
                                  "file?)")
         if want == np.float64 and np.isnan(v).any():
             raise ModelFileError(f"tensor {k!r} holds NaN")
+        finite = np.abs(v[np.isfinite(v)]) if want == np.float64 else np.zeros(0)
+        if finite.size and finite.max() > MAX_MAGNITUDE:
+            raise ModelFileError(f"tensor {k!r} holds values beyond {MAX_MAGNITUDE:g} in "
+                                 "magnitude (no fit produces them; products would overflow)")
 
 
 def _sha256(data: bytes) -> str:

@@ -99,6 +99,12 @@ def check_semantics(system) -> None:
     the library, the language model, the training sentences and the bounds."""
     lib = system.library
     prims = list(lib.primitives)
+    sentences = system.training_sentences
+    if not isinstance(sentences, dict) or not all(
+            isinstance(v, list) and v and all(isinstance(x, str) and x.strip() for x in v)
+            for v in sentences.values()):
+        raise ModelFileError("training sentences: expected, per primitive, a list of "
+                             "non-empty texts")
     check_env_ranges(system.env_ranges, lib.env_names)
     check_ranges_match_demos(system.env_ranges, lib.env_names, system.demos)
     for other, names in (("language model", list(system.language_model.symbols_)),
@@ -138,6 +144,10 @@ def check_semantics(system) -> None:
             check_probabilities(dep.weights_, "dependency GMM weights", axis=0)
             check_pd(dep.covs_, "dependency GMM")
     lm = system.language_model
-    check_probabilities(np.exp(lm.log_prior_), "language model prior P(symbol)", axis=0)
-    check_probabilities(np.exp(lm.log_pw_), "language model P(word | symbol)")
+    for what, logp, axis in (("language model prior P(symbol)", lm.log_prior_, 0),
+                             ("language model P(word | symbol)", lm.log_pw_, -1)):
+        logp = np.asarray(logp, dtype=np.float64)
+        if np.isnan(logp).any() or (logp > 1e-9).any():  # before exp: no overflow
+            raise ModelFileError(f"{what}: log-probabilities above 0 or NaN")
+        check_probabilities(np.exp(logp), what, axis=axis)
     # the bigram's counts are checked by BigramModel.from_state (sparse: no dense V x V view)
