@@ -183,11 +183,11 @@ def _serve_and_check(model_path, tmp_path, env_texts, sentence, demo, n_samples=
     the library's for the same input."""
     from websockets.sync.client import connect
 
-    from phmm_pyro import MotionLanguageSystem
     from phmm_pyro.app import parse_env
+    from phmm_pyro.cli.common import load_system
     from phmm_pyro.online import OnlineRecognizer
 
-    system = MotionLanguageSystem.load(model_path)
+    system = load_system(model_path)[0]  # as the app loads it
     env = parse_env(env_texts)
     proc, url, _ = start_app(f"model_path={model_path}", cache=tmp_path)
     try:

@@ -49,9 +49,10 @@ def model_file(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def system(model_file):
-    from phmm_pyro import MotionLanguageSystem
+    # loaded as the app loads it: with the training scenario's obstacles
+    from phmm_pyro.cli.common import load_system
 
-    return MotionLanguageSystem.load(model_file)
+    return load_system(model_file)[0]
 
 
 @pytest.fixture(scope="module")

@@ -31,7 +31,12 @@ def recognize(cfg):
 
     from phmm_pyro import MotionLanguageSystem
     from phmm_pyro.io.files import write_together
-    from phmm_pyro.online import DisagreementRule, OnlineRecognizer, recognize_trajectory
+    from phmm_pyro.online import (
+        DisagreementRule,
+        OnlineRecognizer,
+        RecognizerConfig,
+        recognize_trajectory,
+    )
     from phmm_pyro.system.query import check_env_window, check_trajectory
 
     from .describe import one_trajectory, read_trajectory
@@ -61,9 +66,12 @@ def recognize(cfg):
     options = cfg.get("recognizer")
     options = {} if options is None else OmegaConf.to_container(options, resolve=True)
     try:
-        rec = OnlineRecognizer(system, env=env, sentence=cfg.get("sentence"),
-                               rule=rule, **options)
-    except TypeError as err:  # an unknown recognizer.NAME
+        config = RecognizerConfig.from_options(options, rule=rule)
+    except (TypeError, ValueError) as err:  # an unknown or bad recognizer.NAME
+        raise UserError(f"recognizer: {err}") from None
+    try:
+        rec = OnlineRecognizer(system, env=env, sentence=cfg.get("sentence"), config=config)
+    except TypeError as err:
         raise UserError(f"recognizer: {err}") from None
     table = recognize_trajectory(rec, t, pos)
     last = table.iloc[-1]
