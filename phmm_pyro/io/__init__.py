@@ -1,7 +1,9 @@
 """Files: the model file (save / load, digests, semantic checks) and atomic writes.
 
-- :mod:`~phmm_pyro.io.files`: :func:`atomic_write`, which every writer in the library uses
-  (the bottom layer: it imports nothing of the library);
+- :mod:`~phmm_pyro.io.files`: :func:`atomic_write`, which every writer in the library uses,
+  :func:`check_writable` (outputs checked before any work), :func:`write_together` (a CSV
+  and its plot, or neither) and :func:`lock_run_dir` (one training per run directory); the
+  bottom layer: it imports nothing of the library but its error types;
 - :mod:`~phmm_pyro.io.components`: each component's ``state_dict()`` under a key prefix,
   and back;
 - :mod:`~phmm_pyro.io.model_file`: the safetensors model file of a trained system, its
@@ -16,11 +18,13 @@ from __future__ import annotations
 
 import importlib
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "SystemState", "atomic_write",
-           "check_semantics", "load_system", "save_system", "tensor_digests",
-           "verify_digests"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "OutputPathError", "SystemState",
+           "atomic_write", "check_semantics", "check_writable", "load_system", "lock_run_dir",
+           "save_system", "tensor_digests", "verify_digests", "write_together"]
 
-_LAZY = {"atomic_write": ".files", "ModelFileError": ".errors", "check_semantics": ".semantics",
+_LAZY = {**{k: ".files" for k in ("atomic_write", "check_writable", "lock_run_dir",
+                                  "write_together", "OutputPathError")},
+         "ModelFileError": ".errors", "check_semantics": ".semantics",
          **{k: ".model_file" for k in ("FORMAT", "FORMAT_VERSION", "SystemState",
                                        "load_system", "save_system", "tensor_digests",
                                        "verify_digests")}}
