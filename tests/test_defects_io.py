@@ -173,7 +173,7 @@ def test_loading_a_model_file_imports_and_calls_nothing_it_names(model, tmp_path
     def edit(m):
         m["config"] = {**m["config"], "data": data_node,
                        "hook": {"_target_": "phmm_pyro.cli.train.train", "cfg": None}}
-        m["unknown_key"] = {"_target_": "builtins.exec", "function": "os.system"}
+        m["unknown_key"] = {"_target_": "phmm_pyro.cli.train.train", "function": "os.system"}
 
     path = rewrite(model, tmp_path / "edited.safetensors", meta=edit)
     load_system(model)  # everything the loader itself needs is imported already

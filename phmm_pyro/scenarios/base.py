@@ -130,6 +130,10 @@ def scenario_from_config(config: Mapping | None) -> Scenario | None:
         return FileScenario(path="")
     if name == "lasa":
         return LasaScenario()
-    from . import NavigationScenario, Reach3DScenario
+    if name == "navigation":  # static imports of fixed modules, nothing looked up by name
+        from .navigation import NavigationScenario
 
-    return NavigationScenario() if name == "navigation" else Reach3DScenario()
+        return NavigationScenario()
+    from .reach3d import Reach3DScenario
+
+    return Reach3DScenario()
