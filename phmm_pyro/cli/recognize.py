@@ -37,7 +37,7 @@ def recognize(cfg):
         RecognizerConfig,
         recognize_trajectory,
     )
-    from phmm_pyro.system.query import check_env_window, check_trajectory
+    from phmm_pyro.system.query import check_env_window
 
     from .describe import one_trajectory, read_trajectory
 
@@ -57,8 +57,10 @@ def recognize(cfg):
     if missing:
         raise UserError(f"{path}: missing column(s) {missing} (a {system.library.dim}-D "
                         f"model needs t, {', '.join(cols)})")
-    t, pos = check_trajectory(traj["t"].to_numpy(float), traj[cols].to_numpy(float),
-                              system.library.dim)
+    try:  # each sample is checked by the online stream itself, in its words (the app's)
+        t, pos = traj["t"].to_numpy(float), traj[cols].to_numpy(float)
+    except ValueError as e:
+        raise UserError(f"{path}: columns t, {', '.join(cols)} must be numbers ({e})") from None
     # the one environment check (generate's and describe's): a box of -5 is refused here too
     env = system.query_parser.check_env(env_from(cfg))
     check_env_window(env, system.env_ranges, system.policy.extrapolation_limit, "recognize")
