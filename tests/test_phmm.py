@@ -14,6 +14,7 @@ from phmm_pyro.dependency import GMMDependency, LinearDependency, NoDependency, 
 from phmm_pyro.evaluation import trajectory_errors
 from phmm_pyro.library import fit_library
 from phmm_pyro.models import ConvergenceWarning, left_to_right_mask
+from phmm_pyro.ops import mvn_log_prob
 
 HELD_OUT = "go behind the box left"
 
@@ -78,6 +79,12 @@ def test_dependencies_recover_an_exact_linear_function(rng):
     err = np.abs(gmm.predict(q) - (q @ W + 0.3)).max()
     assert err < 0.05 * np.abs(f).max(), err
     assert np.all(np.diff(gmm.history_) >= -1e-8 * np.abs(gmm.history_[1:]).max())
+    # The last log-likelihood is the fitted mixture's (an independent evaluation of the
+    # mixture density in standardised units).
+    z = torch.as_tensor((np.c_[f, theta] - gmm.mean_.numpy()) / gmm.std_.numpy())
+    lp = torch.logsumexp(torch.log(gmm.weights_) + mvn_log_prob(z[:, None], gmm.means_,
+                                                                 gmm.covs_), -1).sum()
+    assert gmm.history_[-1] == pytest.approx(float(lp), rel=1e-10)
     np.testing.assert_array_equal(NoDependency().fit(theta, f).predict(q), 0.0)
 
 
@@ -191,3 +198,46 @@ def test_lasa_duration_as_continuous_theta():
         table = leave_one_out(data, data.primitives)
     print(table.round(2).to_string(index=False))
     assert (table.phmm_duration_error_pct < table.thmm_duration_error_pct).all()
+
+
+def test_adapted_parameters_are_the_demo_models(plain):
+    """The contract the online recognizer uses: ``adapted_parameters()`` is each demo's
+    lambda_d (here the one-step adaptation, decoded from its f and projected), on the
+    model's device, and ``lambda_bar`` the trained tHMM."""
+    p = plain.phmms["turn left"]
+    got = p.adapted_parameters()
+    assert got.means.shape[0] == len(p.f_) and got.means.device == p.device
+    torch.testing.assert_close(got.means, p.adapted_.means, rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(torch.diagonal(got.trans, dim1=-2, dim2=-1),
+                               torch.diagonal(p.adapted_.trans, dim1=-2, dim2=-1),
+                               rtol=1e-9, atol=1e-12)
+    # Covariances: the demo's own, or raised to the eigenvalue floor.
+    floor = p.eig_floor * torch.linalg.eigvalsh(p.lambda_bar.covs)[..., 0]
+    own = torch.linalg.eigvalsh(p.adapted_.covs)[..., 0] >= floor
+    torch.testing.assert_close(got.covs[own], p.adapted_.covs[own], rtol=1e-9, atol=1e-12)
+    assert torch.all(torch.linalg.eigvalsh(got.covs)[..., 0] >= floor * (1 - 1e-9))
+    assert p.lambda_bar is p.thmm.params_
+
+
+def test_parametrisation_and_infer_import_no_higher_layer():
+    """theta -> lambda (parametrisation/) and the inference routines (infer/) import only
+    ops, distributions and each other: never the estimators (models/), the library or the
+    system."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "phmm_pyro"
+    allowed = {"parametrisation": ("ops", "parametrisation"),
+               "infer": ("ops", "distributions", "infer")}
+    for layer, ok in allowed.items():
+        for path in (root / layer).rglob("*.py"):
+            depth = len(path.relative_to(root).parts) - 1
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ImportFrom) and node.level:
+                    parts = path.relative_to(root).parts[:depth - node.level + 1]
+                    target = ".".join([*parts, *(node.module or "").split(".")]).strip(".")
+                    assert target.split(".")[0] in ok, (str(path), target)
+                if isinstance(node, ast.Import | ast.ImportFrom) and not getattr(node, "level", 0):
+                    names = [a.name for a in node.names] if isinstance(node, ast.Import) \
+                        else [node.module]
+                    assert not any(n.startswith("phmm_pyro") for n in names), (str(path), names)
