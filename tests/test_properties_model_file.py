@@ -10,7 +10,8 @@ dtype, shape or values changed - gives one of two outcomes, never a third:
   finite motion or the library's own one-line refusal.
 
 Never another exception, never an import or a call of anything the file names, never a
-half-written file. The case counts are in ``CASES`` (the default run) and ``-m slow``.
+half-written file. The case counts are in ``CASES`` (the default run) and ``-m slow``;
+queries (sentence, environment, strict) get the same either-or (``QUERY_CASES``).
 """
 
 import hashlib
@@ -218,3 +219,62 @@ def test_edited_model_files_are_refused_in_one_line_or_load_meaningfully(origina
 def test_edited_model_files_many_cases(original):
     seen = run_property(original, SLOW_CASES)
     assert sum(seen.values()) == SLOW_CASES
+
+
+@pytest.fixture(scope="module")
+def loaded(original, tmp_path_factory):
+    header, tensors, meta = original
+    path = tmp_path_factory.mktemp("prop_model") / "m.safetensors"
+    write(path, header, tensors, meta)
+    return MotionLanguageSystem.load(path)
+
+
+WORDS = st.sampled_from(["turn", "left", "right", "go", "straight", "behind", "the", "box",
+                         "fast", "slow", "to", "of", "${oc.env:HOME}", "!!!", "", "and"])
+PRIMITIVES = st.sampled_from(["turn left", "go straight", "go behind the box right",
+                              "go to the left of the box"])
+SENTENCES = st.one_of(
+    PRIMITIVES, st.tuples(PRIMITIVES, st.lists(WORDS, max_size=3)).map(
+        lambda p: " ".join([p[0], *p[1]])),
+    st.lists(WORDS, max_size=6).map(" ".join), st.text(max_size=20), st.none(), st.integers())
+ENV_VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                       st.sampled_from([-5.0, 0.0, 1e-17, 1e308, 2.0]), st.booleans(),
+                       st.text(max_size=3), st.none())
+ENVS = st.one_of(st.fixed_dictionaries({"box_size": st.floats(0.5, 6.0)}),
+                 st.fixed_dictionaries({"box_size": ENV_VALUES}),
+                 st.dictionaries(st.sampled_from(["box_size", "mass", ""]), ENV_VALUES,
+                                 max_size=2))
+QUERY_CASES = 150
+SLOW_QUERY_CASES = 1500
+
+
+def run_queries(loaded, n):
+    seen = {}
+
+    @settings(max_examples=n, deadline=None, derandomize=True, database=None,
+              suppress_health_check=list(HealthCheck))
+    @given(sentence=SENTENCES, env=ENVS, strict=st.booleans())
+    def prop(sentence, env, strict):
+        try:
+            res = loaded.generate(sentence, env, strict=strict)
+        except PhmmError as e:
+            assert "\n" not in str(e).strip()
+            seen["refused"] = seen.get("refused", 0) + 1
+            return
+        xy = res.trajectory[["x", "y"]].to_numpy()
+        assert np.isfinite(xy).all() and math.isfinite(res.duration) and res.duration > 0
+        assert all(isinstance(w, str) and "\n" not in w for w in res.warnings)
+        seen["generated"] = seen.get("generated", 0) + 1
+
+    prop()
+    print(f"\nqueries: {sum(seen.values())} cases: {seen}", file=sys.stderr)
+    assert sum(seen.values()) == n and seen.get("generated", 0) > 0
+
+
+def test_queries_are_refused_in_one_line_or_give_a_finite_motion(loaded):
+    run_queries(loaded, QUERY_CASES)
+
+
+@pytest.mark.slow
+def test_queries_many_cases(loaded):
+    run_queries(loaded, SLOW_QUERY_CASES)
