@@ -74,7 +74,8 @@ def check_writable(path: str | os.PathLike, what: str = "output",
 
 def _remove_stale(target: Path) -> None:
     now = time.time()
-    for p in target.parent.glob(f".{target.name}.*.tmp"):
+    pattern = f".{target.name}.*.tmp"
+    for p in [*target.parent.glob(pattern), *target.parent.glob(pattern + target.suffix)]:
         with contextlib.suppress(OSError):
             if now - p.stat().st_mtime > STALE_TMP_SECONDS:
                 p.unlink()
