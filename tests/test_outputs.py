@@ -445,8 +445,10 @@ def test_default_model_must_show():
     data = make_navigation_dataset(seed=0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        system = MotionLanguageSystem.fit(data, config={"data": {**NAV,
-                                                                 "n_per_primitive": 25}})
+        config = {"data": {**NAV, "n_per_primitive": 25}}
+        # the scene's obstacles are injected, as the commands do (cli.common.load_system)
+        system = MotionLanguageSystem.fit(data, config=config,
+                                          obstacles=scenario_from_config(config).obstacles)
     for box in (1e9, 1000.0, 0.0, -5.0):
         for prim in system.primitives:
             try:
