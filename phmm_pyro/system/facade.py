@@ -27,7 +27,7 @@ from ..io.model_file import SystemState, load_system, save_system
 from ..language import BigramModel, make_language_model
 from ..language.motion_language import Recognition
 from .errors import GenerationError, QueryKeyError, QueryTypeError
-from .library import PrimitiveLibrary, check_fit_inputs, columns_frame, fit_library
+from .library import FrameOnAccess, PrimitiveLibrary, check_fit_inputs, fit_library
 from .policy import (
     GenerationPolicy,
     bound_motion,
@@ -51,7 +51,7 @@ __all__ = ["GenerationResult", "MotionLanguageSystem"]
 
 
 @dataclass
-class GenerationResult:
+class GenerationResult(FrameOnAccess):
     """The answer to "sentence + environment -> trajectory".
 
     Attributes
@@ -101,14 +101,6 @@ class GenerationResult:
     ambiguous: bool = False
     ambiguity: str | None = None
     warnings: list = field(default_factory=list)
-
-    @property
-    def trajectory(self) -> pd.DataFrame:
-        """The columns as a DataFrame (built once, on first access)."""
-        frame = self.__dict__.get("_frame")
-        if frame is None:
-            frame = self.__dict__["_frame"] = columns_frame(self.columns)
-        return frame
 
     @property
     def positions(self) -> np.ndarray:

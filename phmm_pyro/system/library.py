@@ -27,7 +27,7 @@ from ..phmm import ADAPTABLE, Parameterisation, ParametricHMM, fit_dependency
 from .errors import QueryKeyError
 from .query import check_env_values
 
-__all__ = ["GeneratedMotion", "PrimitiveLibrary", "check_fit_inputs", "columns_frame",
+__all__ = ["FrameOnAccess", "GeneratedMotion", "PrimitiveLibrary", "check_fit_inputs", "columns_frame",
            "few_demo_dataset", "fit_library", "mean_start_pose"]
 
 
@@ -36,8 +36,21 @@ def columns_frame(columns: Mapping[str, np.ndarray]) -> pd.DataFrame:
     return pd.DataFrame(np.column_stack(list(columns.values())), columns=list(columns))
 
 
+class FrameOnAccess:
+    """``trajectory``: a class's ``columns`` as a DataFrame, built once on first access
+    (generation itself never builds one)."""
+
+    @property
+    def trajectory(self) -> pd.DataFrame:
+        """Columns t, x, y[, z], speed and the encoder's features (built once, on access)."""
+        frame = self.__dict__.get("_frame")
+        if frame is None:
+            frame = self.__dict__["_frame"] = columns_frame(self.columns)
+        return frame
+
+
 @dataclass
-class GeneratedMotion:
+class GeneratedMotion(FrameOnAccess):
     """A generated motion in task space.
 
     ``columns`` maps t, x, y (and z for 3-D motions), speed and the encoder's other
@@ -51,14 +64,6 @@ class GeneratedMotion:
     duration: float
     parameterisation: Parameterisation
     index: int = 0  # this motion's query in ``parameterisation`` (batched generation)
-
-    @property
-    def trajectory(self) -> pd.DataFrame:
-        """Columns t, x, y[, z], speed and the encoder's features (built once, on access)."""
-        frame = self.__dict__.get("_frame")
-        if frame is None:
-            frame = self.__dict__["_frame"] = columns_frame(self.columns)
-        return frame
 
     @property
     def xy(self) -> np.ndarray:
