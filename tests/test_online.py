@@ -214,7 +214,7 @@ def test_encoder_memory_is_bounded():
     enc = OnlineInvariantEncoder(window=10.0, max_samples=16)
     for k in range(500):
         enc.update(k * 0.001, 0.001 * k, 0.0)
-    assert len(enc._buf) == 16
+    assert enc._hi - enc._lo == 16 and enc._a.shape[0] == 32  # a ring of 2 x 16 rows
 
 
 @pytest.mark.parametrize("sample, problem", [
@@ -472,7 +472,7 @@ def test_duration_aware_emissions_equal_the_gaussian_density(phase_system):
                                                                                D))
     rng = np.random.default_rng(3)
     for t, v, f in rng.uniform([0.0, 0.0, -1.0], [6.0, 1.2, 1.0], (5, 3)):
-        got = rec.bank.emissions(t, v, f)  # (P, J, N), K == 1
+        got = rec.bank.emissions(t, np.array([v, f]))  # (P, J, N), K == 1
         tau = t / rec.durations_
         x = torch.as_tensor(np.stack(np.broadcast_arrays(tau, v, f), -1))  # (J, D)
         want = mvn.log_prob(x[None, :, None, None, :])[..., 0].numpy()
@@ -521,7 +521,7 @@ def test_demo_paths_is_the_mixture_over_demos_at_the_same_time():
                                bandwidth=0.5)
     stream = [(0.0, 0.0, 0.0), (0.7, 0.01, 0.5), (1.9, 0.05, 1.3), (5.0, 0.2, 2.0)]
     for t, x, y in stream:
-        dp.update(t, x, y)
+        dp.update(t, (x, y))
     E = np.array([e[0] for p in demos for e, _ in demos[p]])
     h = 0.5 * E.std()
     length = np.mean([np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()

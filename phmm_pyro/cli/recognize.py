@@ -5,7 +5,8 @@ and disagreement with what was said.
         [sentence="go behind the box left"] out=recognized.csv [plot=recognized.png]
 
 ``out=`` is required (nothing is written into the working directory unasked). FILE.csv
-has columns t, x, y (and z for a 3-D model; one trajectory; ``demo_id=ID`` picks one from a dataset file).
+has columns t, x, y (and z for a 3-D model: planar and 3-D models, every features
+option, are recognised online; one trajectory; ``demo_id=ID`` picks one from a dataset file).
 The samples are streamed one at a time through :class:`phmm_pyro.online.OnlineRecognizer`
 (what a control loop would do); the output CSV has one row per sample: t, the posterior of
 every primitive, best, phase, elapsed, duration and disagreement (against the primitive the
@@ -47,11 +48,7 @@ def recognize(cfg):
     plot = check_output_path(cfg.get("plot"), "plot", (".png", ".pdf", ".svg"))
     traj = one_trajectory(read_trajectory(path), path, cfg.get("demo_id"))
     system = MotionLanguageSystem.load(model_path, device=cfg.get("device") or "cpu")
-    dim = system.library.dim
-    if dim != 2 and dim not in getattr(OnlineRecognizer, "DIMS", (2,)):
-        # the online recognizer decodes planar invariants; one clear refusal, not a traceback
-        raise UserError(f"{model_path}: a {dim}-D model; online recognition takes planar "
-                        "(2-D) models: use phmm-describe for a 3-D trajectory")
+    dim = system.library.dim  # 2-D or 3-D models, every features option
     cols = ["x", "y", "z"][:dim]
     missing = [c for c in ("t", *cols) if c not in traj.columns]
     if missing:

@@ -79,8 +79,8 @@ class FilterBank:
     def __init__(self, params: THMMParams, dt0, end_state: bool, inv_duration,
                  speed_shift=None, jacobian: bool = False):
         P, N, K, D = params.means.shape
-        if D not in (2, 3):
-            raise ValueError(f"online recognition takes [time, speed(, feature)] models, got "
+        if D < 2:
+            raise ValueError(f"online recognition takes [time, features...] models, got "
                              f"{D} dimensions")
         inv_d = np.asarray(inv_duration, dtype=np.float64)
         J = len(inv_d)
@@ -133,20 +133,23 @@ class FilterBank:
         self.log_stay = log_stay[:, None, :]  # (P, 1, N)
         self.log_move = log_move[:, None, :-1]  # (P, 1, N - 1)
 
-    def emissions(self, t, speed, feature):
+    def emissions(self, t, values):
         """Emission log-likelihoods (P, J, N) of one sample at ``t`` s since the start.
 
-        ``feature`` is a number, or one per primitive (P,) (a per-primitive reference).
+        ``values``: the sample's features (F,), or one row per primitive (P, F) (a
+        per-primitive reference).
         """
         P, J, N, K = self.shape
-        if not isinstance(feature, np.ndarray):
-            x = np.array((t, speed, feature)[:self.D]) - self.shift
+        if values.ndim == 1:
+            x = np.empty(self.D)
+            x[0] = t
+            x[1:] = values
+            x -= self.shift
             lb = (quadratic_features(x, True) @ self._W).reshape(P, J, N, K)
         else:
             x = np.empty((P, self.D))
-            x[:, 0], x[:, 1] = t, speed
-            if self.D > 2:
-                x[:, 2] = np.ravel(feature)
+            x[:, 0] = t
+            x[:, 1:] = values
             phi = quadratic_features(x - self.shift, True)  # (P, Q)
             lb = np.matmul(phi[:, None, :], self._Wp)[:, 0].reshape(P, J, N, K)
         return lb[..., 0] if K == 1 else logsumexp(lb, -1)

@@ -18,15 +18,24 @@ from ..ops.kinematics import path_length
 
 __all__ = ["DemoPaths", "PositionModel", "mean_path_length"]
 
-def mean_path_length(system, primitives) -> float:
-    """Mean planar path length of the demos stored with ``system`` (the scale of the
-    position channels' spreads)."""
-    return max(float(np.mean([path_length(np.asarray(xy)[:, :2]) for p in primitives
+def mean_path_length(system, primitives, dim: int = 2) -> float:
+    """Mean path length (of the first ``dim`` coordinates) of the demos stored with
+    ``system`` (the scale of the position channels' spreads)."""
+    return max(float(np.mean([path_length(np.asarray(xy)[:, :dim]) for p in primitives
                               for _, xy in system.demo_paths(p)])), 1e-9)
 
 
-def _weights_2d(mean, cov) -> np.ndarray:
-    """(..., 7) weights of ``log N(x | mean, cov)`` on ``quadratic_features(x)`` (planar)."""
+def _model_dim(system) -> int:
+    return int(getattr(system.library, "dim", 2))
+
+
+def _pairs(D):
+    """The products x_i x_j, i <= j, in the order of the planar tables ((0,0), (0,1), ...)."""
+    return [(i, j) for i in range(D) for j in range(i, D)]
+
+
+def _weights(mean, cov) -> np.ndarray:
+    """(..., 1 + D + D^2) weights of ``log N(x | mean, cov)`` on ``quadratic_features(x)``."""
     # NumPy in, NumPy out: computed on the CPU (the recognizer's per-sample arrays live there)
     return gaussian_weights(torch.as_tensor(mean, dtype=torch.float64, device="cpu"),
                             torch.as_tensor(cov, dtype=torch.float64, device="cpu"),
@@ -46,24 +55,26 @@ class PositionModel:
     knows (where a motion of this primitive is at this point of it), as a density: the
     time warps and lateral deviations of the demos are its spread; the environment moves its
     mean (a wider box, a wider detour). The invariant tHMM features (speed, heading) discard
-    it. Planar: the first two coordinates.
+    it. D = 2 or 3 coordinates (the model's).
 
-    ``log_prob(tau (J,), dx, dy)`` gives the log-density (P, J) for phases ``min(tau, 1)``
+    ``log_prob(tau (J,), dx, dy[, dz])`` gives the log-density (P, J) for phases ``min(tau, 1)``
     on a grid of ``n_grid`` phases (nearest grid point for the covariance, linear
-    interpolation for the mean). ``start_log_prob(x, y)`` (P,) is the density of where the
+    interpolation for the mean). ``start_log_prob(x, y[, z])`` (P,) is the density of where the
     motion starts, in absolute coordinates (the demos' start mean and covariance plus the
     floor), taken once, at the first sample: nothing in navigation (every demo starts at
     the origin), much on LASA (each shape starts in its own region).
     """
 
     def __init__(self, mean, cov, start_mean=None, start_cov=None):
-        mean = np.asarray(mean, dtype=np.float64)  # (P, G, 2)
-        cov = np.asarray(cov, dtype=np.float64)  # (P, G, 2, 2)
-        if mean.ndim != 3 or mean.shape[-1] != 2 or cov.shape != mean.shape + (2,):
-            raise ValueError(f"expected mean (P, G, 2) and cov (P, G, 2, 2), got "
-                             f"{mean.shape} and {cov.shape}")
-        det = cov[..., 0, 0] * cov[..., 1, 1] - cov[..., 0, 1] * cov[..., 1, 0]
-        if not (np.isfinite(mean).all() and np.isfinite(cov).all() and (det > 0).all()):
+        mean = np.asarray(mean, dtype=np.float64)  # (P, G, D)
+        cov = np.asarray(cov, dtype=np.float64)  # (P, G, D, D)
+        D = mean.shape[-1] if mean.ndim == 3 else 0
+        if D not in (2, 3) or cov.shape != mean.shape + (D,):
+            raise ValueError(f"expected mean (P, G, D) and cov (P, G, D, D), D = 2 or 3, "
+                             f"got {mean.shape} and {cov.shape}")
+        self.D = D
+        finite = np.isfinite(mean).all() and np.isfinite(cov).all()
+        if not (finite and (np.linalg.eigvalsh(cov)[..., 0] > 0).all()):
             raise ValueError("position model: non-finite mean or singular covariance")
         self.mean = mean
         self.cov = cov
@@ -71,25 +82,29 @@ class PositionModel:
         if start_mean is not None:
             sm = np.asarray(start_mean, dtype=np.float64)
             sc = np.asarray(start_cov, dtype=np.float64)
-            if sm.shape != (mean.shape[0], 2) or sc.shape != (mean.shape[0], 2, 2) or not (
+            if sm.shape != (mean.shape[0], D) or sc.shape != (mean.shape[0], D, D) or not (
                     np.isfinite(sm).all() and np.isfinite(sc).all() and
                     (np.linalg.det(sc) > 0).all()):
                 raise ValueError("position model: bad start mean or covariance")
             self.start_mean, self.start_cov = sm, sc
         self._G = mean.shape[1]
-        # Grid-major tables, one row gather each per hypothesis and sample: (G, 4, P) the
-        # mean at g and its increment to g + 1 (linear interpolation), and (G, 4, P) the
-        # precision entries and log-normaliser at g (nearest grid point).
-        m = mean.transpose(1, 0, 2)  # (G, P, 2)
+        # Grid-major tables, one row gather each per hypothesis and sample: (G, 2 D, P) the
+        # mean at g and its increment to g + 1 (linear interpolation), per coordinate, and
+        # (G, D (D + 1) / 2 + 1, P) the precision entries and log-normaliser at g (nearest
+        # grid point).
+        m = mean.transpose(1, 0, 2)  # (G, P, D)
         dm = np.concatenate([np.diff(m, axis=0), np.zeros_like(m[:1])], 0)
-        self._lin = np.ascontiguousarray(np.stack([m[..., 0], dm[..., 0], m[..., 1],
-                                                   dm[..., 1]], 1))
-        # log N(r | 0, S) = W . [1, r, vec(r r^T)]: the quadratic terms and the constant.
-        W = _weights_2d(np.zeros(2), cov)  # (P, G, 7)
-        self._near = np.ascontiguousarray(np.stack([
-            W[..., 3], W[..., 4] + W[..., 5], W[..., 6], W[..., 0]], 1).transpose(2, 1, 0))
+        self._lin = np.ascontiguousarray(np.stack(
+            [a for d in range(D) for a in (m[..., d], dm[..., d])], 1))
+        # log N(r | 0, S) = W . [1, r, vec(r r^T)]: the quadratic terms (r_i r_j, i <= j,
+        # the symmetric pair folded) and the constant.
+        W = _weights(np.zeros(D), cov)  # (P, G, 1 + D + D^2)
+        self._pairs = _pairs(D)
+        quad = [W[..., 1 + D + i * D + j] + W[..., 1 + D + j * D + i] if i != j else
+                W[..., 1 + D + i * D + i] for i, j in self._pairs]
+        self._near = np.ascontiguousarray(np.stack(quad + [W[..., 0]], 1).transpose(2, 1, 0))
         self._start_w = None if self.start_mean is None else \
-            _weights_2d(self.start_mean, self.start_cov)  # (P, 7)
+            _weights(self.start_mean, self.start_cov)  # (P, 7)
 
     @classmethod
     def from_system(cls, system, primitives, env, floor: float = 0.005, n_grid: int = 101,
@@ -101,15 +116,16 @@ class PositionModel:
         grid = np.linspace(0.0, 1.0, n_grid)
         if not all(system.demo_paths(p) for p in primitives):
             return None
+        D = _model_dim(system)
         # One floor for every primitive: a floor that grew with each primitive's own path
         # length would favour the short ones wherever all primitives agree (the start).
-        var_floor = (floor * mean_path_length(system, primitives)) ** 2
+        var_floor = (floor * mean_path_length(system, primitives, D)) ** 2
         means, covs, starts = [], [], []
         for p in primitives:
             paths = system.demo_paths(p)
             E = np.stack([np.asarray(e, dtype=np.float64).reshape(-1) for e, _ in paths])
-            Y = np.stack([cls._on_grid(np.asarray(xy, dtype=np.float64)[:, :2], grid)
-                          for _, xy in paths])  # (n, G, 2)
+            Y = np.stack([cls._on_grid(np.asarray(xy, dtype=np.float64)[:, :D], grid)
+                          for _, xy in paths])  # (n, G, D)
             n = len(paths)
             # Standardised environment, centred on the query: the intercept is the
             # prediction. Ridge on the slopes (none on the intercept).
@@ -118,17 +134,17 @@ class PositionModel:
             X = np.column_stack([np.ones(n), (E - q) / scale]) if E.shape[1] else np.ones((n, 1))
             reg = np.diag([0.0] + [ridge] * (X.shape[1] - 1))
             coef = np.linalg.solve(X.T @ X + reg, X.T @ Y.reshape(n, -1))  # (k, G*2)
-            res = (Y.reshape(n, -1) - X @ coef).reshape(n, len(grid), 2)
+            res = (Y.reshape(n, -1) - X @ coef).reshape(n, len(grid), D)
             dof = max(n - np.linalg.matrix_rank(X), 1)
             cov = np.einsum("ngi,ngj->gij", res, res) / dof
-            cov = cov + var_floor * np.eye(2)
-            means.append(coef[0].reshape(len(grid), 2))
+            cov = cov + var_floor * np.eye(D)
+            means.append(coef[0].reshape(len(grid), D))
             covs.append(cov)
             # Where this primitive's demos start (absolute: the frame the environment is
             # described in); a single demo gets the floor.
-            x0 = np.stack([np.asarray(xy, dtype=np.float64)[0, :2] for _, xy in paths])
-            starts.append((x0.mean(0), np.cov(x0.T, bias=True).reshape(2, 2) +
-                           var_floor * np.eye(2)))
+            x0 = np.stack([np.asarray(xy, dtype=np.float64)[0, :D] for _, xy in paths])
+            starts.append((x0.mean(0), np.cov(x0.T, bias=True).reshape(D, D) +
+                           var_floor * np.eye(D)))
         return cls(np.stack(means), np.stack(covs), np.stack([m for m, _ in starts]),
                    np.stack([c for _, c in starts]))
 
@@ -137,27 +153,32 @@ class PositionModel:
         """A path's displacement from its start at phases ``grid`` (its index over its
         length: the stored paths are thinned uniformly in time)."""
         if len(xy) == 1:
-            return np.zeros((len(grid), 2))
+            return np.zeros((len(grid), xy.shape[1]))
         u = np.linspace(0.0, 1.0, len(xy))
         d = xy - xy[0]
-        return np.column_stack([np.interp(grid, u, d[:, 0]), np.interp(grid, u, d[:, 1])])
+        return np.column_stack([np.interp(grid, u, d[:, i]) for i in range(xy.shape[1])])
 
-    def start_log_prob(self, x, y):
-        """log N((x, y); start mean_p, start cov_p), shape (P,) (0 without a start model)."""
+    def start_log_prob(self, *coords):
+        """log N((x, y[, z]); start mean_p, start cov_p), shape (P,) (0 without a start
+        model)."""
         if self.start_mean is None:
             return np.zeros(self.mean.shape[0])
-        return self._start_w @ quadratic_features(np.array([x, y], dtype=np.float64))
+        return self._start_w @ quadratic_features(np.array(coords, dtype=np.float64))
 
-    def log_prob(self, tau, dx, dy):
-        """log N((dx, dy); a_p(tau_j), S_p(tau_j)), shape (P, J)."""
+    def log_prob(self, tau, *disp):
+        """log N((dx, dy[, dz]); a_p(tau_j), S_p(tau_j)), shape (P, J)."""
+        if len(disp) != self.D:
+            raise ValueError(f"expected {self.D} displacement coordinates, got {len(disp)}")
         u = np.minimum(np.asarray(tau, dtype=np.float64), 1.0) * (self._G - 1)
         lo = u.astype(np.int64)  # u >= 0
         w = (u - lo)[:, None]
-        lin = self._lin[lo]  # (J, 4, P)
+        lin = self._lin[lo]  # (J, 2 D, P)
         near = self._near[np.rint(u).astype(np.int64)]
-        a = dx - (lin[:, 0] + w * lin[:, 1])  # (J, P)
-        b = dy - (lin[:, 2] + w * lin[:, 3])
-        return (near[:, 3] + near[:, 0] * a * a + near[:, 1] * a * b + near[:, 2] * b * b).T
+        r = [c - (lin[:, 2 * i] + w * lin[:, 2 * i + 1]) for i, c in enumerate(disp)]  # (J, P)
+        out = near[:, -1]
+        for k, (i, j) in enumerate(self._pairs):
+            out = out + near[:, k] * r[i] * r[j]
+        return out.T
 
 
 class DemoPaths:
@@ -173,7 +194,7 @@ class DemoPaths:
     """
 
     def __init__(self, disp, lengths, durations, owner, log_w, sigma, n_primitives):
-        self.disp = np.asarray(disp, dtype=np.float64)  # (D, L, 2), padded with the end
+        self.disp = np.asarray(disp, dtype=np.float64)  # (n_demos, L, dim), end-padded
         n = np.asarray(lengths, dtype=np.int64)  # (D,) points of each demo
         self.durations = np.asarray(durations, dtype=np.float64)  # (D,) s
         self.owner = np.asarray(owner, dtype=np.int64)  # (D,) sorted
@@ -186,12 +207,13 @@ class DemoPaths:
         step = self.durations / np.maximum(n - 1, 1)
         self._inv_step = 1.0 / np.where(step > 0, step, 1.0)
         # Flat tables: one 1-d gather per coordinate and sample.
-        self._x = np.ascontiguousarray(self.disp[..., 0]).ravel()
-        self._y = np.ascontiguousarray(self.disp[..., 1]).ravel()
+        self._tables = [np.ascontiguousarray(self.disp[..., i]).ravel()
+                        for i in range(self.disp.shape[-1])]
         self._base = np.arange(len(self.owner)) * self._L
         self._top = n - 1.0
-        W = _weights_2d(np.zeros(2), self.sigma2 * np.eye(2))  # isotropic: c + h |r|^2
-        self._c, self._h = float(W[0]), float(W[3])
+        dim = self.disp.shape[-1]
+        W = _weights(np.zeros(dim), self.sigma2 * np.eye(dim))  # isotropic: c + h |r|^2
+        self._c, self._h = float(W[0]), float(W[1 + dim])
         self.reset()
 
     def reset(self):
@@ -204,13 +226,14 @@ class DemoPaths:
         names = tuple(system.library.env_names)
         q = np.array([float(env[e]) for e in names], dtype=np.float64)
         disp, owner, envs, durs = [], [], [], []
+        dim = _model_dim(system)
         for i, p in enumerate(primitives):
             paths = system.demo_paths(p)
             d = system.demo_statistics(p).get("durations")
             if not paths or d is None or len(d) != len(paths):
                 return None
             for (e, xy), T in zip(paths, d, strict=True):
-                xy = np.asarray(xy, dtype=np.float64)[:, :2]
+                xy = np.asarray(xy, dtype=np.float64)[:, :dim]
                 disp.append(xy - xy[0])
                 owner.append(i)
                 envs.append(np.asarray(e, dtype=np.float64).reshape(-1))
@@ -227,25 +250,34 @@ class DemoPaths:
             m = owner == i
             log_w[m] -= np.logaddexp.reduce(log_w[m])
         return cls(pad, [len(x) for x in disp], durs, owner, log_w,
-                   sigma * mean_path_length(system, primitives), len(primitives))
+                   sigma * mean_path_length(system, primitives, dim), len(primitives))
 
-    def update(self, t, dx, dy, weight=None):
-        """Take the displacement (dx, dy) at time ``t`` since the start."""
+    def update(self, t, disp, weight=None):
+        """Take the displacement ``disp`` (dx, dy[, dz]) at time ``t`` since the start."""
         u = np.minimum(t * self._inv_step, self._top)
         lo = np.minimum(u.astype(np.int64), self._L - 2)
         f = u - lo
         i = self._base + lo
-        x0, y0 = self._x.take(i), self._y.take(i)
-        ex = dx - (x0 + f * (self._x.take(i + 1) - x0))
-        ey = dy - (y0 + f * (self._y.take(i + 1) - y0))
-        ll = self._h * (ex * ex + ey * ey) + self._c
+        i1 = i + 1
+        sq = None
+        for c, tab in zip(disp, self._tables, strict=True):
+            c0 = tab.take(i)
+            e = c - (c0 + f * (tab.take(i1) - c0))
+            sq = e * e if sq is None else sq + e * e
+        ll = self._h * sq + self._c
         if weight is not None:
             ll = ll * weight[self.owner]
         self.acc += ll
 
-    def log_prob(self, weight: float = 1.0):
-        """log sum_d w_d exp(weight * acc_d) per primitive, (P,)."""
-        z = self.log_w + weight * self.acc
-        m = np.maximum.reduceat(z, self._starts)
-        return m + np.log(np.add.reduceat(exp_floor(z - m[self.owner]), self._starts))
+    def log_prob(self, weight=1.0):
+        """log sum_d w_d exp(weight * acc_d) per primitive, (P,); for a sequence of W
+        weights (the posterior's and the rule's at once), (W, P)."""
+        if np.ndim(weight) == 0:
+            z = self.log_w + weight * self.acc
+            m = np.maximum.reduceat(z, self._starts)
+            return m + np.log(np.add.reduceat(exp_floor(z - m[self.owner]), self._starts))
+        z = self.log_w + np.asarray(weight, dtype=np.float64)[:, None] * self.acc
+        m = np.maximum.reduceat(z, self._starts, axis=1)
+        return m + np.log(np.add.reduceat(exp_floor(z - m[:, self.owner]), self._starts,
+                                          axis=1))
 

@@ -11,7 +11,6 @@ import pandas as pd
 import torch
 
 from ..data import DemonstrationFormatError
-from ..invariants import decode
 from ..ops.backend import exp_floor, logsumexp
 from ..ops.chain import remaining_steps, stay_of
 from ..ops.kinematics import path_length
@@ -96,10 +95,9 @@ class OnlineRecognizer:
             raise TypeError(f"config must be a RecognizerConfig, got {type(cfg).__name__}")
         self.config = cfg
         lib = system.library
-        if getattr(lib, "dim", 2) != 2 or not hasattr(lib.encoder, "moving_fraction"):
-            raise ValueError("online recognition takes planar motions encoded as speed and "
-                             "heading, curvature or angular rate (not features=position or "
-                             "3-D models: describe recognises those offline)")
+        self.dim = int(getattr(lib, "dim", 2))
+        # What the model observes: the encoder's kinds (speed, angle, signed, position).
+        self.kinds = tuple(lib.encoder.kinds(self.dim))
         self.system, self.library = system, lib
         self.env = dict(env or {})
         self.sentence = sentence
@@ -132,7 +130,9 @@ class OnlineRecognizer:
         self._dt0 = np.array([m.sample_period() for m in thmms])
         self._expected = np.array([m.expected_duration(q)
                                    for m, q in zip(thmms, pars, strict=True)])
-        self.duration_aware = cfg.duration_aware and self.time_axis == "phase"
+        # (duration-aware states move a speed channel: none with features=position)
+        self.duration_aware = cfg.duration_aware and self.time_axis == "phase" and \
+            self.kinds[0] == "speed"
         if self.time_axis == "absolute":
             self.durations_ = np.array([np.nan])
             self.log_duration_prior_ = np.zeros((len(thmms), 1))
@@ -162,17 +162,20 @@ class OnlineRecognizer:
                                self.speed_shift_, cfg.jacobian)
         self._stay = stay_of(self.parameters.trans).numpy()
         base = lib.encoder
+        moving = cfg.moving_speed
+        if moving is None:  # a fraction of the slowest primitive's peak state speed
+            moving = max(getattr(base, "moving_fraction", 0.2) * min(
+                float(m.lambda_bar.means[..., 1].max()) for m in phmms), 1e-6) \
+                if self.kinds[0] == "speed" else 1e-6
         self.encoder = OnlineInvariantEncoder(
             features=base.features, window=cfg.window, polyorder=cfg.polyorder,
-            max_samples=cfg.max_samples,
-            moving_speed=cfg.moving_speed if cfg.moving_speed is not None else max(
-                base.moving_fraction * min(float(m.lambda_bar.means[..., 1].max())
-                                          for m in phmms), 1e-6),
+            max_samples=cfg.max_samples, moving_speed=moving,
             ref_distance=cfg.ref_distance if cfg.ref_distance is not None else
-            _ref_distance(base, thmms, [lib.starts[p] for p in self.primitives]))
+            _ref_distance(base, thmms, [lib.starts[p] for p in self.primitives]),
+            dim=self.dim, smooth_positions=getattr(base, "smoothing", None) is not None)
         self._phi0 = None
-        if cfg.reference == "start" and base.features == "heading":
-            self._phi0 = np.array([lib.starts[p][2] for p in self.primitives])
+        if cfg.reference == "start" and base.features == "heading" and self.dim == 2:
+            self._phi0 = np.array([lib.starts[p][-1] for p in self.primitives])
         self.position_weight = float(cfg.position_weight)
         self.position_model = None
         if cfg.position and self.time_axis == "phase":
@@ -183,6 +186,8 @@ class OnlineRecognizer:
                                                  sigma=cfg.paths_sigma) \
             if cfg.paths and self.position else None
         self._remainder_models = {}
+        self._rows = np.empty((3,) + self.log_duration_prior_.shape)
+        self._path_weights = np.array([self.position_weight, self.rule.position_weight])
         self.reset()
 
     # Set-up -------------------------------------------------------------------------------
@@ -203,19 +208,21 @@ class OnlineRecognizer:
     def update(self, t, x, y, z=None) -> OnlineEstimate:
         """Take one sample (seconds, metres) and return the current estimate.
 
-        ``z`` is validated and otherwise unused: the invariants are planar.
+        ``z``: required by a 3-D model; for a planar one validated and otherwise unused.
         Raises :class:`~phmm_pyro.data.DemonstrationFormatError` (``bad_value``,
-        ``time_not_increasing``) for a bad sample, which is then not taken.
+        ``time_not_increasing``; ``missing_columns`` for a 3-D model's missing ``z``) for a
+        bad sample, which is then not taken.
         """
-        t, x, y = check_sample(self._n, self._t_prev, t, x, y, z)
-        speed, feat = self.encoder.update(t, x, y)
+        t, coords = check_sample(self._n, self._t_prev, t, x, y, z, self.dim)
+        values = self.encoder.update(t, *coords)
         if self._phi0 is not None:
             # Relative heading from each primitive's known start heading (reference="start").
             h = self.encoder.heading
             feat = np.zeros(len(self.primitives)) if h is None else h - self._phi0
+            values = np.column_stack([np.full(len(feat), values[0]), feat])
         weight = None
         if self._t0 is None:
-            self._t0, self._x0 = t, (x, y)
+            self._t0, self._x0 = t, coords
         elif self.config.rate_adapt:
             dt = t - self._t_prev
             if abs(dt - self._dt_last) > 1e-9 * dt:  # a new sample period: new transitions
@@ -224,9 +231,9 @@ class OnlineRecognizer:
                 self._weight = self.bank.rate[:, None, None]
             weight = self._weight
         trel = t - self._t0
-        lb = self.bank.emissions(trel, speed, feat)  # (P, J, N)
+        lb = self.bank.emissions(trel, values)  # (P, J, N)
         if self.position_model is not None:
-            self._position_update(trel, x, y, weight)
+            self._position_update(trel, coords, weight)
         if weight is not None:  # evidence per second, not per sample
             lb = lb * weight
         self.bank.step(lb)
@@ -235,51 +242,61 @@ class OnlineRecognizer:
         self._last = self._estimate(t, trel)
         return self._last
 
-    def _position_update(self, trel, x, y, weight):
+    def _position_update(self, trel, coords, weight):
         """Where the motion is: one more emission, given the primitive and the duration
         hypothesis. Every state of a hypothesis gets the same term, so it is kept apart,
         (P, J), and weighted when the estimate is formed: the recognition and the
         disagreement rule weigh it differently."""
-        dx, dy = x - self._x0[0], y - self._x0[1]
+        disp = [c - c0 for c, c0 in zip(coords, self._x0, strict=True)]
         tau = trel * self._inv_d
-        pl = self.position_model.log_prob(tau, dx, dy) if self.config.template else \
+        pl = self.position_model.log_prob(tau, *disp) if self.config.template else \
             np.zeros((len(self.primitives), len(tau)))
         if weight is not None:
             pl = pl * weight[..., 0]
         if self.paths_model is not None:
-            self.paths_model.update(trel, dx, dy, None if weight is None else weight[:, 0, 0])
+            self.paths_model.update(trel, disp, None if weight is None else weight[:, 0, 0])
         if self._pos is None:  # the first sample: where the motion starts, too
-            pl = pl + self.position_model.start_log_prob(x, y)[:, None]
+            pl = pl + self.position_model.start_log_prob(*coords)[:, None]
         self._pos = pl if self._pos is None else self._pos + pl
 
     def _position(self, weight):
         """The weighted position evidence per (primitive, hypothesis), (P, J) or 0."""
-        return 0.0 if self._pos is None else weight * self._pos
+        if self._pos is None:
+            return 0.0
+        return self._pos if weight == 1.0 else weight * self._pos  # (1 * x is x)
 
     def _estimate(self, t, trel):
         alpha = self.bank.log_alpha
         L = logsumexp(alpha, -1)  # (P, J); the first state is always reachable
-        base = self.log_duration_prior_ + L
+        prior = self.log_duration_prior_
+        base = prior + L
         pos = self._position(self.position_weight)
-        joint = base + pos
         # One log-sum-exp over the hypotheses for the posterior, the rule and the ended
-        # likelihood at once (small arrays: the calls, not the arithmetic, cost).
-        rows = [joint]
+        # likelihood at once, written into one buffer (small arrays: the calls, not the
+        # arithmetic, cost).
+        rows = self._rows
+        joint = np.add(base, pos, out=rows[0])
+        n_rows = 1
         separate_rule = self._pos is not None and \
             self.rule.position_weight != self.position_weight
         if separate_rule:
-            rows.append(base + self._position(self.rule.position_weight))
-        N = alpha.shape[-1]
-        ended_ok = self._n >= N  # the last state needs N samples
+            np.add(base, self._position(self.rule.position_weight), out=rows[1])
+            n_rows = 2
+        ended_ok = self._n >= alpha.shape[-1]  # the last state needs N samples
         if ended_ok:
-            rows.append(self.log_duration_prior_ + self.bank.ended() + pos)
-        out = logsumexp(np.stack(rows), -1)
+            ended = np.add(prior, self.bank.ended(), out=rows[n_rows])
+            ended += pos
+            n_rows += 1
+        out = logsumexp(rows[:n_rows], -1)
         M_hyp = out[0]  # over the hypotheses only: what normalises their posterior
         if self.paths_model is not None:
-            pr = self.paths_model.log_prob(self.position_weight)
+            if separate_rule:  # both weights in one call
+                pr, pr_rule = self.paths_model.log_prob(self._path_weights)
+            else:
+                pr = self.paths_model.log_prob(self.position_weight)
             out = out + pr
             if separate_rule:
-                out[1] += self.paths_model.log_prob(self.rule.position_weight) - pr
+                out[1] += pr_rule - pr
         M = out[0]  # (P,)
         M_rule = out[1] if separate_rule else M
         # the last state cannot be reached in fewer than N samples
@@ -357,9 +374,15 @@ class OnlineRecognizer:
         return predict_remainder(self, primitive, weighting, model, use_sentence)
 
 
-def check_sample(n, t_prev, t, x, y, z=None):
-    """One streamed sample as floats, or :class:`~phmm_pyro.data.DemonstrationFormatError`
-    (``bad_value``, ``time_not_increasing``) naming sample ``n``."""
+def check_sample(n, t_prev, t, x, y, z=None, dim=2):
+    """One streamed sample as ``(t, coords)`` floats (``dim`` coordinates), or
+    :class:`~phmm_pyro.data.DemonstrationFormatError` (``bad_value``,
+    ``time_not_increasing``; ``missing_columns`` for a missing ``z`` of a 3-D model) naming
+    sample ``n``."""
+    if dim == 3 and z is None:
+        raise DemonstrationFormatError(
+            "missing_columns", f"sample {n}: no z (a 3-D model takes t, x, y, z)",
+            source=STREAM)
     vals = {"t": t, "x": x, "y": y} if z is None else {"t": t, "x": x, "y": y, "z": z}
     for k, v in vals.items():
         try:
@@ -376,7 +399,8 @@ def check_sample(n, t_prev, t, x, y, z=None):
         raise DemonstrationFormatError(
             "time_not_increasing", f"sample {n}: t={t!r} does not increase (previous "
             f"t={t_prev!r})", source=STREAM)
-    return t, float(x), float(y)
+    coords = (float(x), float(y), float(z)) if dim == 3 else (float(x), float(y))
+    return t, coords
 
 
 def _ref_distance(base, thmms, starts):
@@ -385,9 +409,9 @@ def _ref_distance(base, thmms, starts):
     path length stands in for it."""
     lengths = []
     for thmm, start in zip(thmms, starts, strict=True):
-        t, mean, _ = thmm.generate()
-        lengths.append(path_length(decode(t, mean[:, 0], mean[:, 1], base.features, start)))
-    return float(min(base.ref_distance, 0.1 * min(lengths)))
+        t, mean, _ = thmm.generate()  # the reference heading: horizontal, as offline
+        lengths.append(path_length(base.decode_values(t, mean, start)[:, :2]))
+    return float(min(getattr(base, "ref_distance", np.inf), 0.1 * min(lengths)))
 
 
 def recognize_trajectory(recognizer: OnlineRecognizer, t, xy) -> pd.DataFrame:
@@ -399,9 +423,9 @@ def recognize_trajectory(recognizer: OnlineRecognizer, t, xy) -> pd.DataFrame:
     """
     recognizer.reset()
     rows = []
-    for tk, (xk, yk) in zip(np.asarray(t, dtype=np.float64), np.asarray(xy, dtype=np.float64),
-                            strict=True):
-        e = recognizer.update(tk, xk, yk)
+    for tk, pk in zip(np.asarray(t, dtype=np.float64), np.asarray(xy, dtype=np.float64),
+                      strict=True):
+        e = recognizer.update(tk, *pk)
         row = {"t": e.t}
         row.update({f"p[{k}]": v for k, v in e.probabilities.items()})
         row.update(best=e.best, phase=e.phase, elapsed=e.elapsed, duration=e.duration,

@@ -76,8 +76,9 @@ def predict_remainder(rec, primitive=None, weighting="propagate", model="phmm",
     primitive) or else for the primitive's training sentence whose duration fits the motion
     best, and the environment; ``"thmm"``: lambda_bar. ``weighting``: ``"propagate"`` (the
     filtered state pushed through the transitions) or ``"reachable"`` (states not yet left).
-    Returns a DataFrame with columns t (absolute, starting at the current sample), x, y,
-    speed and the invariant feature, like ``generate``'s.
+    Returns a DataFrame with columns t (absolute, starting at the current sample), x, y
+    (and z for a 3-D model), speed and the invariant feature(s) (3-D: and the elevation),
+    like ``generate``'s; with ``features=position`` t and the coordinates.
     """
     est = rec.estimate
     if est is None:
@@ -141,21 +142,27 @@ def predict_remainder(rec, primitive=None, weighting="propagate", model="phmm",
               par.covs.reshape(N * K, D, D), [0], list(range(1, D)),
               torch.as_tensor(tau, dtype=par.means.dtype)[:, None], with_cov=False)
     mean = res.mean.detach().numpy().copy()
-    mean[0] = (rec.encoder.speed, rec.encoder.feature)
+    mean[0] = rec.encoder.values  # from where the motion is now, as it is now
+    t_abs = rec._t0 + tk
+    enc = rec.library.encoder
+    kind = enc.features
+    cols = ["x", "y", "z"][:rec.dim]
+    if kind == "position":  # the features are the positions (decoding is the identity)
+        return pd.DataFrame({"t": t_abs, **{c: mean[:, i] for i, c in enumerate(cols)}})
     speed, feature = mean[:, 0], mean[:, 1]
-    kind = rec.library.encoder.features
     pos = rec.encoder.position
     if kind == "heading":
         phi0 = rec.encoder.reference
         if phi0 is None:
-            phi0 = float(rec.library.starts[prim][2])
+            phi0 = float(rec.library.starts[prim][-1])
     else:
         phi0 = rec.encoder.heading if rec.encoder.heading is not None else float(
-            rec.library.starts[prim][2])
-    t_abs = rec._t0 + tk
+            rec.library.starts[prim][-1])
+    elevation = mean[:, 2] if rec.dim == 3 else None
     if len(t_abs) == 1:
         xy = pos[None]
     else:
-        xy = decode(t_abs, speed, feature, kind, (pos[0], pos[1], phi0))
-    return pd.DataFrame({"t": t_abs, "x": xy[:, 0], "y": xy[:, 1], "speed": speed,
-                         kind: feature})
+        xy = decode(t_abs, speed, feature, kind, (*pos, phi0), elevation)
+    extra = {} if elevation is None else {"elevation": elevation}
+    return pd.DataFrame({"t": t_abs, **{c: xy[:, i] for i, c in enumerate(cols)},
+                         "speed": speed, kind: feature, **extra})
