@@ -2,6 +2,7 @@
 
     python benchmarks/online.py out=online.csv [model_path=MODEL] [test_seed=1]
         [n_per_primitive=10] [scenario.rate=30 scenario.noise=0.001 ...] [data=lasa]
+        [data=reach3d] [features=NAME]
 
 Navigation (default): the system is trained on dataset seed 0 (or read from ``model_path``,
 which must have been trained on seed 0 of the same scenario) and tested on demos of
@@ -28,6 +29,12 @@ Reported, one row per (method, metric, fraction):
 - per-sample update latency (median, p95, mean over every sample of every demo) of the
   online recognizer, and the latency of re-scoring all primitives on the prefix at 50 %.
 
+``features=NAME`` trains with ``conf/features/NAME.yaml`` (heading, curvature,
+angular_rate, direction3d, position; default: the library's heading, direction3d on
+reach3d). ``data=reach3d``: the 3-D reaching scenario, trained on seed ``train_seed`` and
+tested on ``n_per_primitive`` demos per primitive of ``test_seed`` (accuracy, phase,
+remainder and latency; no disagreement figures).
+
 ``data=lasa``: the 30 LASA shapes, trained on demos 0-4 of each, tested on demos 5 and 6;
 accuracy against fraction observed and latency (no remainder or disagreement figures).
 """
@@ -48,7 +55,8 @@ from phmm_pyro.models import ConvergenceWarning
 from phmm_pyro.online import DisagreementRule, OnlineRecognizer, RecognizerConfig
 from phmm_pyro.ops.kinematics import path_length
 
-DEFAULTS = {"out": "online.csv", "model_path": None, "data": "navigation", "train_seed": 0,
+DEFAULTS = {"out": "online.csv", "model_path": None, "data": "navigation", "features": None,
+            "train_seed": 0,
             "test_seed": 1, "n_per_primitive": 10, "scenario": {}, "threads": 1,
             "rule": {"threshold": 0.005, "hold": 0.1, "correlation_time": 0.4}, "durations": 64,
             "recognizer": {}}
@@ -62,7 +70,12 @@ def nearest_demo(train: DemonstrationSet, t, xy) -> str:
     for d in train:
         px = np.interp(t, d.t, d.xy[:, 0])
         py = np.interp(t, d.t, d.xy[:, 1])
-        dist = float(np.hypot(px - xy[:, 0], py - xy[:, 1]).mean())
+        if xy.shape[1] == 2:
+            dist = float(np.hypot(px - xy[:, 0], py - xy[:, 1]).mean())
+        else:  # 3-D
+            pz = np.interp(t, d.t, d.xy[:, 2])
+            dist = float(np.sqrt((px - xy[:, 0]) ** 2 + (py - xy[:, 1]) ** 2 +
+                                 (pz - xy[:, 2]) ** 2).mean())
         if dist < best:
             best, label = dist, d.primitive
     return label
@@ -109,16 +122,17 @@ def run_demo(system, d, cfg_bench, rule):
     lat = np.empty(T)
     cpu = np.empty(T)
     loglik = np.empty((T, len(rec.primitives)))
-    feats = np.empty((T, 2))
+    feats = np.empty((T, len(system.library.encoder.kinds(d.dim))))
+    cols = ["x", "y", "z"][:d.dim]
     rows, rem = [], []
     length = path_length(d.xy)
     for k in range(T):
         c0, t0 = time.thread_time(), time.perf_counter()
-        e = rec.update(d.t[k], d.xy[k, 0], d.xy[k, 1])
+        e = rec.update(d.t[k], *d.xy[k])
         lat[k] = time.perf_counter() - t0
         cpu[k] = time.thread_time() - c0
         loglik[k] = [e.rule_log_likelihood[p] for p in rec.primitives]
-        feats[k] = rec.encoder.speed, rec.encoder.feature
+        feats[k] = rec.encoder.values
         if k in marks:
             rows.append({"fraction": marks[k], "online": e.best, "phase_err":
                          abs(e.phase - d.t[k] / d.t[-1]), "elapsed_err":
@@ -128,7 +142,7 @@ def run_demo(system, d, cfg_bench, rule):
             row = {"fraction": rmarks[k]}
             for tag, r in (("", rec.predict_remainder(e.best, use_sentence=False)),
                            ("said_", rec.predict_remainder(d.primitive))):
-                pred = r[["x", "y"]].to_numpy()
+                pred = r[cols].to_numpy()
                 if len(true) >= 2 and len(pred) >= 2:
                     err = np.linalg.norm(resample_by_arc_length(pred) - resample_by_arc_length(
                         true), axis=1).mean()
@@ -155,6 +169,13 @@ def main():
         train = DemonstrationSet([d for d in data if idx[d.demo_id] < 5])
         test = DemonstrationSet([d for d in data if idx[d.demo_id] >= 5])
         scen = None
+    elif cfg.data == "reach3d":
+        from phmm_pyro.scenarios.reach3d import make_reach_dataset
+
+        train = make_reach_dataset(seed=int(cfg.train_seed))
+        test = make_reach_dataset(seed=int(cfg.test_seed), n_per_primitive=int(
+            cfg.n_per_primitive))
+        scen = None
     else:
         from phmm_pyro.data.navigation import ScenarioConfig, make_navigation_dataset
 
@@ -166,7 +187,16 @@ def main():
         system = MotionLanguageSystem.load(cfg.model_path)
     else:
         t0 = time.time()
-        system = MotionLanguageSystem.fit(train)
+        features = cfg.features or ("direction3d" if cfg.data == "reach3d" else None)
+        if features is None:
+            system = MotionLanguageSystem.fit(train)
+        else:  # as phmm-train's features=NAME (conf/features/NAME.yaml)
+            from hydra.utils import instantiate
+
+            from phmm_pyro.cli import compose_config
+
+            enc = instantiate(compose_config("train", [f"features={features}"]).features)
+            system = MotionLanguageSystem.fit(train, features=enc)
         print(f"trained in {time.time() - t0:.0f} s", flush=True)
     prims = system.primitives
     # Only primitives the model knows can be recognised (a model may leave some out).

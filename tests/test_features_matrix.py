@@ -61,7 +61,8 @@ def _demos(cfg):
 
 
 def _recognise(system, d, cols):
-    """Stream demo ``d`` through the online recognizer; (T, primitives) posteriors."""
+    """Stream demo ``d`` (t, x, y[, z]) through the online recognizer; (T, primitives)
+    posteriors."""
     from phmm_pyro.online import OnlineRecognizer
 
     rec = OnlineRecognizer(system, env=dict(d.env))
@@ -94,11 +95,8 @@ def _check_all(cfg, system, tmp_path, features, n_queries=2):
         assert desc.primitive in system.library.primitives
         assert np.isfinite(list(desc.probabilities.values())).all()
         assert system.language_model.recognize(d.sentence).best in demos.primitives
-        if dim == 3 or features == "position":  # the online filter: planar invariants
-            with pytest.raises(ValueError, match="online recognition takes planar"):
-                _recognise(system, d, cols)
-            continue
-        post = _recognise(system, d, cols)
+        post = _recognise(system, d, cols)  # every cell, 2-D and 3-D, invariants or positions
+        assert post.shape == (len(d.t), len(system.library.primitives))
         assert np.isfinite(post).all() and np.allclose(post.sum(1), 1.0)
 
 
