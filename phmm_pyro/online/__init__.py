@@ -11,7 +11,9 @@ bank of tHMMs on :func:`phmm_pyro.ops.hmm.filter_step`), :mod:`.position` (where
 is), :mod:`.rule` (the disagreement flag), :mod:`.remainder` (the predicted rest) and
 :mod:`.recognizer` (the facade).
 
-Pipeline per sample ``(t, x, y)``:
+Pipeline per sample ``(t, x, y)`` (``(t, x, y, z)`` for a 3-D model; every ``features``
+option: planar heading, curvature or angular rate, the 3-D heading and elevation, or the
+positions themselves, which the encoder passes through):
 
 1. **Causal invariants** (:class:`OnlineInvariantEncoder`). Positions are smoothed by a
    one-sided local polynomial fit (a causal Savitzky-Golay filter: the fit over the last

@@ -65,6 +65,7 @@ class OnlineInvariantEncoder:
         # A ring of past samples (t, coords) in one array: the fit's rows are a contiguous
         # slice of it, as they were of the array built from a queue (the same arithmetic).
         self._a = np.empty((2 * self.max_samples, 1 + self.dim))
+        self._powers = [np.arange(d + 1) for d in range(self.polyorder + 1)]
         self.reset()
 
     def reset(self):
@@ -110,7 +111,7 @@ class OnlineInvariantEncoder:
             # point: at least three samples per coefficient beyond the line.
             deg = min(self.polyorder, max(1, (n - 1) // 3))
             u = (a[:, 0] - t) / self.window
-            V = u[:, None] ** np.arange(deg + 1)
+            V = u[:, None] ** self._powers[deg]
             coef = np.linalg.solve(V.T @ V, V.T @ a[:, 1:])
             pos, vel = coef[0], coef[1] / self.window
         if self.start is None:

@@ -174,7 +174,10 @@ class PositionModel:
         w = (u - lo)[:, None]
         lin = self._lin[lo]  # (J, 2 D, P)
         near = self._near[np.rint(u).astype(np.int64)]
-        r = [c - (lin[:, 2 * i] + w * lin[:, 2 * i + 1]) for i, c in enumerate(disp)]  # (J, P)
+        lin = lin.reshape(len(u), self.D, 2, -1)
+        r = np.asarray(disp, dtype=np.float64)[:, None] - (lin[:, :, 0] + w[:, None] *
+                                                           lin[:, :, 1])  # (J, D, P)
+        r = [r[:, i] for i in range(self.D)]
         out = near[:, -1]
         for k, (i, j) in enumerate(self._pairs):
             out = out + near[:, k] * r[i] * r[j]
@@ -218,6 +221,7 @@ class DemoPaths:
 
     def reset(self):
         self.acc = np.zeros(len(self.owner))
+        self._weight_of = self._owner_weight = None
 
     @classmethod
     def from_system(cls, system, primitives, env, sigma: float = 0.02,
@@ -266,7 +270,9 @@ class DemoPaths:
             sq = e * e if sq is None else sq + e * e
         ll = self._h * sq + self._c
         if weight is not None:
-            ll = ll * weight[self.owner]
+            if weight is not self._weight_of:  # a new sample period: gather once
+                self._weight_of, self._owner_weight = weight, weight[self.owner]
+            ll = ll * self._owner_weight
         self.acc += ll
 
     def log_prob(self, weight=1.0):

@@ -254,7 +254,7 @@ class OnlineRecognizer:
         if weight is not None:
             pl = pl * weight[..., 0]
         if self.paths_model is not None:
-            self.paths_model.update(trel, disp, None if weight is None else weight[:, 0, 0])
+            self.paths_model.update(trel, disp, None if weight is None else self.bank.rate)
         if self._pos is None:  # the first sample: where the motion starts, too
             pl = pl + self.position_model.start_log_prob(*coords)[:, None]
         self._pos = pl if self._pos is None else self._pos + pl
