@@ -128,9 +128,11 @@ def test_online_equals_offline_score(case, request):
         # Measured: on this demo the online value equals the textbook recursion above
         # (-5065.785), and so does that recursion run on the offline model's own
         # emissions (component_log_prob), but TimeBasedHMM.score (and
-        # distribution().log_prob) give -5813.655: the offline recursion, not the online
-        # one, departs from the model here (reported; ops/ and distributions/ are not
-        # this change's to edit).
+        # distribution().log_prob) give -5813.655, and -inf on the 10- to 40-sample
+        # prefixes where the recursion gives about -1400: the offline recursion
+        # underflows when one sample's emissions spread over thousands of nats (a
+        # curvature spike), the online log-space one does not (reported; ops/ and
+        # distributions/ are not this change's to edit).
         request.applymarker(pytest.mark.xfail(strict=True, reason="offline score departs "
                                               "from the textbook recursion on curvature"))
     system, d, T, rec, e, feats, _ = _exact_stream(case)
