@@ -293,40 +293,56 @@ def test_bad_backend_rejected():
 # Models as Pyro programs ----------------------------------------------------------------------
 
 
-def _small_case(navigation):
+def _small_case(navigation, **hyper):
     seqs = [s[::6] for s in nav_sequences(navigation, "turn left", n=4)]
-    return TimeBasedHMM(n_states=3, max_iter=200, tol=1e-10, transition_prior=2.0), seqs
+    return TimeBasedHMM(n_states=3, max_iter=200, tol=1e-10, transition_prior=2.0,
+                        **hyper), seqs
+
+
+# EM's covariance prior is the kernel of an inverse-Wishart with df = nu - D - 1, proper for
+# nu > 2 D (D = 3 here): with this weight the Pyro program's prior is EM's, exactly.
+PROPER_NU = 9.0
 
 
 def test_thmm_pyro_model_log_joint_is_em_log_posterior(navigation):
-    """The model's log joint differs from EM's log posterior by a constant (Dirichlet
-    normalisers): the same objective at two different parameter points."""
+    """With EM's covariance prior proper, the model's log joint is EM's log posterior plus
+    the means' Normal log density plus a constant (the normalisers): the same objective at
+    two different parameter points."""
+    import pyro.distributions as dist
     from pyro import poutine
 
     from phmm_pyro.models.pyro_models import sites_to_params
 
-    model, seqs = _small_case(navigation)
+    model, seqs = _small_case(navigation, covariance_weight=PROPER_NU)
     init = model.pyro_init_values(seqs)
-    other = dict(init, means=init["means"] + 0.05, scale_tril=init["scale_tril"] * 1.1)
+    prior = model.pyro_prior(seqs)
+    assert prior.df == PROPER_NU - 3 - 1
+    other = dict(init, means=init["means"] + 0.05, covs=init["covs"] * 1.1)
     diffs = []
+    quiet_fit(model, seqs)
     for vals in (init, other):
-        tr = poutine.trace(poutine.condition(model.pyro_model, data=vals)).get_trace(seqs)
+        tr = poutine.trace(poutine.condition(model.pyro_model, data=vals)).get_trace(
+            seqs, prior)
         joint = float(tr.log_prob_sum())
-        quiet_fit(model, seqs)
         em = model.log_posterior(seqs, sites_to_params(vals))
-        diffs.append(joint - em)
+        normal = float(dist.Normal(prior.mean_loc, prior.mean_scale).log_prob(
+            vals["means"]).sum())
+        diffs.append(joint - em - normal)
     assert diffs[0] == pytest.approx(diffs[1], abs=1e-8)
 
 
 def test_svi_autodelta_map_reaches_em_map(navigation):
+    """AutoDelta's MAP on the program (EM's prior proper, the means' Normal made flat) is
+    EM-MAP's log posterior."""
     from phmm_pyro.models.pyro_models import map_by_svi, sites_to_params
 
-    model, seqs = _small_case(navigation)
+    model, seqs = _small_case(navigation, covariance_weight=PROPER_NU)
     quiet_fit(model, seqs)
     em = model.log_posterior(seqs)
     assert em == pytest.approx(model.history_[-1], rel=1e-12)
+    prior = model.pyro_prior(seqs, mean_scale=1e8)
     with single_thread():  # tiny kernels: threads only add synchronisation
-        vals, losses = map_by_svi(lambda: model.pyro_model(seqs),
+        vals, losses = map_by_svi(lambda: model.pyro_model(seqs, prior),
                                   model.pyro_init_values(seqs), num_steps=1000)
     svi = model.log_posterior(seqs, sites_to_params(vals))
     start = model.log_posterior(seqs, sites_to_params(model.pyro_init_values(seqs)))

@@ -300,7 +300,9 @@ class MotionLanguageModel(_LanguageModelBase):
     modifiers_ : tuple of str
         The modifier words found in the training pairs.
     history_ : list of float
-        Log-likelihood of all the tokens per iteration of the kept restart (non-decreasing).
+        EM's log-likelihood of the training tokens per iteration of the kept restart
+        (non-decreasing), at EM's own tables, *before* ``smoothing``: the fitted (smoothed)
+        tables score the tokens lower; :meth:`log_likelihood` gives that value.
     log_likelihoods_ : list of float
         Final log-likelihood of every restart.
     training_recognition_ : float
@@ -438,13 +440,31 @@ class MotionLanguageModel(_LanguageModelBase):
         return self
 
 
-    def pyro_model(self, symbols, sentences):
+    def log_likelihood(self, symbols, sentences) -> float:
+        """``sum_tokens log P(w | symbol)`` of (symbol, sentence) pairs at the fitted
+        (smoothed) tables: the enumerated marginal of :meth:`pyro_model` (``history_``
+        holds EM's values before smoothing)."""
+        self._check_fitted()
+        total = 0.0
+        for sym, sen in zip(symbols, sentences, strict=True):
+            if sym not in self.symbols_:
+                raise ValueError(f"unknown symbol {sym!r}")
+            tokens = tokenize(sen)
+            unknown = [t for t in tokens if t not in self.vocabulary_]
+            if unknown:
+                raise ValueError(f"words unknown to the fitted model: {unknown}")
+            idx = [self.vocabulary_.index[t] for t in tokens]
+            total += float(self.log_pw_[self.symbols_.index(sym), idx].sum())
+        return total
+
+    def pyro_model(self, symbols, sentences=None, n_words: int = 5):
         """This model as a Pyro program of (symbol, sentence) pairs, the latent state of
-        every word enumerated (``config_enumerate`` / ``TraceEnum_ELBO``): see
+        every word enumerated (``config_enumerate`` / ``TraceEnum_ELBO``); with
+        ``sentences=None`` it samples ``n_words`` words per symbol (``Predictive``): see
         :func:`phmm_pyro.models.pyro_models.motion_language_model`."""
         from ..models.pyro_models import motion_language_pyro_model
 
-        return motion_language_pyro_model(self, symbols, sentences, tokenize)
+        return motion_language_pyro_model(self, symbols, sentences, tokenize, n_words)
 
 
 LANGUAGE_MODELS = {"latent": MotionLanguageModel, "naive": NaiveBayesLanguageModel}

@@ -394,13 +394,14 @@ class ParametricHMM:
         return phmm_from_state(cls, arrays, meta, device=device)
 
     def pyro_model(self, sequence, theta_words, env_low, env_high, temperature: float = 1.0,
-                   env_fixed=None):
-        """This PHMM as a Pyro model of one observed motion with the continuous environment
-        as the latent site ``env``: :func:`phmm_pyro.models.pyro_models.phmm_model`."""
+                   env_fixed=None, duration=None):
+        """This PHMM as a Pyro model of one motion (``sequence``, or sampled when None)
+        with the continuous environment as the latent site ``env``:
+        :func:`phmm_pyro.models.pyro_models.phmm_model`."""
         from .pyro_models import phmm_model
 
         return phmm_model(self, sequence, theta_words, env_low, env_high,
-                          temperature=temperature, env_fixed=env_fixed)
+                          temperature=temperature, env_fixed=env_fixed, duration=duration)
 
     def generate(self, theta, given=None, duration=None, weighting="gmr"):
         """Mean features over time for one theta: (t, mean (M, F), cov, Parameterisation)."""

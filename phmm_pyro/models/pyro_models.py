@@ -1,27 +1,32 @@
-"""The models of the zoo as Pyro programs, for ``pyro.infer`` (SVI, NUTS, enumeration).
+"""The models of the zoo as generative Pyro programs, for ``pyro.infer`` (SVI, NUTS,
+Predictive, enumeration).
 
-Each function is a Pyro model: its parameters are ``pyro.sample`` sites carrying the priors
-EM-MAP uses, and its observations are scored by the model's distribution.
+Each function is a Pyro model with proper priors (:mod:`phmm_pyro.models.priors`): called
+without data it samples them (prior predictive; ``Predictive`` with a guide's or NUTS's
+draws gives the posterior predictive), with data it scores them.
 
 - :func:`thmm_model`: the tHMM. Sites ``transitions`` (N, 2): per state the Dirichlet over
   its two allowed moves (stay, advance; the last state's are stay and exit), concentration
   ``transition_prior``; ``weights`` (N, K), Dirichlet(``weight_prior``) (only when K > 1);
-  ``means`` (N, K, D), flat (``ImproperUniform``: EM puts no prior on the means);
-  ``scale_tril`` (N, K, D, D), the covariances' Cholesky factors with
-  :class:`CovariancePrior`; ``obs``: :class:`~phmm_pyro.distributions.TimeBasedHMMDistribution`
-  over the padded sequences, ragged lengths masked, in a plate over sequences.
+  ``means`` (N, K, D), Normal about the data's mean, scale twice the data's std;
+  ``covs`` (N, K, D, D), inverse-Wishart with EM's ``Psi`` (support
+  :data:`~phmm_pyro.models.priors.covariance_matrix`: unconstrained through a Cholesky
+  factor, so every autoguide and NUTS apply); ``obs``:
+  :class:`~phmm_pyro.distributions.TimeBasedHMMDistribution` over the padded sequences,
+  ragged lengths masked, in a plate over sequences. EM-MAP's priors are these priors' MAP
+  counterparts (:mod:`~phmm_pyro.models.priors` says how, and where EM's is improper).
 - :func:`phmm_model`: a PHMM with the continuous environment part of theta as the latent
-  site ``env`` (the word part is given) and one observed motion as the site ``obs`` of the
-  PHMM's distribution at lambda(theta) (differentiable: NUTS and SVI use autograd).
+  site ``env`` (the word part is given) and one motion as the site ``obs`` of the PHMM's
+  distribution at lambda(theta) (differentiable: NUTS and SVI use autograd).
 - :func:`motion_language_model`: symbols -> latent states -> words with the latent state of
-  every word enumerated (``config_enumerate``, ``TraceEnum_ELBO``).
+  every word enumerated (``config_enumerate``, ``TraceEnum_ELBO``); the words are the
+  sample site ``word``.
 
-MAP by ``pyro.infer.SVI`` with an ``AutoDelta`` guide maximises the same log posterior as
-EM-MAP (Dirichlet densities differ from EM's by constants; the covariance prior is written
-as a density of the Cholesky factor equal to EM's density of the covariance, with no
-Jacobian, so the MAP is the same point): :func:`~phmm_pyro.infer.svi.map_by_svi`. The
-inference routines live in :mod:`phmm_pyro.infer` (``svi``, ``mcmc``, ``calibrate``) and are
-re-exported here.
+The latent state paths of a tHMM: :mod:`phmm_pyro.models.pyro_states` (``infer_discrete``).
+MAP by ``pyro.infer.SVI`` with an ``AutoDelta`` guide maximises the log posterior in the
+parameters' own space (densities of the covariances, no Jacobians), as EM-MAP does:
+:func:`~phmm_pyro.infer.svi.map_by_svi`. The inference routines live in
+:mod:`phmm_pyro.infer` (``svi``, ``mcmc``, ``calibrate``) and are re-exported here.
 """
 
 from __future__ import annotations
@@ -30,7 +35,6 @@ import numpy as np
 import pyro
 import pyro.distributions as dist
 import torch
-from pyro.distributions import constraints
 
 from ..distributions.thmm import TimeBasedHMMDistribution
 from ..infer.calibrate import calibrate_temperature, env_grid_log_likelihood
@@ -40,48 +44,12 @@ from ..infer.svi import env_map_by_svi, map_by_svi
 from ..ops.chain import stay_to_transition
 from ..ops.packing import Packed
 from ..ops.thmm import DTYPE, THMMParams, left_to_right_mask
+from .priors import InverseWishart, ZooPrior
 
-__all__ = ["CovariancePrior", "calibrate_temperature", "enumerated_log_likelihood",
+__all__ = ["calibrate_temperature", "enumerated_log_likelihood",
            "env_grid_log_likelihood", "env_map_by_svi", "env_posterior_nuts", "map_by_svi",
            "motion_language_model", "motion_language_pyro_model", "phmm_model",
            "sites_to_params", "thmm_init_values", "thmm_log_posterior", "thmm_model"]
-
-
-class CovariancePrior(dist.TorchDistribution):
-    r"""EM-MAP's covariance prior as a density of the Cholesky factor ``L`` of ``S = L L^T``:
-
-    .. math:: \log p(L) = -\tfrac12 (\nu \log|S| + \mathrm{tr}(\Psi S^{-1}))
-
-    (unnormalised: with EM's default ``nu`` it is improper, like a flat prior, and it
-    cannot be sampled; use it for MAP or with an initialised MCMC). ``psi`` has shape
-    ``batch_shape + (D, D)``.
-    """
-
-    arg_constraints = {"psi": constraints.positive_definite, "nu": constraints.positive}
-    support = constraints.lower_cholesky
-
-    def __init__(self, psi, nu, batch_shape=None, validate_args=None):
-        D = psi.shape[-1]
-        batch_shape = psi.shape[:-2] if batch_shape is None else torch.Size(batch_shape)
-        self.psi = psi.expand(*batch_shape, D, D)
-        self.nu = torch.as_tensor(nu, dtype=psi.dtype, device=psi.device)
-        super().__init__(batch_shape, torch.Size((D, D)), validate_args=validate_args)
-
-    def expand(self, batch_shape, _instance=None):
-        return CovariancePrior(self.psi.expand(*batch_shape, *self.psi.shape[-2:]), self.nu,
-                               batch_shape, validate_args=False)
-
-    def log_prob(self, value):
-        logdet = 2 * torch.log(torch.diagonal(value, dim1=-2, dim2=-1)).sum(-1)
-        # tr(Psi S^-1) = ||L^-1 C||_F^2 with Psi = C C^T.
-        c = torch.linalg.cholesky(self.psi)
-        m = torch.linalg.solve_triangular(value, c.expand(*value.shape[:-2], *c.shape[-2:]),
-                                          upper=False)
-        return -0.5 * (self.nu * logdet + (m ** 2).sum((-1, -2)))
-
-    def sample(self, sample_shape=()):
-        raise NotImplementedError("CovariancePrior is an unnormalised MAP prior; initialise "
-                                  "the site (e.g. init_to_value) instead of sampling it")
 
 
 def _moves_to_trans(moves, end_state):
@@ -91,60 +59,64 @@ def _moves_to_trans(moves, end_state):
 
 def sites_to_params(values: dict, end_state: bool = True) -> THMMParams:
     """THMMParams from a dict of :func:`thmm_model` site values (e.g. an AutoDelta's
-    ``median()``)."""
+    ``median()``, or one draw of a guide or of NUTS)."""
     moves = values["transitions"]
-    N = moves.shape[-2]
-    L = values["scale_tril"]
-    K = L.shape[-3]
+    covs = values["covs"]
+    N, K = covs.shape[-4:-2]
     if "weights" in values:
         w = values["weights"]
     else:
-        w = torch.ones(N, K, dtype=L.dtype, device=L.device)
+        w = torch.ones(*covs.shape[:-4], N, K, dtype=covs.dtype, device=covs.device)
     if not end_state:
-        moves = torch.cat([moves, torch.tensor([[1.0, 0.0]], dtype=moves.dtype,
-                                               device=moves.device)], 0)
-    return THMMParams(_moves_to_trans(moves, end_state), w, values["means"],
-                      L @ L.transpose(-1, -2))
+        last = torch.tensor([1.0, 0.0], dtype=moves.dtype, device=moves.device)
+        moves = torch.cat([moves, last.expand(*moves.shape[:-2], 1, 2)], -2)
+    return THMMParams(_moves_to_trans(moves, end_state), w, values["means"], covs)
+
+
+def thmm_model(packed: Packed | None, n_states: int, n_components: int, prior: ZooPrior,
+               end_state: bool = True, duration: int | None = None, n_sequences: int = 1):
+    """The tHMM as a generative Pyro program (see the module docstring).
+
+    ``packed``: the observed sequences (one model, group 0), scored; ``None``: the program
+    samples ``n_sequences`` sequences of ``duration`` samples (the site ``obs``,
+    ``(n_sequences, duration, D)``, in the model's time axis). ``prior``:
+    :class:`~phmm_pyro.models.priors.ZooPrior`. Returns the THMMParams of the sampled
+    sites.
+    """
+    N, K = int(n_states), int(n_components)
+    D = prior.psi.shape[-1]
+    dev = prior.psi.device
+    n_rows = N if end_state else N - 1
+    conc = torch.full((n_rows, 2), float(prior.transition), dtype=DTYPE, device=dev)
+    values = {"transitions": pyro.sample("transitions", dist.Dirichlet(conc).to_event(1))}
+    if K > 1:
+        values["weights"] = pyro.sample("weights", dist.Dirichlet(torch.full(
+            (N, K), float(prior.weight), dtype=DTYPE, device=dev)).to_event(1))
+    values["means"] = pyro.sample("means", dist.Normal(
+        prior.mean_loc.expand(N, K, D), prior.mean_scale.expand(N, K, D)).to_event(3))
+    values["covs"] = pyro.sample("covs", InverseWishart(prior.df, prior.psi).expand(
+        (N, K)).to_event(2))
+    params = sites_to_params(values, end_state)
+    if packed is None:
+        if duration is None:
+            raise ValueError("thmm_model without data needs duration (samples)")
+        x, lengths, B, T = None, None, int(n_sequences), int(duration)
+    else:
+        _check_packed(packed)
+        if packed.x.shape[-1] != D:
+            raise ValueError(f"the prior has {D} dimensions, the data {packed.x.shape[-1]}")
+        x, lengths = packed.x, packed.lengths
+        B, T = x.shape[:2]
+    with pyro.plate("sequences", B, dim=-1):
+        pyro.sample("obs", TimeBasedHMMDistribution(
+            THMMParams(*(p.expand(B, *p.shape) for p in params)), end_state, duration=T,
+            lengths=lengths), obs=x)
+    return params
 
 
 def _check_packed(packed: Packed):
     if packed.group.numel() and int(packed.group.max()) != 0:
         raise ValueError("thmm_model scores the sequences of one model (group 0)")
-
-
-def thmm_model(packed: Packed, n_states: int, n_components: int, prior: Prior,
-               end_state: bool = True):
-    """The tHMM as a Pyro model over packed sequences (see module docstring).
-
-    ``prior`` is the EM's :class:`~phmm_pyro.infer.em.Prior` of one model (G = 1).
-    Returns the THMMParams of the sampled sites.
-    """
-    _check_packed(packed)
-    N, K = int(n_states), int(n_components)
-    x = packed.x
-    D = x.shape[-1]
-    dev = x.device
-    n_rows = N if end_state else N - 1
-    conc = torch.full((n_rows, 2), float(prior.transition), dtype=DTYPE, device=dev)
-    with pyro.plate("states", n_rows, dim=-1):
-        moves = pyro.sample("transitions", dist.Dirichlet(conc))
-    values = {"transitions": moves}
-    if K > 1:
-        with pyro.plate("mixture_states", N, dim=-1):
-            values["weights"] = pyro.sample(
-                "weights", dist.Dirichlet(torch.full((N, K), float(prior.weight), dtype=DTYPE,
-                                                     device=dev)))
-    values["means"] = pyro.sample("means", dist.ImproperUniform(
-        constraints.real, torch.Size(), torch.Size((N, K, D))))
-    values["scale_tril"] = pyro.sample(
-        "scale_tril", CovariancePrior(prior.psi[0], prior.nu, (N, K)).to_event(2))
-    params = sites_to_params(values, end_state)
-    B, T, _ = x.shape
-    with pyro.plate("sequences", B, dim=-1):
-        pyro.sample("obs", TimeBasedHMMDistribution(
-            THMMParams(*(p.expand(B, *p.shape) for p in params)), end_state, duration=T,
-            lengths=packed.lengths), obs=x)
-    return params
 
 
 def thmm_init_values(packed: Packed, n_states: int, n_components: int, prior: Prior,
@@ -158,8 +130,7 @@ def thmm_init_values(packed: Packed, n_states: int, n_components: int, prior: Pr
     moves = torch.stack([stay, 1 - stay], -1)
     if not end_state:
         moves = moves[:-1]
-    values = {"transitions": moves, "means": p.means,
-              "scale_tril": torch.linalg.cholesky(p.covs)}
+    values = {"transitions": moves, "means": p.means, "covs": p.covs}
     if int(n_components) > 1:
         values["weights"] = p.weights
     return values
@@ -181,14 +152,16 @@ def thmm_log_posterior(params: THMMParams, packed: Packed, prior: Prior,
 
 
 def phmm_model(phmm, sequence, theta_words, env_low, env_high, temperature: float = 1.0,
-               env_fixed=None):
+               env_fixed=None, duration: int | None = None):
     """A PHMM's motion model with the continuous environment as the latent site ``env``.
 
     ``env ~ Uniform(env_low, env_high)`` (P,) (independent; e.g. the training range, widened);
-    ``theta = [theta_words, env]``; the observed motion ``sequence`` (T, 1+F) is the site
-    ``obs`` of the PHMM's distribution at lambda(theta)
+    ``theta = [theta_words, env]``; the motion ``sequence`` (T, 1+F) is the site ``obs`` of
+    the PHMM's distribution at lambda(theta)
     (:meth:`~phmm_pyro.models.phmm.ParametricHMM.distribution`), so gradients with respect
     to ``env`` are autograd's through theta -> lambda and the HMM likelihood.
+    ``sequence=None``: ``obs`` is sampled, (1, ``duration``, 1+F) in the model's time axis
+    (``duration`` in samples, default the median training length).
     ``temperature`` > 1 flattens the likelihood (a power posterior,
     ``p(x | env)^(1/temperature)``, by ``poutine.scale``): the tHMM treats the samples of a
     motion as independent given the states, so its likelihood is far more peaked than the
@@ -204,7 +177,12 @@ def phmm_model(phmm, sequence, theta_words, env_low, env_high, temperature: floa
     low = torch.as_tensor(np.asarray(env_low, dtype=np.float64), device=dev)
     high = torch.as_tensor(np.asarray(env_high, dtype=np.float64), device=dev)
     words = torch.as_tensor(np.asarray(theta_words, dtype=np.float64), device=dev)
-    x = phmm.thmm.transform(sequence)
+    if sequence is None:
+        x = None
+        T = int(np.median(phmm.thmm.n_samples_)) if duration is None else int(duration)
+    else:
+        x = phmm.thmm.transform(sequence)[None]
+        T = x.shape[1]
     env = pyro.sample("env", dist.Uniform(low, high).to_event(1))
     full = env
     if env_fixed is not None:
@@ -212,7 +190,7 @@ def phmm_model(phmm, sequence, theta_words, env_low, env_high, temperature: floa
         full = fixed.masked_scatter(torch.isnan(fixed), env)
     theta = torch.cat([words, full])[None]
     with pyro.poutine.scale(scale=1.0 / float(temperature)):
-        pyro.sample("obs", phmm.distribution(theta, duration=x.shape[0]), obs=x[None])
+        pyro.sample("obs", phmm.distribution(theta, duration=T), obs=x)
     return env
 
 
@@ -226,9 +204,10 @@ def motion_language_model(symbol_index, word_index, n_symbols: int, n_words: int
     ``symbol_index``, ``word_index``: LongTensors (W,) of every word token of the training
     sentences with its sentence's symbol. Sites: ``p_latent_given_symbol`` (L, S) and
     ``p_word_given_latent`` (S, V), Dirichlet(``concentration``) rows (1: flat, EM's MLE);
-    ``latent`` (W,), each token's latent state, enumerated in parallel; ``word`` observed.
-    The enumerated marginal likelihood is ``sum_tokens log sum_s P(w|s) P(s|symbol)``, EM's
-    objective.
+    ``latent`` (W,), each token's latent state, enumerated in parallel; ``word`` (W,), the
+    tokens' word indices: observed ``word_index``, or sampled when it is None (words for
+    the symbols ``symbol_index``). The enumerated marginal likelihood is
+    ``sum_tokens log sum_s P(w|s) P(s|symbol)``, EM's objective. Returns the words.
     """
     W = symbol_index.shape[0]
     with pyro.plate("symbols", n_symbols, dim=-1):
@@ -240,18 +219,32 @@ def motion_language_model(symbol_index, word_index, n_symbols: int, n_words: int
     with pyro.plate("tokens", W, dim=-1):
         s = pyro.sample("latent", dist.Categorical(psl[symbol_index]),
                         infer={"enumerate": "parallel"})
-        pyro.sample("word", dist.Categorical(pws[s]), obs=word_index)
+        return pyro.sample("word", dist.Categorical(pws[s]), obs=word_index)
 
 
-def motion_language_pyro_model(lm, symbols, sentences, tokenize):
+def motion_language_pyro_model(lm, symbols, sentences, tokenize, n_words: int = 5):
     """:func:`motion_language_model` of (symbol, sentence) pairs, for a
     :class:`~phmm_pyro.language.MotionLanguageModel` ``lm`` (its fitted symbols and
-    vocabulary when fitted, else those of the pairs in order of appearance)."""
-    symbols, sentences = list(symbols), list(sentences)
-    if len(symbols) != len(sentences) or not symbols:
-        raise ValueError(f"expected equally many symbols and sentences (> 0), got "
-                         f"{len(symbols)} and {len(sentences)}")
-    tokens = [tokenize(s) for s in sentences]
+    vocabulary when fitted, else those of the pairs in order of appearance).
+
+    ``sentences=None``: the program samples ``n_words`` word tokens for each symbol (the
+    site ``word``, (len(symbols) * n_words,), symbol by symbol; the model has no sentence
+    length of its own); it needs a fitted ``lm`` for the vocabulary."""
+    symbols = list(symbols)
+    if sentences is None:
+        if not hasattr(lm, "symbols_"):
+            raise ValueError("sampling sentences needs a fitted model (its vocabulary)")
+        if int(n_words) < 1:
+            raise ValueError(f"n_words must be >= 1, got {n_words!r}")
+        tokens = [[None] * int(n_words) for _ in symbols]
+    else:
+        sentences = list(sentences)
+        if len(symbols) != len(sentences):
+            raise ValueError(f"expected equally many symbols and sentences, got "
+                             f"{len(symbols)} and {len(sentences)}")
+        tokens = [tokenize(s) for s in sentences]
+    if not symbols:
+        raise ValueError("expected at least one symbol")
     if hasattr(lm, "symbols_"):
         sym, words = list(lm.symbols_), list(lm.vocabulary_.words)
         n_latent = lm.p_latent_given_symbol_.shape[1]
@@ -261,11 +254,11 @@ def motion_language_pyro_model(lm, symbols, sentences, tokenize):
         n_latent = int(lm.n_latent)
     si, wi = {s: i for i, s in enumerate(sym)}, {w: i for i, w in enumerate(words)}
     bad = sorted({s for s in symbols if s not in si} | {w for t in tokens for w in t
-                                                         if w not in wi})
+                                                         if w is not None and w not in wi})
     if bad:
         raise ValueError(f"symbols or words unknown to the fitted model: {bad}")
     sym_idx = torch.tensor([si[s] for s, t in zip(symbols, tokens, strict=True) for _ in t])
-    word_idx = torch.tensor([wi[w] for t in tokens for w in t])
+    word_idx = None if sentences is None else torch.tensor([wi[w] for t in tokens for w in t])
     return motion_language_model(sym_idx, word_idx, len(sym), len(words), n_latent)
 
 
