@@ -16,8 +16,13 @@ from phmm_pyro import TimeBasedHMM
 from phmm_pyro.invariants import InvariantEncoder
 from phmm_pyro.models import ConvergenceWarning
 from phmm_pyro.models.priors import InverseWishart, covariance_matrix, proper_df
-from phmm_pyro.models.pyro_models import sites_to_params
 from phmm_pyro.ops import single_thread
+
+# EM's covariance prior is proper for covariance_weight > 2 D (D = 3 here: time and two
+# features): with 9 its inverse-Wishart is the program's (df = 5), so EM-MAP is the MAP of
+# the program's posterior (up to the means' broad Normal) and posterior means can be
+# compared with it.
+NU = 9.0
 
 
 def small_thmm(navigation, n_components=1, step=8, n=4):
@@ -27,17 +32,12 @@ def small_thmm(navigation, n_components=1, step=8, n=4):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         m = TimeBasedHMM(n_states=3, n_components=n_components, max_iter=200, tol=1e-10,
-                         transition_prior=2.0).fit(seqs)
+                         transition_prior=2.0, covariance_weight=NU).fit(seqs)
     return m, seqs
 
 
 def em_values(m):
-    stay = torch.diagonal(m.params_.trans)
-    vals = {"transitions": torch.stack([stay, 1 - stay], -1), "means": m.params_.means,
-            "covs": m.params_.covs}
-    if m.n_components > 1:
-        vals["weights"] = m.params_.weights
-    return vals
+    return m.pyro_values()
 
 
 @pytest.fixture(scope="module")
@@ -195,6 +195,7 @@ def _distance_in_sds(samples: dict, em: dict):
         1e-300)).max()) for k in ("transitions", "means")}
 
 
+@pytest.mark.slow
 def test_svi_autonormal_posterior_mean_near_em_map(fitted):
     from pyro.infer.autoguide import AutoNormal
 
@@ -337,3 +338,26 @@ def test_motion_language_samples_sentences(language):
     assert all(w in lm.vocabulary_ for s in out for w in s.split())
     with pytest.raises(ValueError, match="unknown"):
         sample_sentences(lm, "no such primitive")
+
+
+def zoo_blocks():
+    """The python blocks of the README's "Pyro zoo" section."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = text.split("### Pyro zoo", 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"```python\n(.*?)```", section, flags=re.S)
+
+
+@pytest.mark.slow
+def test_readme_pyro_zoo_examples_run(capsys):
+    blocks = zoo_blocks()
+    assert len(blocks) == 2
+    with warnings.catch_warnings(), single_thread():
+        warnings.simplefilter("ignore")
+        for i, block in enumerate(blocks):
+            exec(compile(block, f"README Pyro zoo block {i}", "exec"), {})
+    out = capsys.readouterr().out
+    assert "prior-predictive motions (4, 1," in out and "posterior-predictive motions" in out
+    assert "90 % [" in out and "Viterbi path by infer_discrete [0" in out

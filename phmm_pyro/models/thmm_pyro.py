@@ -91,6 +91,19 @@ class PyroSurface:
         return thmm_model(packed, int(self.n_states), int(self.n_components), prior,
                           self.end_state, duration=duration, n_sequences=n_sequences)
 
+    def pyro_values(self, params: THMMParams | None = None) -> dict:
+        """The site values of :meth:`pyro_model` at ``params`` (default the fitted EM-MAP
+        ones): for ``init_to_value`` (NUTS, autoguides) or ``Predictive``."""
+        self.check_fitted()
+        p = self.params_ if params is None else params
+        stay = stay_of(p.trans)
+        moves = torch.stack([stay, 1 - stay], -1)
+        values = {"transitions": moves if self.end_state else moves[:-1],
+                  "means": p.means, "covs": p.covs}
+        if int(self.n_components) > 1:
+            values["weights"] = p.weights
+        return values
+
     def sample_states(self, sequence, temperature: int = 0,
                       params: THMMParams | None = None):
         """The states of one sequence by ``pyro.infer.infer_discrete`` over its enumerated
