@@ -1,4 +1,4 @@
-# phmm-describe model_path=PATH trajectory=FILE.csv [env.NAME=VALUE ...]
+# phmm-describe model_path=PATH trajectory=FILE.csv [env.NAME=VALUE ...] [uncertainty=true]
 # Environment features left out are estimated by maximum likelihood.
 defaults:
   - override hydra/job_logging: console
@@ -9,6 +9,7 @@ device: cpu             # where the model's tensors go (cpu | cuda | cuda:1 ...)
 trajectory: null        # required: a CSV of one trajectory (t, x, y)
 demo_id: null           # which demonstration, when the file holds several
 env: {}                 # env.NAME=VALUE for each known feature (names from the model)
+uncertainty: false      # true: the posterior of the unknown features (MAP, mean, 90 % interval)
 hydra:
   job:
     name: describe

@@ -52,7 +52,10 @@ class Description:
         (``log P_bigram(s) + log P(primitive | s)``), best first.
     env_interval : dict or None
         With ``uncertainty=True``: estimated feature -> ``(mean, low, high)``, the posterior
-        mean and central 90 % interval by NUTS (:func:`env_uncertainty`).
+        mean and central 90 % interval (:func:`env_uncertainty`).
+    env_posterior : dict or None
+        With ``uncertainty=True``: estimated feature -> ``{"map", "mean", "low", "high"}``,
+        and ``"_method"`` (``laplace`` or ``nuts``), ``"_temperature"``, ``"_level"``.
     """
 
     primitive: str
@@ -63,6 +66,7 @@ class Description:
     log_likelihood: float
     candidates: list
     env_interval: dict | None = None
+    env_posterior: dict | None = None
 
 
 def _env_grid(lib, env, unknown_grid):
@@ -132,8 +136,9 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
                     env: Mapping[str, float] | None = None,
                     unknown: Mapping[str, Sequence[float]] | None = None,
                     training_sentences: Mapping[str, Sequence[str]] | None = None,
-                    uncertainty: bool = False, temperature: float = 1.0,
-                    num_samples: int = 100, seed: int = 0, refine: bool = True) -> Description:
+                    uncertainty: bool = False, temperature: float | None = None,
+                    num_samples: int = 100, seed: int = 0, refine: bool = True,
+                    calibration=None, method: str | None = None) -> Description:
     """Describe a trajectory ``(t, xy)``; see the module docstring.
 
     Parameters
@@ -146,16 +151,23 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
     training_sentences : primitive -> its training sentences (required): their word
         vectors are the candidate theta_l, and they license what may be said
     uncertainty : bool
-        Refine the estimated environment features by Pyro inference on the PHMM's
-        ``pyro_model``: MAP by SVI (AutoDelta) from the grid's best value, and the posterior
-        mean and 90 % interval by NUTS (``num_samples`` draws after as many warm-up steps,
-        a uniform prior over each feature's grid range), :func:`env_uncertainty`.
-    temperature : float
-        Likelihood temperature of that posterior (1: the tHMM's own likelihood, whose
-        intervals are far too narrow because it treats samples as independent given the
-        states; calibrate with :func:`phmm_pyro.models.pyro_models.calibrate_temperature`).
+        The posterior of the estimated environment features (a uniform prior over each
+        feature's grid range, jointly): MAP (the refined estimate), posterior mean and
+        90 % interval per feature, by the tempered Laplace approximation or NUTS
+        (``method``; ``num_samples`` draws after as many warm-up steps):
+        :func:`env_uncertainty`. ``QueryError`` when no feature is unknown.
+    temperature : float, optional
+        Likelihood temperature of that posterior; default ``calibration``'s (an
+        :class:`~phmm_pyro.infer.env_posterior.EnvCalibration`, calibrated on held-out
+        folds at training time). 1 is the tHMM's own likelihood, whose intervals are far
+        too narrow (it treats the samples as independent given the states).
     """
     env, unknown = dict(env or {}), dict(unknown or {})
+    if uncertainty and not unknown:
+        from .errors import QueryError
+
+        raise QueryError("uncertainty=True needs an unknown environment feature: every one "
+                         "is given (leave one out of env to get its posterior)")
     grid = _env_grid(lib, env, unknown)
     z = lib.encoder.encode(t, xy)
     seq = np.column_stack([np.asarray(t, dtype=np.float64), z.values])
@@ -204,16 +216,19 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
     if not ranked:  # cannot happen: theta_hat comes from a training sentence of prim
         ranked = [(" ".join(tokenize(best[prim][1][0])), float("nan"))]
     sentence = ranked[0][0]
-    interval = None
-    if uncertainty and unknown:
-        interval = env_uncertainty(lib.phmms[prim], seq, theta_hat[: len(lib.vocabulary)],
-                                   lib.env_names, env, unknown, env_hat, temperature,
-                                   num_samples=num_samples, seed=seed)
-        env_hat.update({n: v[0] for n, v in interval.pop("_map").items()})
+    interval = posterior = None
+    if uncertainty:
+        posterior = env_uncertainty(lib.phmms[prim], seq, theta_hat[: len(lib.vocabulary)],
+                                    lib.env_names, env, unknown, env_hat, temperature,
+                                    num_samples=num_samples, seed=seed,
+                                    calibration=calibration, method=method, is_map=refine)
+        interval = {n: (v["mean"], v["low"], v["high"]) for n, v in posterior.items()
+                    if not n.startswith("_")}
+        env_hat.update({n: v["map"] for n, v in posterior.items() if not n.startswith("_")})
     words, _ = lib.vocabulary.encode(sentence)
     theta = np.concatenate([words, list(env_hat.values())])
     return Description(prim, {n: float(p) for n, p in zip(names, post, strict=True)}, sentence,
-                       theta, env_hat, log_lik, ranked[:10], interval)
+                       theta, env_hat, log_lik, ranked[:10], interval, posterior)
 
 
 def refine_env(phmm, sequence, theta_words, env_names, env, unknown, start) -> tuple[dict, float]:
@@ -237,32 +252,17 @@ def refine_env(phmm, sequence, theta_words, env_names, env, unknown, start) -> t
 
 
 def env_uncertainty(phmm, sequence, theta_words, env_names, env, unknown, start,
-                    temperature: float = 1.0, level: float = 0.9, num_samples: int = 100,
-                    seed: int = 0) -> dict:
-    """Posterior of the unknown environment features of one motion under a PHMM, by Pyro.
+                    temperature: float | None = None, level: float | None = None,
+                    num_samples: int = 100, seed: int = 0, calibration=None,
+                    method: str | None = None, is_map: bool = True) -> dict:
+    """Posterior of the unknown environment features of one motion under a PHMM, with a
+    uniform prior over each feature's range in ``unknown``, at ``temperature`` (default
+    ``calibration``'s): :func:`phmm_pyro.system.uncertainty.posterior_summary` (the tempered
+    Laplace approximation at the MAP ``start``, or NUTS with ``method="nuts"``). Returns
+    feature -> ``{"map", "mean", "low", "high"}`` and ``"_method"``, ``"_temperature"``,
+    ``"_level"``."""
+    from .system.uncertainty import posterior_summary
 
-    MAP by SVI with an AutoDelta guide from ``start`` (e.g. the grid's best), then NUTS
-    (``num_samples`` draws, as many warm-up steps) on
-    :meth:`~phmm_pyro.phmm.ParametricHMM.pyro_model` with a uniform prior over each
-    feature's range in ``unknown``. Returns feature -> ``(mean, low, high)`` (central
-    ``level`` interval), and under ``"_map"`` feature -> ``(map,)``.
-    """
-    from .infer.mcmc import env_posterior_nuts
-    from .infer.svi import env_map_by_svi
-
-    names = [n for n in env_names if n not in env]
-    fixed = np.array([float(env[n]) if n in env else np.nan for n in env_names])
-    low = np.array([float(np.min(unknown[n])) for n in names])
-    high = np.array([float(np.max(unknown[n])) for n in names])
-    init = np.clip([float(start[n]) for n in names], low + 1e-6 * (high - low),
-                   high - 1e-6 * (high - low))
-    args = (phmm, sequence, theta_words, low, high)
-    env_map = env_map_by_svi(*args, init, temperature=temperature, env_fixed=fixed)
-    samples = env_posterior_nuts(*args, num_samples=num_samples, warmup_steps=num_samples,
-                                 seed=seed, init=env_map, temperature=temperature,
-                                 env_fixed=fixed)
-    a = (1 - level) / 2
-    out = {n: (float(samples[:, i].mean()), float(np.quantile(samples[:, i], a)),
-               float(np.quantile(samples[:, i], 1 - a))) for i, n in enumerate(names)}
-    out["_map"] = {n: (float(env_map[i]),) for i, n in enumerate(names)}
-    return out
+    return posterior_summary(phmm, sequence, theta_words, env_names, env, unknown, start,
+                             calibration, is_map, method=method, level=level,
+                             temperature=temperature, num_samples=num_samples, seed=seed)

@@ -1,9 +1,12 @@
 """``phmm-describe``: trajectory -> primitive, theta and a sentence.
 
     phmm-describe model_path=PATH trajectory=FILE.csv [env.NAME=VALUE ...] [device=cpu]
+        [uncertainty=true]
 
 FILE.csv has columns t, x, y (and z for 3-D models): e.g. the output of ``phmm-generate``, or
-one demo of a dataset. Environment features left unset are estimated by maximum likelihood.
+one demo of a dataset. Environment features left unset are estimated by maximum likelihood;
+``uncertainty=true`` also prints their posterior (MAP, mean, 90 % interval, the method), at
+the likelihood temperature ``phmm-train`` calibrated and stored in the model file.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ from pathlib import Path
 
 from .common import UserError, env_from, required, run_command
 
-__all__ = ["describe", "main", "one_trajectory", "read_trajectory"]
+__all__ = ["describe", "main", "one_trajectory", "posterior_lines", "read_trajectory"]
 
 log = logging.getLogger(__name__)
 
@@ -64,13 +67,39 @@ def describe(cfg):
     path = Path(required(cfg, "trajectory", "FILE.csv (columns t, x, y)"))
     traj = one_trajectory(read_trajectory(path), path, cfg.get("demo_id"))
     system = MotionLanguageSystem.load(model_path, device=cfg.get("device") or "cpu")
-    res = system.describe(traj, env=env_from(cfg))
+    uncertainty = _flag(cfg.get("uncertainty", False), "uncertainty")
+    res = system.describe(traj, env=env_from(cfg), uncertainty=uncertainty)
     log.info(f"primitive:   {res.primitive} (p = {res.probabilities[res.primitive]:.3f})")
     log.info(f"environment: {res.env}")
     words = [w for w, v in zip(system.library.vocabulary.words, res.theta, strict=False) if v]
     log.info(f"theta words: {words}")
     log.info(f"sentence:    {res.sentence}")
+    for line in posterior_lines(res.env_posterior):
+        log.info(line)
     return res
+
+
+def _flag(value, name) -> bool:
+    if isinstance(value, bool):
+        return value
+    if str(value).lower() in ("true", "false"):
+        return str(value).lower() == "true"
+    raise UserError(f"{name}={value!r}: expected true or false")
+
+
+def posterior_lines(posterior) -> list[str]:
+    """The lines ``phmm-describe uncertainty=true`` prints: per unknown feature its MAP,
+    posterior mean and central interval, with the method and temperature."""
+    if not posterior:
+        return []
+    level = f"{posterior['_level']:.0%}"
+    out = [f"posterior:   {posterior['_method']} (likelihood temperature "
+           f"{posterior['_temperature']:.3g}, {level} intervals)"]
+    for name, v in posterior.items():
+        if not name.startswith("_"):
+            out.append(f"  {name}: MAP {v['map']:.4g}, mean {v['mean']:.4g}, {level} "
+                       f"interval [{v['low']:.4g}, {v['high']:.4g}]")
+    return out
 
 
 def main() -> None:

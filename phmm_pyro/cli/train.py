@@ -108,6 +108,38 @@ def _check_loads(model_path) -> None:
                         f"{e}") from e
 
 
+def _env_calibration(cfg):
+    """``cfg.env_calibration``: true (default: calibrate the environment posterior on
+    held-out folds, :func:`~phmm_pyro.system.uncertainty.calibrate_env_posterior`), false,
+    or a mapping of its keyword arguments (``folds``, ``max_per_primitive``, ``seed``)."""
+    from omegaconf import DictConfig, OmegaConf
+
+    from phmm_pyro.errors import ConfigError
+
+    value = cfg.get("env_calibration", True)
+    if isinstance(value, DictConfig):
+        value = OmegaConf.to_container(value, resolve=True)
+        unknown = set(value) - {"folds", "max_per_primitive", "seed", "level"}
+        if unknown:
+            raise ConfigError(f"env_calibration: unknown key(s) {sorted(unknown)}; expected "
+                              "folds, max_per_primitive, seed, level")
+        return value
+    if not isinstance(value, bool):
+        raise ConfigError(f"env_calibration={value!r}: expected true, false or a mapping")
+    return value
+
+
+def _log_env_calibration(calibration) -> None:
+    if calibration is None:
+        return
+    cov = ", ".join(f"{k} {v:.0%}" for k, v in calibration.coverage.items())
+    wid = ", ".join(f"{k} {v:.3g}" for k, v in calibration.mean_width.items())
+    log.info(f"      environment posterior: temperature {calibration.temperature:.3g} "
+             f"({calibration.method}), calibrated on {calibration.n_demos} held-out demos of "
+             f"{calibration.folds} folds in {calibration.seconds:.1f} s: 90 % intervals cover "
+             f"{cov} (mean width {wid})")
+
+
 def train(cfg, out_dir: str | Path | None = None) -> dict:
     """Train from a composed config; returns ``{"system", "metrics", "model_path"}``.
 
@@ -165,17 +197,19 @@ def _train_locked(cfg, out_dir: Path) -> dict:
                     language=instantiate_config(cfg.language, "language"), thmm_kwargs=thmm_kwargs,
                     phmm_kwargs=phmm_kwargs)
 
-    def fit(dataset, config=None, obstacles=None):
+    def fit(dataset, config=None, obstacles=None, env_calibration=False):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             return MotionLanguageSystem.fit(dataset, config=config, obstacles=obstacles,
-                                            **settings)
+                                            env_calibration=env_calibration, **settings)
 
     t1 = _stage(2, n, f"fitting tHMMs, PHMM samples, dependency "
                       f"({cfg.dependency._target_.rsplit('.', 1)[-1]}, {cfg.sharing.mode}) "
                       f"and the language models")
-    system = fit(data, OmegaConf.to_container(cfg, resolve=True), obstacles=scenario.obstacles)
+    system = fit(data, OmegaConf.to_container(cfg, resolve=True), obstacles=scenario.obstacles,
+                 env_calibration=_env_calibration(cfg))
     fit_s = time.perf_counter() - t1
+    _log_env_calibration(system.env_posterior)
     out_dir.mkdir(parents=True, exist_ok=True)
     model_path = system.save(out_dir / "model.safetensors")
     _check_loads(model_path)
@@ -197,6 +231,8 @@ def _train_locked(cfg, out_dir: Path) -> dict:
                "n_demonstrations": len(data), "primitives": list(data.primitives),
                "dim": data.dim, "env_names": list(data.env_names),
                "fit_seconds": fit_s, "load_seconds": t1 - t0}
+    if system.env_posterior is not None:
+        metrics["env_posterior"] = system.env_posterior.to_dict()
     pairs = {(d.sentence, d.primitive) for d in data}
     recognised = sum(system.language_model.recognize(s).best == p for s, p in pairs)
     metrics["sentence_recognition"] = recognised / len(pairs)

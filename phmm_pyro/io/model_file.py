@@ -27,6 +27,7 @@ import numpy as np
 
 from .. import __version__
 from ..dependency import theta_names
+from ..infer.env_posterior import EnvCalibration
 from ..language import Vocabulary
 from .components import (
     bigram_from_state,
@@ -70,6 +71,8 @@ class SystemState:
     env_ranges: dict
     demo_stats: dict
     demos: dict
+    #: the calibrated environment posterior (an EnvCalibration), None in files without one
+    env_posterior: object = None
 
 
 def check_targets(node, where="config"):
@@ -213,6 +216,9 @@ def system_arrays(system):
         "training_sentences": system.training_sentences,
         "demo_stats": system.demo_stats,
     }
+    calibration = getattr(system, "env_posterior", None)
+    if calibration is not None:
+        meta["env_posterior"] = calibration.to_dict()
     return {k: np.ascontiguousarray(v) for k, v in arrays.items()}, meta
 
 
@@ -274,7 +280,10 @@ def load_system(path: str | os.PathLike, build: Callable[[SystemState], object],
         check_depth(meta)
         check_targets(meta)
         check_dtypes(arrays)
-        system = build(state_from_arrays(arrays, meta, device))
+        state = state_from_arrays(arrays, meta, device)
+        system = build(state)
+        if state.env_posterior is not None:  # the facade's attribute, like its other parts
+            system.env_posterior = state.env_posterior
         check_semantics(system)
         return system
     except ModelFileError as e:
@@ -334,5 +343,8 @@ def state_from_arrays(arrays, meta, device=None) -> SystemState:
             raise ModelFileError(f"demos of {name!r}: inconsistent shapes")
         cuts = np.cumsum(lengths)[:-1]
         demos[name] = list(zip(env_arr, np.split(xy, cuts), strict=True))
+    calibration = meta.get("env_posterior")
+    if calibration is not None:
+        calibration = EnvCalibration.from_dict(calibration)
     return SystemState(library, lm, bigram, meta["training_sentences"], meta["config"], ranges,
-                       meta["demo_stats"], demos)
+                       meta["demo_stats"], demos, calibration)

@@ -11,7 +11,7 @@ import numpy as np
 
 from .errors import ModelFileError
 
-__all__ = ["check_env_ranges", "check_pd", "check_ranges_match_demos", "check_probabilities", "check_range",
+__all__ = ["check_env_posterior", "check_env_ranges", "check_pd", "check_ranges_match_demos", "check_probabilities", "check_range",
            "check_semantics"]
 
 
@@ -151,3 +151,19 @@ def check_semantics(system) -> None:
             raise ModelFileError(f"{what}: log-probabilities above 0 or NaN")
         check_probabilities(np.exp(logp), what, axis=axis)
     # the bigram's counts are checked by BigramModel.from_state (sparse: no dense V x V view)
+    check_env_posterior(getattr(system, "env_posterior", None), lib.env_names)
+
+
+def check_env_posterior(calibration, env_names) -> None:
+    """A stored environment-posterior calibration: a finite temperature > 0, for features
+    of the model (None: the file has none)."""
+    if calibration is None:
+        return
+    t = getattr(calibration, "temperature", None)
+    if not _number(t) or t <= 0:
+        raise ModelFileError(f"environment posterior: temperature {t!r} is not a finite "
+                             "number > 0")
+    extra = [f for f in calibration.features if f not in env_names]
+    if extra:
+        raise ModelFileError(f"environment posterior: calibrated for features {extra} the "
+                             f"model does not have ({list(env_names)})")

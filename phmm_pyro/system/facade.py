@@ -46,6 +46,7 @@ from .query import (
     recognize_sentence,
     stored_teaching_gap,
 )
+from .uncertainty import with_env_calibration
 
 __all__ = ["GenerationResult", "MotionLanguageSystem"]
 
@@ -111,6 +112,8 @@ class GenerationResult(FrameOnAccess):
 class MotionLanguageSystem:
     """The whole trained pipeline (usable without Hydra)."""
 
+    env_posterior = None  #: EnvCalibration of describe(uncertainty=True), or None
+
     def __init__(self, library: PrimitiveLibrary, language_model, bigram: BigramModel,
                  training_sentences: Mapping[str, Sequence[str]], config: Mapping | None = None,
                  env_ranges: Mapping[str, tuple] | None = None,
@@ -141,14 +144,16 @@ class MotionLanguageSystem:
             dependency_kwargs: Mapping | None = None, language_kwargs: Mapping | None = None,
             thmm_kwargs: Mapping | None = None, phmm_kwargs: Mapping | None = None,
             config: Mapping | None = None,
-            obstacles: Callable[[Mapping[str, float]], Sequence] | None = None
-            ) -> MotionLanguageSystem:
+            obstacles: Callable[[Mapping[str, float]], Sequence] | None = None,
+            env_calibration: bool | Mapping = False) -> MotionLanguageSystem:
         """Train every component from demonstrations.
 
         ``features``: a feature name or an :class:`~phmm_pyro.invariants.InvariantEncoder`;
         ``dependency`` and ``language``: a name or a factory of a new unfitted model;
         ``obstacles``: the scene's obstacles (:attr:`obstacles`, e.g. a scenario's
         ``obstacles``). ``thmm_kwargs={"device": ...}`` puts the models on a device.
+        ``env_calibration``: calibrate the environment posterior on held-out folds
+        (:func:`~phmm_pyro.system.uncertainty.with_env_calibration`; ``phmm-train`` does).
         """
         check_fit_inputs(dataset, holdout, sharing)
         lib = fit_library(dataset, features=features, n_states=n_states, time_axis=time_axis,
@@ -164,8 +169,8 @@ class MotionLanguageSystem:
         ranges = {e: (min(d.env[e] for d in dataset), max(d.env[e] for d in dataset))
                   for e in dataset.env_names}
         stats, demos = demonstration_summary(dataset, lib.encoder)
-        return cls(lib, lm, bigram, sentences, config, ranges, stats, demos,
-                   obstacles=obstacles)
+        return with_env_calibration(cls(lib, lm, bigram, sentences, config, ranges, stats,
+                                        demos, obstacles=obstacles), dataset, env_calibration)
 
     @property
     def primitives(self) -> tuple:
@@ -331,7 +336,7 @@ class MotionLanguageSystem:
     # Motion -> sentence -----------------------------------------------------------------------
     def describe(self, trajectory, env: Mapping[str, float] | None = None,
                  unknown: Mapping[str, Sequence[float]] | None = None,
-                 uncertainty: bool = False, temperature: float = 1.0,
+                 uncertainty: bool = False, temperature: float | None = None,
                  num_samples: int = 100, seed: int = 0) -> Description:
         """Primitive, estimated theta and a sentence for an observed trajectory.
 
@@ -339,10 +344,9 @@ class MotionLanguageSystem:
         ``(t, positions)``.
         Environment features not in ``env`` are estimated by maximum likelihood over
         ``unknown[name]`` (default: 25 values over the training range widened by 25 %).
-        ``uncertainty=True`` refines them by Pyro inference on the PHMM's ``pyro_model``
-        (SVI MAP, then NUTS: ``Description.env_interval`` holds the posterior mean and 90 %
-        interval per feature); ``temperature`` tempers the likelihood (see
-        :func:`phmm_pyro.describe.describe_motion`).
+        ``uncertainty=True``: their posterior (``Description.env_posterior``: MAP, mean and
+        90 % interval per feature, and the method) at the calibrated temperature
+        :attr:`env_posterior` (or ``temperature``): :func:`phmm_pyro.describe.describe_motion`.
         """
         if isinstance(trajectory, pd.DataFrame):
             pos_cols = ["x", "y", "z"][: self.library.dim]
@@ -366,7 +370,8 @@ class MotionLanguageSystem:
                                env=env, unknown=grids,
                                training_sentences=self.training_sentences,
                                uncertainty=uncertainty, temperature=temperature,
-                               num_samples=num_samples, seed=seed)
+                               num_samples=num_samples, seed=seed,
+                               calibration=self.env_posterior)
 
     # Files ------------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> Path:

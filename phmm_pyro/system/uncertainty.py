@@ -1,0 +1,174 @@
+"""The environment posterior of a trained system: calibrated on held-out folds at training
+time, stored with the model, used by ``describe(uncertainty=True)``.
+
+Calibration (:func:`calibrate_env_posterior`): the demonstrations of every primitive are
+split into ``folds`` folds; for each fold, the dependency models (shared or per primitive)
+are refitted on the samples of f of the other folds (a cheap refit of only what the env
+posterior depends on the demo through: the tHMMs lambda_bar, fitted on many demos, are
+kept), and each held-out demo's env posterior is approximated by a Laplace approximation
+(:func:`~phmm_pyro.infer.env_posterior.env_laplace`) under the refitted PHMM, with its
+own words and the other environment features unknown (the joint posterior). The
+temperature is the smallest whose 90 % intervals cover the truth of 90 % of the held-out
+demos for every feature (:func:`~phmm_pyro.infer.env_posterior.choose_temperature`).
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Mapping
+
+import numpy as np
+
+from ..errors import QueryError
+from ..infer.env_posterior import (
+    LEVEL,
+    EnvCalibration,
+    choose_temperature,
+    env_laplace,
+    laplace_marginals,
+)
+from ..phmm import fit_dependency
+
+__all__ = ["PAD", "calibrate_env_posterior", "env_box", "fold_phmms", "posterior_summary",
+           "with_env_calibration"]
+
+PAD = 0.25
+"""The prior box of an unknown feature: its training range widened by this fraction on
+either side (what ``describe`` searches by default)."""
+
+
+def env_box(env_ranges: Mapping, name: str, pad: float = PAD) -> tuple[float, float]:
+    lo, hi = (float(v) for v in env_ranges.get(name, (0.0, 1.0)))
+    if hi <= lo:  # one training value: a box of +-pad around it (of at least 1 unit)
+        half = pad * max(abs(lo), 1.0)
+        return lo - half, hi + half
+    return lo - pad * (hi - lo), hi + pad * (hi - lo)
+
+
+def fold_phmms(phmms: Mapping, keep: Mapping, sharing: str = "shared",
+               holdout=()) -> dict:
+    """Copies of the PHMMs with the dependency (and the pooled speed) refitted on the
+    samples ``keep[name]`` (index arrays) of each primitive, as the library fitted them
+    (``sharing``, ``holdout``); the originals are untouched."""
+    first = next(iter(phmms.values()))
+    out = {}
+    for name, p in phmms.items():
+        c = copy.copy(p)
+        c.f_, c.theta_ = p.f_[keep[name]], p.theta_[keep[name]]
+        c.f_range_ = None
+        out[name] = c
+    proto = first.dependency
+    fit_dependency(out, lambda: copy.deepcopy(proto), sharing=sharing, holdout=holdout)
+    return out
+
+
+def _sequence(lib, d):
+    z = lib.encoder.encode(d.t, d.pos)
+    return np.column_stack([d.t, z.values])
+
+
+def calibrate_env_posterior(system, dataset, folds: int = 3, max_per_primitive: int = 12,
+                            seed: int = 0, level: float = LEVEL) -> EnvCalibration | None:
+    """The likelihood temperature of the env posterior, calibrated on held-out folds
+    (module docstring); None when the model has no environment feature.
+
+    ``max_per_primitive``: held-out demos scored per primitive (spread over the folds; the
+    cost is one MAP and one Hessian each)."""
+    lib = system.library
+    names = list(lib.env_names)
+    if not names:
+        return None
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    low = np.array([env_box(system.env_ranges, n)[0] for n in names])
+    high = np.array([env_box(system.env_ranges, n)[1] for n in names])
+    split = {}
+    for name, p in lib.phmms.items():
+        n = len(p.f_)
+        order = rng.permutation(n)
+        split[name] = np.array_split(order, folds) if n >= folds else [order]
+    k = max(len(s) for s in split.values())
+    pieces, truths = [], []
+    n_vocab = len(lib.vocabulary)
+    nan_env = np.full(len(names), np.nan)
+    for fold in range(k):
+        keep = {n: np.setdiff1d(np.arange(len(p.f_)), split[n][fold]
+                                if fold < len(split[n]) else [])
+                for n, p in lib.phmms.items()}
+        if any(len(v) < 2 for v in keep.values()):
+            keep = {n: (v if len(v) >= 2 else np.arange(len(lib.phmms[n].f_)))
+                    for n, v in keep.items()}
+        refit = fold_phmms(lib.phmms, keep, lib.sharing, lib.holdout)
+        for name in lib.phmms:
+            demos = dataset.by_primitive(name)
+            held = split[name][fold] if fold < len(split[name]) else []
+            quota = int(np.ceil(max_per_primitive / k))
+            for j in list(held)[:quota]:
+                d = demos[int(j)]
+                words = lib.phmms[name].theta_[j, :n_vocab]
+                lap = env_laplace(refit[name], _sequence(lib, d), words, nan_env, low, high)
+                pieces.append(lap)
+                truths.append([float(d.env[e]) for e in names])
+    tau, cov, wid = choose_temperature(pieces, truths, level)
+    return EnvCalibration(tau, "laplace", level, names, int(k), len(pieces),
+                          dict(zip(names, map(float, cov), strict=True)),
+                          dict(zip(names, map(float, wid), strict=True)),
+                          time.perf_counter() - t0)
+
+
+def with_env_calibration(system, dataset, calibrate=True):
+    """``system`` with :attr:`env_posterior` set by :func:`calibrate_env_posterior`
+    (``calibrate``: True, False (none: describe then refuses ``uncertainty=True``) or a
+    mapping of its keyword arguments)."""
+    if calibrate is not False:
+        kw = dict(calibrate) if isinstance(calibrate, Mapping) else {}
+        system.env_posterior = calibrate_env_posterior(system, dataset, **kw)
+    return system
+
+
+def posterior_summary(phmm, sequence, theta_words, env_names, env, unknown, start,
+                      calibration, is_map: bool = True, method: str | None = None, level: float | None = None,
+                      temperature: float | None = None, num_samples: int = 100,
+                      seed: int = 0) -> dict:
+    """The env posterior of one motion: feature -> ``{"map", "mean", "low", "high"}`` plus
+    ``"_method"``, ``"_temperature"`` and ``"_level"``; ``start``: the MAP (feature ->
+    value; ``is_map=False``: not one, it is searched by
+    :func:`~phmm_pyro.infer.env_posterior.zoom_map`). Laplace (the calibrated method) or NUTS
+    (``method="nuts"``, ``num_samples`` draws after as many warm-up steps), at the stored
+    temperature unless ``temperature`` is given."""
+    from ..infer.mcmc import env_posterior_nuts
+
+    names = [n for n in env_names if n not in env]
+    if not names:
+        raise QueryError("uncertainty=True: every environment feature is given, none is "
+                         "unknown (leave one out of env to get its posterior)")
+    if temperature is None:
+        if calibration is None:
+            raise QueryError("uncertainty=True needs a calibrated environment posterior, "
+                             "and this model has none (trained with env_calibration=false "
+                             "or by an older version): retrain, or pass temperature=")
+        temperature = calibration.temperature
+    method = method or (calibration.method if calibration is not None else "laplace")
+    level = level or (calibration.level if calibration is not None else LEVEL)
+    fixed = np.array([float(env[n]) if n in env else np.nan for n in env_names])
+    low = np.array([float(np.min(unknown[n])) for n in names])
+    high = np.array([float(np.max(unknown[n])) for n in names])
+    lap = env_laplace(phmm, sequence, theta_words, fixed, low, high,
+                      [float(start[n]) for n in names] if is_map else None)
+    rows = laplace_marginals(lap, temperature, level)
+    if method == "nuts":
+        s = env_posterior_nuts(phmm, sequence, theta_words, low, high,
+                               num_samples=num_samples, warmup_steps=num_samples, seed=seed,
+                               init=np.clip(lap.map, low + 1e-6 * (high - low),
+                                            high - 1e-6 * (high - low)),
+                               temperature=temperature, env_fixed=fixed)
+        a = (1 - level) / 2
+        rows = [(float(lap.map[i]), float(s[:, i].mean()), float(np.quantile(s[:, i], a)),
+                 float(np.quantile(s[:, i], 1 - a))) for i in range(len(names))]
+    elif method != "laplace":
+        raise QueryError(f"method={method!r}: expected 'laplace' or 'nuts'")
+    out = {n: dict(zip(("map", "mean", "low", "high"), r, strict=True))
+           for n, r in zip(names, rows, strict=True)}
+    out["_method"], out["_temperature"], out["_level"] = method, float(temperature), level
+    return out
