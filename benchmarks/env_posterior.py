@@ -79,6 +79,7 @@ def run_case(case, cfg):
                                          "max_per_primitive": int(cfg.max_per_primitive)})
     cal_s = time.perf_counter() - t0
     cal = system.env_posterior
+    print(f"# {case}: fit {fit_s:.1f} s, calibration {cal_s:.1f} s: {cal}", flush=True)
     names = list(train.env_names)
     records = []
     for i, d in enumerate(test):

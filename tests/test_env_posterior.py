@@ -43,9 +43,9 @@ def _case(system, d):
 
 def test_map_is_the_same_from_every_start(fitted):
     """The deterministic MAP (grid-seeded bounded L-BFGS) from starts across the box
-    reaches one value, the maximum of a fine grid (an independent search), and the batched
-    zoom search agrees with it."""
-    from phmm_pyro.infer.env_posterior import zoom_map
+    reaches one value, the maximum of a fine grid (an independent search); the batched
+    Newton search of the calibration reaches the same."""
+    from phmm_pyro.infer.env_posterior import newton_map
     from phmm_pyro.infer.map import env_map, score_env
 
     system, train, _ = fitted
@@ -60,9 +60,8 @@ def test_map_is_the_same_from_every_start(fitted):
     ll = score_env(phmm, seq, words, [np.nan], fine[:, None])
     assert found[0][1] >= ll.max() - 1e-6
     assert abs(maps[0] - fine[np.argmax(ll)]) < 0.01
-    z, zll = zoom_map(phmm, seq, words, [np.nan], low, high)
-    # (it stops at 1e-3 of the range: within that of the maximum, and as likely)
-    assert abs(z[0] - maps[0]) < 3e-3 and zll >= ll.max() - 1e-3
+    z, zll, _ = newton_map(phmm, seq, words, [np.nan], low, high)
+    assert abs(z[0] - maps[0]) < 1e-3 and zll >= found[0][1] - 1e-6
     # without the grid seed, L-BFGS from one start is what it was: never worse than it
     m, llm = env_map(phmm, seq, words, [np.nan], low, high, [3.4], n_grid=0)
     assert llm >= score_env(phmm, seq, words, [np.nan], [[3.4]])[0] - 1e-9

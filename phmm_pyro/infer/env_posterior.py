@@ -5,7 +5,7 @@ The tHMM treats the samples of a motion as independent given the states, so its 
 in env is far more peaked than the spread of env across demonstrations warrants (untempered
 90 % intervals of the box size covered 3 of 9 held-out demos). The posterior used here is
 the power posterior ``p(env | x) ~ p(x | env)^(1/tau) U(env; low, high)``, approximated at
-its MAP (:func:`zoom_map` or :func:`~phmm_pyro.infer.map.env_map`) by a normal with covariance
+its MAP (:func:`~phmm_pyro.infer.map.env_map` or :func:`newton_map`) by a normal with covariance
 ``tau * (-H)^-1`` (``H`` the Hessian of the log-likelihood there, by differences of its
 values in one batched pass),
 each feature's marginal truncated to its prior range. The temperature ``tau`` is chosen on
@@ -24,8 +24,8 @@ from scipy.special import ndtr, ndtri
 from .map import grid_points, score_env
 
 __all__ = ["METHODS", "EnvCalibration", "EnvLaplace", "choose_temperature", "coverage",
-           "env_laplace", "laplace_marginals", "truncated_normal", "value_hessian",
-           "zoom_map"]
+           "env_laplace", "laplace_marginals", "newton_map", "truncated_normal",
+           "value_hessian"]
 
 METHODS = ("laplace", "nuts")
 LEVEL = 0.9
@@ -44,41 +44,9 @@ class EnvLaplace:
     high: np.ndarray
 
 
-def zoom_map(phmm, sequence, theta_words, env_fixed, low, high, n_grid: int = 9,
-             n_local: int = 5, rel_tol: float = 1e-3, max_iter: int = 30):
-    """The MAP (U,) of the env in the box and the log-likelihood there by a deterministic
-    batched search: the best of an ``n_grid``-per-feature grid, then local
-    ``n_local``-per-feature grids around the best point, their spacing halved whenever the
-    best stays inside (moved otherwise), down to ``rel_tol`` of each range. Each step is one
-    batched pass of the fast scoring (no gradients): several times faster than L-BFGS with
-    autograd gradients on CPU, and the same maximum (the tests compare them)."""
-    width = high - low
-    pts = grid_points(low, high, max(2, min(n_grid, int(4096 ** (1 / len(low))))))
-    ll = score_env(phmm, sequence, theta_words, env_fixed, pts)
-    k = int(np.argmax(ll))
-    best, best_ll = pts[k], float(ll[k])
-    h = width / (max(n_grid, 2) - 1) / 2
-    half = (n_local - 1) // 2
-    for _ in range(max_iter):
-        if (h < rel_tol * width).all():
-            break
-        pts = np.clip(best + grid_points(-half * h, half * h, n_local), low, high)
-        ll = score_env(phmm, sequence, theta_words, env_fixed, pts)
-        k = int(np.argmax(ll))
-        if ll[k] > best_ll:
-            moved = not np.allclose(pts[k], best)
-            best, best_ll = pts[k], float(ll[k])
-            edge = np.abs(best - pts.mean(0)) >= half * h * (1 - 1e-9)
-            if moved and edge.any():
-                continue  # the maximum lies further out: same spacing around the new best
-        h = h / 2
-    return best, best_ll
-
-
-def value_hessian(phmm, sequence, theta_words, env_fixed, at, step) -> np.ndarray:
-    """The Hessian (U, U) of the log-likelihood at ``at`` by central differences of its
-    values (steps ``step`` (U,)), every stencil point in one batched pass."""
-    U = len(at)
+def _stencil(U, step):
+    """Offsets (1 + 2U + 2U(U-1), U): the centre, +-step along each axis, and the four
+    diagonal points of each pair of axes."""
     offsets = [np.zeros(U)]
     for i in range(U):
         for s in (1, -1):
@@ -91,36 +59,101 @@ def value_hessian(phmm, sequence, theta_words, env_fixed, at, step) -> np.ndarra
                 e = np.zeros(U)
                 e[i], e[j] = si * step[i], sj * step[j]
                 offsets.append(e)
-    ll = score_env(phmm, sequence, theta_words, env_fixed, at + np.array(offsets))
-    H = np.zeros((U, U))
-    f0 = ll[0]
+    return np.array(offsets)
+
+
+def _derivatives(ll, step):
+    """Value, gradient (U,) and Hessian (U, U) from the log-likelihoods ``ll`` at
+    :func:`_stencil`'s points (central differences)."""
+    U = len(step)
+    f0, g, H = ll[0], np.zeros(U), np.zeros((U, U))
     for i in range(U):
-        H[i, i] = (ll[1 + 2 * i] - 2 * f0 + ll[2 + 2 * i]) / step[i] ** 2
+        fp, fm = ll[1 + 2 * i], ll[2 + 2 * i]
+        g[i] = (fp - fm) / (2 * step[i])
+        H[i, i] = (fp - 2 * f0 + fm) / step[i] ** 2
     k = 1 + 2 * U
     for i in range(U):
         for j in range(i + 1, U):
             pp, pm, mp, mm = ll[k:k + 4]
             H[i, j] = H[j, i] = (pp - pm - mp + mm) / (4 * step[i] * step[j])
             k += 4
-    return H
+    return float(f0), g, H
+
+
+def value_hessian(phmm, sequence, theta_words, env_fixed, at, step) -> np.ndarray:
+    """The Hessian (U, U) of the log-likelihood at ``at`` by central differences of its
+    values (steps ``step`` (U,)), every stencil point in one batched pass."""
+    ll = score_env(phmm, sequence, theta_words, env_fixed, at + _stencil(len(at), step))
+    return _derivatives(ll, step)[2]
+
+
+def newton_map(phmm, sequence, theta_words, env_fixed, low, high, n_grid: int = 9,
+               rel_step: float = 1e-3, rel_tol: float = 1e-4, max_iter: int = 30):
+    """The MAP (U,) of env in the box, the log-likelihood there and its Hessian, by a
+    deterministic batched search: the best point of an ``n_grid``-per-feature grid, then
+    trust-region Newton steps on central differences of values (each step one batched
+    pass of the fast scoring: no gradients, a few times cheaper on CPU than
+    :func:`~phmm_pyro.infer.map.env_map`'s L-BFGS with autograd gradients, and the same
+    maximum: tested), bounded to the box, until a step is below ``rel_tol`` of the range."""
+    width = high - low
+    step = rel_step * width
+    U = len(low)
+    n = max(2, min(n_grid, int(4096 ** (1 / U))))
+    pts = grid_points(low, high, n)
+    ll = score_env(phmm, sequence, theta_words, env_fixed, pts)
+    x = pts[int(np.argmax(ll))]
+    radius = 1.0 / (n - 1)  # in units of the ranges
+    stencil = _stencil(U, step)
+    f, g, H = _derivatives(score_env(phmm, sequence, theta_words, env_fixed, x + stencil),
+                           step)
+    for _ in range(max_iter):
+        gs, Hs = g * width, H * np.outer(width, width)  # in units of the ranges
+        # features held at a bound by a gradient pointing out of the box stay there
+        free = ~(((x <= low) & (g < 0)) | ((x >= high) & (g > 0)))
+        d = np.zeros(U)
+        if not free.any():
+            break
+        w, v = np.linalg.eigh(-Hs[np.ix_(free, free)])
+        if (w > 0).all():  # Newton on a concave patch
+            d[free] = v @ ((v.T @ gs[free]) / w)
+        else:  # ascent along the gradient where it is not concave
+            d[free] = gs[free] / max(np.linalg.norm(gs[free]), 1e-300) * radius
+        norm = np.linalg.norm(d)
+        if norm > radius:
+            d = d * (radius / norm)
+        new = np.clip(x + d * width, low, high)
+        if (np.abs(new - x) < rel_tol * width).all():
+            break
+        f2, g2, H2 = _derivatives(score_env(phmm, sequence, theta_words, env_fixed,
+                                            new + stencil), step)
+        if f2 > f:
+            x, f, g, H = new, f2, g2, H2
+            radius = min(radius * 2, 1.0)
+        else:
+            radius /= 4
+            if radius < rel_tol:
+                break
+    return x, f, H
 
 
 def env_laplace(phmm, sequence, theta_words, env_fixed, low, high, at=None,
                 rel_step: float = 1e-3) -> EnvLaplace:
-    """The Laplace pieces of one motion's env posterior: the MAP ``at`` (default
-    :func:`zoom_map`; e.g. :func:`~phmm_pyro.infer.map.env_map`'s) and the Hessian of the
-    log-likelihood there by central differences of its values (step ``rel_step`` of each
-    feature's range, :func:`value_hessian`)."""
+    """The Laplace pieces of one motion's env posterior: the MAP ``at`` (e.g.
+    :func:`~phmm_pyro.infer.map.env_map`'s, the grid-seeded L-BFGS that ``describe``
+    refines by; default :func:`newton_map`'s, the same maximum, cheaper) and the Hessian of
+    the log-likelihood there by central differences of its values (step ``rel_step`` of
+    each feature's range, :func:`value_hessian`)."""
     low = np.ravel(np.asarray(low, dtype=np.float64))
     high = np.ravel(np.asarray(high, dtype=np.float64))
     if not (np.isfinite(low).all() and np.isfinite(high).all() and (high > low).all()):
         raise ValueError(f"need a finite box with high > low, got [{low}, {high}]")
     if at is None:
-        m, ll = zoom_map(phmm, sequence, theta_words, env_fixed, low, high)
+        m, ll, H = newton_map(phmm, sequence, theta_words, env_fixed, low, high,
+                              rel_step=rel_step)
     else:
         m = np.clip(np.ravel(np.asarray(at, dtype=np.float64)), low, high)
         ll = float(score_env(phmm, sequence, theta_words, env_fixed, m[None])[0])
-    H = value_hessian(phmm, sequence, theta_words, env_fixed, m, rel_step * (high - low))
+        H = value_hessian(phmm, sequence, theta_words, env_fixed, m, rel_step * (high - low))
     if not np.isfinite(H).all():
         H = np.zeros_like(H)  # no usable curvature: the prior box decides
     return EnvLaplace(m, float(ll), H, low, high)

@@ -128,15 +128,16 @@ def with_env_calibration(system, dataset, calibrate=True):
 
 
 def posterior_summary(phmm, sequence, theta_words, env_names, env, unknown, start,
-                      calibration, is_map: bool = True, method: str | None = None, level: float | None = None,
-                      temperature: float | None = None, num_samples: int = 100,
-                      seed: int = 0) -> dict:
+                      calibration, is_map: bool = True, method: str | None = None,
+                      level: float | None = None, temperature: float | None = None,
+                      num_samples: int = 100, seed: int = 0) -> dict:
     """The env posterior of one motion: feature -> ``{"map", "mean", "low", "high"}`` plus
-    ``"_method"``, ``"_temperature"`` and ``"_level"``; ``start``: the MAP (feature ->
-    value; ``is_map=False``: not one, it is searched by
-    :func:`~phmm_pyro.infer.env_posterior.zoom_map`). Laplace (the calibrated method) or NUTS
-    (``method="nuts"``, ``num_samples`` draws after as many warm-up steps), at the stored
-    temperature unless ``temperature`` is given."""
+    ``"_method"``, ``"_temperature"`` and ``"_level"``.
+
+    ``start``: the MAP (feature -> value; ``is_map=False``: not one, the MAP is then
+    :func:`~phmm_pyro.infer.map.env_map`'s from the box's middle). Laplace (the calibrated
+    method) or NUTS (``method="nuts"``, ``num_samples`` draws after as many warm-up steps),
+    at the stored temperature unless ``temperature`` is given."""
     from ..infer.mcmc import env_posterior_nuts
 
     names = [n for n in env_names if n not in env]
