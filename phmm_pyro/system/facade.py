@@ -113,7 +113,6 @@ class MotionLanguageSystem:
     """The whole trained pipeline (usable without Hydra)."""
 
     env_posterior = None  #: EnvCalibration of describe(uncertainty=True), or None
-
     def __init__(self, library: PrimitiveLibrary, language_model, bigram: BigramModel,
                  training_sentences: Mapping[str, Sequence[str]], config: Mapping | None = None,
                  env_ranges: Mapping[str, tuple] | None = None,
@@ -152,8 +151,7 @@ class MotionLanguageSystem:
         ``dependency`` and ``language``: a name or a factory of a new unfitted model;
         ``obstacles``: the scene's obstacles (:attr:`obstacles`, e.g. a scenario's
         ``obstacles``). ``thmm_kwargs={"device": ...}`` puts the models on a device.
-        ``env_calibration``: calibrate the environment posterior on held-out folds
-        (:func:`~phmm_pyro.system.uncertainty.with_env_calibration`; ``phmm-train`` does).
+        ``env_calibration``: see :func:`~phmm_pyro.system.uncertainty.with_env_calibration`.
         """
         check_fit_inputs(dataset, holdout, sharing)
         lib = fit_library(dataset, features=features, n_states=n_states, time_axis=time_axis,
@@ -370,8 +368,7 @@ class MotionLanguageSystem:
                                env=env, unknown=grids,
                                training_sentences=self.training_sentences,
                                uncertainty=uncertainty, temperature=temperature,
-                               num_samples=num_samples, seed=seed,
-                               calibration=self.env_posterior)
+                               num_samples=num_samples, seed=seed, calibration=self.env_posterior)
 
     # Files ------------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> Path:

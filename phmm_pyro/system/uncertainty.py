@@ -118,9 +118,11 @@ def calibrate_env_posterior(system, dataset, folds: int = 3, max_per_primitive: 
 
 
 def with_env_calibration(system, dataset, calibrate=True):
-    """``system`` with :attr:`env_posterior` set by :func:`calibrate_env_posterior`
-    (``calibrate``: True, False (none: describe then refuses ``uncertainty=True``) or a
-    mapping of its keyword arguments)."""
+    """``system`` with ``env_posterior`` set by :func:`calibrate_env_posterior` on the
+    ``dataset`` it was fitted on. ``calibrate``: True (``phmm-train``'s default), False
+    (``MotionLanguageSystem.fit``'s default: none, and ``describe(uncertainty=True)`` then
+    needs ``temperature=``) or a mapping of :func:`calibrate_env_posterior`'s keyword
+    arguments (``folds``, ``max_per_primitive``, ``seed``, ``level``)."""
     if calibrate is not False:
         kw = dict(calibrate) if isinstance(calibrate, Mapping) else {}
         system.env_posterior = calibrate_env_posterior(system, dataset, **kw)
