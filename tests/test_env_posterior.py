@@ -264,3 +264,21 @@ def test_coverage_on_held_out_demos_of_another_seed(fitted):
         v = system.describe((d.t, d.pos), uncertainty=True).env_posterior["box_size"]
         hits.append(v["low"] <= d.env["box_size"] <= v["high"])
     assert 0.7 <= np.mean(hits) <= 1.0, np.mean(hits)
+
+
+def test_phmm_train_env_calibration_switch():
+    """``env_calibration``: on by default in phmm-train's config, false skips, a mapping
+    passes its settings, anything else is one ConfigError."""
+    from omegaconf import OmegaConf
+
+    from phmm_pyro.cli.common import CONFIG_DIR
+    from phmm_pyro.cli.train import _env_calibration
+    from phmm_pyro.errors import ConfigError
+
+    assert OmegaConf.load(f"{CONFIG_DIR}/train.yaml").env_calibration is True
+    assert _env_calibration(OmegaConf.create({})) is True
+    assert _env_calibration(OmegaConf.create({"env_calibration": False})) is False
+    assert _env_calibration(OmegaConf.create({"env_calibration": {"folds": 4}})) == {"folds": 4}
+    for bad in ({"fold": 4}, "yes"):
+        with pytest.raises(ConfigError, match="env_calibration"):
+            _env_calibration(OmegaConf.create({"env_calibration": bad}))
