@@ -1,5 +1,10 @@
-"""The likelihood temperature of a PHMM's environment posterior, calibrated on training
-demos (coverage of central intervals on a grid)."""
+"""The likelihood temperature of one PHMM's environment posterior for one feature,
+calibrated on the demos given (coverage of central intervals of the grid posterior).
+
+What ``phmm-train`` stores and ``describe(uncertainty=True)`` uses is calibrated differently:
+on demos held out of the dependency fit, for every feature jointly, for the Laplace
+approximation (:func:`phmm_pyro.system.uncertainty.calibrate_env_posterior`,
+:mod:`phmm_pyro.infer.env_posterior`); this grid version stays for the NUTS tests."""
 
 from __future__ import annotations
 
