@@ -6,8 +6,9 @@ split into ``folds`` folds; for each fold, the dependency models (shared or per 
 are refitted on the samples of f of the other folds (a cheap refit of only what the env
 posterior depends on the demo through: the tHMMs lambda_bar, fitted on many demos, are
 kept), and each held-out demo's env posterior is approximated by a Laplace approximation
-(:func:`~phmm_pyro.infer.env_posterior.env_laplace`) under the refitted PHMM, with its
-own words and the other environment features unknown (the joint posterior). The
+(:func:`~phmm_pyro.infer.env_posterior.env_laplace`) under the refitted PHMM, with every
+environment feature unknown (the joint posterior) and the words describe would choose
+(:func:`describe_words`). The
 temperature is the smallest whose 90 % intervals cover the truth of 90 % of the held-out
 demos for every feature (:func:`~phmm_pyro.infer.env_posterior.choose_temperature`).
 """
@@ -28,10 +29,11 @@ from ..infer.env_posterior import (
     env_laplace,
     laplace_marginals,
 )
+from ..infer.map import grid_points, score_env
 from ..phmm import fit_dependency
 
-__all__ = ["PAD", "calibrate_env_posterior", "env_box", "fold_phmms", "posterior_summary",
-           "with_env_calibration"]
+__all__ = ["PAD", "calibrate_env_posterior", "describe_words", "env_box", "fold_phmms",
+           "posterior_summary", "with_env_calibration"]
 
 PAD = 0.25
 """The prior box of an unknown feature: its training range widened by this fraction on
@@ -68,6 +70,17 @@ def _sequence(lib, d):
     return np.column_stack([d.t, z.values])
 
 
+def describe_words(phmm, sequence, candidates, env_fixed, low, high, n_grid: int = 9):
+    """The word vector among ``candidates`` (the primitive's training sentences') that
+    ``describe`` would pick for a motion with the environment unknown: the best likelihood
+    over the candidates and a grid of env values (a slow demo is as well explained by
+    "slow" as by a heavy mass; the posterior is calibrated for the words describe uses,
+    not for the true ones)."""
+    pts = grid_points(low, high, max(2, min(n_grid, int(4096 ** (1 / len(low))))))
+    best = [score_env(phmm, sequence, w, env_fixed, pts).max() for w in candidates]
+    return candidates[int(np.argmax(best))]
+
+
 def calibrate_env_posterior(system, dataset, folds: int = 3, max_per_primitive: int = 12,
                             seed: int = 0, level: float = LEVEL) -> EnvCalibration | None:
     """The likelihood temperature of the env posterior, calibrated on held-out folds
@@ -89,8 +102,9 @@ def calibrate_env_posterior(system, dataset, folds: int = 3, max_per_primitive: 
         order = rng.permutation(n)
         split[name] = np.array_split(order, folds) if n >= folds else [order]
     k = max(len(s) for s in split.values())
+    candidates = {n: np.unique(p.theta_[:, :len(lib.vocabulary)], axis=0)
+                  for n, p in lib.phmms.items()}
     pieces, truths = [], []
-    n_vocab = len(lib.vocabulary)
     nan_env = np.full(len(names), np.nan)
     for fold in range(k):
         keep = {n: np.setdiff1d(np.arange(len(p.f_)), split[n][fold]
@@ -106,8 +120,9 @@ def calibrate_env_posterior(system, dataset, folds: int = 3, max_per_primitive: 
             quota = int(np.ceil(max_per_primitive / k))
             for j in list(held)[:quota]:
                 d = demos[int(j)]
-                words = lib.phmms[name].theta_[j, :n_vocab]
-                lap = env_laplace(refit[name], _sequence(lib, d), words, nan_env, low, high)
+                seq = _sequence(lib, d)
+                words = describe_words(refit[name], seq, candidates[name], nan_env, low, high)
+                lap = env_laplace(refit[name], seq, words, nan_env, low, high)
                 pieces.append(lap)
                 truths.append([float(d.env[e]) for e in names])
     tau, cov, wid = choose_temperature(pieces, truths, level)
