@@ -9,6 +9,7 @@ device: cpu             # where the model's tensors go (cpu | cuda | cuda:1 ...)
 trajectory: null        # required: a CSV of one trajectory (t, x, y)
 demo_id: null           # which demonstration, when the file holds several
 env: {}                 # env.NAME=VALUE for each known feature (names from the model)
+strict: false           # true: refuse a novel motion (exit 2) instead of a warning
 hydra:
   job:
     name: describe

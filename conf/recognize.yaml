@@ -12,6 +12,7 @@ sentence: null          # the spoken command, if any: enables the disagreement f
 env: {}                 # env.NAME=VALUE for every feature the model was trained with
 out: null              # required: the CSV written (one row per sample)
 plot: null              # .png, .pdf or .svg
+strict: false           # true: refuse a novel motion (exit 2) instead of a warning
 # disagreement: the named primitive's tempered posterior (one independent observation per
 # correlation_time seconds) below threshold for hold seconds; the position evidence
 # weighted by position_weight in it (by recognizer.position_weight in the posterior)

@@ -53,6 +53,9 @@ class Description:
     env_interval : dict or None
         With ``uncertainty=True``: estimated feature -> ``(mean, low, high)``, the posterior
         mean and central 90 % interval by NUTS (:func:`env_uncertainty`).
+    novel : bool
+        The motion is unlike everything taught (:mod:`phmm_pyro.system.novelty`);
+        ``novelty`` says why, one reason per check that fired.
     """
 
     primitive: str
@@ -63,6 +66,8 @@ class Description:
     log_likelihood: float
     candidates: list
     env_interval: dict | None = None
+    novel: bool = False
+    novelty: tuple = ()
 
 
 def _env_grid(lib, env, unknown_grid):
@@ -133,7 +138,8 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
                     unknown: Mapping[str, Sequence[float]] | None = None,
                     training_sentences: Mapping[str, Sequence[str]] | None = None,
                     uncertainty: bool = False, temperature: float = 1.0,
-                    num_samples: int = 100, seed: int = 0, refine: bool = True) -> Description:
+                    num_samples: int = 100, seed: int = 0, refine: bool = True,
+                    novelty=None) -> Description:
     """Describe a trajectory ``(t, xy)``; see the module docstring.
 
     Parameters
@@ -182,6 +188,8 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
     lls = np.array([best[p][3] for p in names])
     post = np.exp(lls - logsumexp(lls))
     prim = names[int(np.argmax(lls))]
+    reasons = () if novelty is None else novelty.check(
+        t, xy, getattr(z, "speed", None), prim, float(lls.max()) / len(seq), float(post.max()))
     _, (_, env_values), theta_hat, _ = best[prim]
     env_hat = dict(zip(lib.env_names, map(float, env_values), strict=True))
     log_lik = best[prim][0]
@@ -213,7 +221,7 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
     words, _ = lib.vocabulary.encode(sentence)
     theta = np.concatenate([words, list(env_hat.values())])
     return Description(prim, {n: float(p) for n, p in zip(names, post, strict=True)}, sentence,
-                       theta, env_hat, log_lik, ranked[:10], interval)
+                       theta, env_hat, log_lik, ranked[:10], interval, bool(reasons), reasons)
 
 
 def refine_env(phmm, sequence, theta_words, env_names, env, unknown, start) -> tuple[dict, float]:

@@ -1,19 +1,23 @@
 """``phmm-describe``: trajectory -> primitive, theta and a sentence.
 
     phmm-describe model_path=PATH trajectory=FILE.csv [env.NAME=VALUE ...] [device=cpu]
+        [strict=true]
 
 FILE.csv has columns t, x, y (and z for 3-D models): e.g. the output of ``phmm-generate``, or
 one demo of a dataset. Environment features left unset are estimated by maximum likelihood.
+A motion unlike everything taught prints ``warning: novel motion: REASON`` (one line per
+reason); ``strict=true`` refuses it instead (one ``error:`` line, exit 2).
 """
 
 from __future__ import annotations
 
 import logging
+import sys
 from pathlib import Path
 
 from .common import UserError, env_from, required, run_command
 
-__all__ = ["describe", "main", "one_trajectory", "read_trajectory"]
+__all__ = ["describe", "main", "novelty_warnings", "one_trajectory", "read_trajectory"]
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +60,17 @@ def read_trajectory(path):
     return table
 
 
+def novelty_warnings(system, model_path, reasons, suffix="") -> None:
+    """``warning: novel motion: REASON`` on stderr per reason, and one line when the model
+    file has no novelty calibration (saved before it: rule checks only)."""
+    novelty = getattr(system, "novelty", None)
+    if novelty is None or not novelty.calibrated:
+        print(f"warning: {model_path}: no novelty calibration (saved before it); only the "
+              "speed, extent and scene checks run", file=sys.stderr)
+    for r in reasons:
+        print(f"warning: novel motion: {r}{suffix}", file=sys.stderr)
+
+
 def describe(cfg):
     """Describe the trajectory file ``cfg.trajectory`` with the model ``cfg.model_path``."""
     from phmm_pyro import MotionLanguageSystem
@@ -64,7 +79,8 @@ def describe(cfg):
     path = Path(required(cfg, "trajectory", "FILE.csv (columns t, x, y)"))
     traj = one_trajectory(read_trajectory(path), path, cfg.get("demo_id"))
     system = MotionLanguageSystem.load(model_path, device=cfg.get("device") or "cpu")
-    res = system.describe(traj, env=env_from(cfg))
+    res = system.describe(traj, env=env_from(cfg), strict=bool(cfg.get("strict")))
+    novelty_warnings(system, model_path, res.novelty)
     log.info(f"primitive:   {res.primitive} (p = {res.probabilities[res.primitive]:.3f})")
     log.info(f"environment: {res.env}")
     words = [w for w, v in zip(system.library.vocabulary.words, res.theta, strict=False) if v]

@@ -51,6 +51,8 @@ def generate(cfg):
         log.info(f"unknown words (ignored): {list(res.unknown_words)}")
     for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
+    if res.novel:  # the flags above that make a query unlike everything taught
+        print(f"warning: novel query: {'; '.join(res.novelty)}", file=sys.stderr)
     writers = []
     if out:
         writers.append((out, lambda tmp: res.trajectory.to_csv(tmp, index=False)))

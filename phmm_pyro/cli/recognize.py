@@ -2,14 +2,17 @@
 and disagreement with what was said.
 
     phmm-recognize model_path=PATH trajectory=FILE.csv env.NAME=VALUE ... \
-        [sentence="go behind the box left"] out=recognized.csv [plot=recognized.png]
+        [sentence="go behind the box left"] out=recognized.csv [plot=recognized.png] \
+        [strict=true]
 
 ``out=`` is required (nothing is written into the working directory unasked). FILE.csv
 has columns t, x, y (and z for a 3-D model; one trajectory; ``demo_id=ID`` picks one from a dataset file).
 The samples are streamed one at a time through :class:`phmm_pyro.online.OnlineRecognizer`
 (what a control loop would do); the output CSV has one row per sample: t, the posterior of
 every primitive, best, phase, elapsed, duration and disagreement (against the primitive the
-sentence names, if one is given).
+sentence names, if one is given) and novel (the motion so far is unlike everything taught:
+``warning: novel motion: REASON (from t = T s)``; ``strict=true`` refuses it, writing
+nothing, exit 2).
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ def recognize(cfg):
     )
     from phmm_pyro.system.query import check_env_window
 
-    from .describe import one_trajectory, read_trajectory
+    from .describe import novelty_warnings, one_trajectory, read_trajectory
 
     model_path = required(cfg, "model_path", "PATH/model.safetensors")
     path = Path(required(cfg, "trajectory", "FILE.csv (columns t, x, y)"))
@@ -83,6 +86,16 @@ def recognize(cfg):
         flagged = table.t[table.disagreement]
         log.info(f"sentence names: {rec.named}; disagreement: "
                  + (f"from t = {flagged.iloc[0]:.2f} s" if len(flagged) else "none"))
+    if rec.estimate is not None and rec.estimate.novel:  # the novelty flag
+        since = f" (from t = {table.t[table.novel].iloc[0]:.2f} s)"
+        if cfg.get("strict"):
+            from phmm_pyro.system.novelty import NovelMotionError
+
+            raise NovelMotionError(f"novel motion (strict): "
+                                   f"{'; '.join(rec.estimate.novelty)}{since}")
+        novelty_warnings(system, model_path, rec.estimate.novelty, since)
+    else:
+        novelty_warnings(system, model_path, ())
     writers = [(out, lambda tmp: table.to_csv(tmp, index=False))]
     if plot is not None:
         from phmm_pyro.online import plot_recognition

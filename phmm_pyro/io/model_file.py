@@ -70,6 +70,7 @@ class SystemState:
     env_ranges: dict
     demo_stats: dict
     demos: dict
+    novelty: dict | None = None  # the novelty calibration's state (files before it: None)
 
 
 def check_targets(node, where="config"):
@@ -213,6 +214,9 @@ def system_arrays(system):
         "training_sentences": system.training_sentences,
         "demo_stats": system.demo_stats,
     }
+    novelty = getattr(system, "novelty", None)
+    if novelty is not None and novelty.calibrated:  # the rule-only fallback is not stored
+        meta["novelty"] = novelty.state_dict()
     return {k: np.ascontiguousarray(v) for k, v in arrays.items()}, meta
 
 
@@ -335,4 +339,4 @@ def state_from_arrays(arrays, meta, device=None) -> SystemState:
         cuts = np.cumsum(lengths)[:-1]
         demos[name] = list(zip(env_arr, np.split(xy, cuts), strict=True))
     return SystemState(library, lm, bigram, meta["training_sentences"], meta["config"], ranges,
-                       meta["demo_stats"], demos)
+                       meta["demo_stats"], demos, meta.get("novelty"))

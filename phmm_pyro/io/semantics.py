@@ -11,7 +11,7 @@ import numpy as np
 
 from .errors import ModelFileError
 
-__all__ = ["check_env_ranges", "check_pd", "check_ranges_match_demos", "check_probabilities", "check_range",
+__all__ = ["check_env_ranges", "check_novelty", "check_pd", "check_ranges_match_demos", "check_probabilities", "check_range",
            "check_semantics"]
 
 
@@ -151,3 +151,17 @@ def check_semantics(system) -> None:
             raise ModelFileError(f"{what}: log-probabilities above 0 or NaN")
         check_probabilities(np.exp(logp), what, axis=axis)
     # the bigram's counts are checked by BigramModel.from_state (sparse: no dense V x V view)
+    check_novelty(getattr(system, "novelty", None), prims)
+
+
+def check_novelty(novelty, primitives) -> None:
+    """The novelty calibration (None: none stored): ordered finite ranges, and a finite
+    threshold for primitives of the library only (``from_state`` checks the rest)."""
+    if novelty is None:
+        return
+    state = novelty.state_dict()
+    for name, r in state["ranges"].items():
+        check_range(r, f"novelty range {name!r}")
+    thr = state["thresholds"] or {}
+    if not set(thr) <= set(primitives) or not all(_number(v) for v in thr.values()):
+        raise ModelFileError("novelty thresholds: not one finite number per primitive")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
@@ -53,6 +53,10 @@ class OnlineEstimate:
         The named primitive's tempered posterior, what the rule thresholds.
     rule_log_likelihood : dict primitive -> the log-likelihood the rule tempers (the
         position evidence weighted by the rule's ``position_weight``)
+    novel : bool
+        The motion so far is unlike everything taught (causal checks of
+        :class:`~phmm_pyro.system.novelty.NoveltyMonitor`; once set, kept until ``reset``);
+        ``novelty``: the reasons.
     """
 
     t: float
@@ -67,6 +71,8 @@ class OnlineEstimate:
     log_likelihood_ended: dict
     named_probability: float | None = None
     rule_log_likelihood: dict | None = None
+    novel: bool = False
+    novelty: tuple = ()
 
 
 class OnlineRecognizer:
@@ -183,6 +189,8 @@ class OnlineRecognizer:
                                                  sigma=cfg.paths_sigma) \
             if cfg.paths and self.position else None
         self._remainder_models = {}
+        novelty = getattr(system, "novelty", None)  # the novelty flag's causal checks
+        self.novelty = None if novelty is None else novelty.monitor()
         self.reset()
 
     # Set-up -------------------------------------------------------------------------------
@@ -199,6 +207,8 @@ class OnlineRecognizer:
         self._n = 0
         self._below_since = None
         self._flag = False
+        if self.novelty is not None:
+            self.novelty.reset()
 
     def update(self, t, x, y, z=None) -> OnlineEstimate:
         """Take one sample (seconds, metres) and return the current estimate.
@@ -233,6 +243,8 @@ class OnlineRecognizer:
         self._t_prev = t
         self._n += 1
         self._last = self._estimate(t, trel)
+        if self.novelty is not None and self.novelty.update(t, x, y, speed):  # novelty flag
+            self._last = replace(self._last, novel=True, novelty=self.novelty.reasons)
         return self._last
 
     def _position_update(self, trel, x, y, weight):
@@ -394,7 +406,7 @@ def recognize_trajectory(recognizer: OnlineRecognizer, t, xy) -> pd.DataFrame:
     """Stream a whole recorded trajectory through ``recognizer`` (after ``reset``).
 
     Returns one row per sample: t, the posterior of each primitive (``p[NAME]`` columns),
-    best, phase, elapsed, duration and disagreement (and, with a sentence,
+    best, phase, elapsed, duration, disagreement and novel (and, with a sentence,
     ``named_tempered``: the tempered posterior of the named primitive that the rule uses).
     """
     recognizer.reset()
@@ -405,7 +417,7 @@ def recognize_trajectory(recognizer: OnlineRecognizer, t, xy) -> pd.DataFrame:
         row = {"t": e.t}
         row.update({f"p[{k}]": v for k, v in e.probabilities.items()})
         row.update(best=e.best, phase=e.phase, elapsed=e.elapsed, duration=e.duration,
-                   disagreement=e.disagreement)
+                   disagreement=e.disagreement, novel=e.novel)
         if e.named is not None:
             row["named_tempered"] = e.named_probability
         rows.append(row)

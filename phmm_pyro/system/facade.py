@@ -28,6 +28,7 @@ from ..language import BigramModel, make_language_model
 from ..language.motion_language import Recognition
 from .errors import GenerationError, QueryKeyError, QueryTypeError
 from .library import FrameOnAccess, PrimitiveLibrary, check_fit_inputs, fit_library
+from .novelty import NoveltyModel, calibrate_novelty, novelty_from_summary, query_novelty, refused
 from .policy import (
     GenerationPolicy,
     bound_motion,
@@ -107,6 +108,17 @@ class GenerationResult(FrameOnAccess):
         """(T, D): x, y and, for 3-D models, z (no DataFrame built)."""
         return np.column_stack([self.columns[c] for c in "xyz" if c in self.columns])
 
+    @property
+    def novelty(self) -> tuple:
+        """Why the query is unlike everything taught (the novelty flag): an ambiguous
+        sentence or a feature clamped beyond the extrapolation limit, as flagged above
+        (:func:`~phmm_pyro.system.novelty.query_novelty`; ``strict`` refuses both)."""
+        return query_novelty(self.ambiguity, self.clamped)
+
+    @property
+    def novel(self) -> bool:
+        return bool(self.novelty)
+
 
 class MotionLanguageSystem:
     """The whole trained pipeline (usable without Hydra)."""
@@ -117,7 +129,8 @@ class MotionLanguageSystem:
                  demo_stats: Mapping[str, Mapping] | None = None,
                  demos: Mapping[str, Sequence] | None = None,
                  policy: GenerationPolicy | None = None,
-                 obstacles: Callable[[Mapping[str, float]], Sequence] | None = None):
+                 obstacles: Callable[[Mapping[str, float]], Sequence] | None = None,
+                 novelty: NoveltyModel | None = None):
         self.library = library
         self.language_model = language_model
         self.bigram = bigram
@@ -131,6 +144,7 @@ class MotionLanguageSystem:
         #: env -> obstacles ``(x_min, y_min, x_max, y_max)`` generated paths must clear
         #: (e.g. a scenario's ``obstacles``; not saved in the model file); None: none
         self.obstacles = obstacles
+        self.novelty = novelty or novelty_from_summary(self.demo_stats, self.demos, library.dim)
         self._parser = None
 
     # Training ---------------------------------------------------------------------------------
@@ -164,8 +178,10 @@ class MotionLanguageSystem:
         ranges = {e: (min(d.env[e] for d in dataset), max(d.env[e] for d in dataset))
                   for e in dataset.env_names}
         stats, demos = demonstration_summary(dataset, lib.encoder)
+        novelty = calibrate_novelty(dataset, lib.encoder, dict(  # the novelty flag's folds
+            thmm_kwargs or {}, n_states=n_states, time_axis=time_axis))
         return cls(lib, lm, bigram, sentences, config, ranges, stats, demos,
-                   obstacles=obstacles)
+                   obstacles=obstacles, novelty=novelty)
 
     @property
     def primitives(self) -> tuple:
@@ -332,7 +348,7 @@ class MotionLanguageSystem:
     def describe(self, trajectory, env: Mapping[str, float] | None = None,
                  unknown: Mapping[str, Sequence[float]] | None = None,
                  uncertainty: bool = False, temperature: float = 1.0,
-                 num_samples: int = 100, seed: int = 0) -> Description:
+                 num_samples: int = 100, seed: int = 0, strict: bool = False) -> Description:
         """Primitive, estimated theta and a sentence for an observed trajectory.
 
         ``trajectory``: a DataFrame with columns t, x, y (and z for a 3-D model), or a tuple
@@ -342,7 +358,7 @@ class MotionLanguageSystem:
         ``uncertainty=True`` refines them by Pyro inference on the PHMM's ``pyro_model``
         (SVI MAP, then NUTS: ``Description.env_interval`` holds the posterior mean and 90 %
         interval per feature); ``temperature`` tempers the likelihood (see
-        :func:`phmm_pyro.describe.describe_motion`).
+        :func:`phmm_pyro.describe.describe_motion`). ``strict=True`` refuses a novel motion.
         """
         if isinstance(trajectory, pd.DataFrame):
             pos_cols = ["x", "y", "z"][: self.library.dim]
@@ -362,11 +378,12 @@ class MotionLanguageSystem:
                 lo, hi = self.env_ranges.get(name, (0.0, 1.0))
                 pad = 0.25 * (hi - lo)
                 grids[name] = np.linspace(lo - pad, hi + pad, 25)
-        return describe_motion(self.library, self.language_model, self.bigram, t, xy,
-                               env=env, unknown=grids,
-                               training_sentences=self.training_sentences,
-                               uncertainty=uncertainty, temperature=temperature,
-                               num_samples=num_samples, seed=seed)
+        return refused(describe_motion(self.library, self.language_model, self.bigram, t, xy,
+                                       env=env, unknown=grids,
+                                       training_sentences=self.training_sentences,
+                                       uncertainty=uncertainty, temperature=temperature,
+                                       num_samples=num_samples, seed=seed,
+                                       novelty=self.novelty), strict)
 
     # Files ------------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> Path:
@@ -396,8 +413,10 @@ class MotionLanguageSystem:
                              f"cuda:1): {e}") from None
 
         def build(state: SystemState) -> MotionLanguageSystem:
-            return cls(PrimitiveLibrary(**state.library), state.language_model, state.bigram,
-                       state.training_sentences, state.config, state.env_ranges,
-                       state.demo_stats, state.demos, obstacles=obstacles)
+            lib = PrimitiveLibrary(**state.library)
+            return cls(lib, state.language_model, state.bigram, state.training_sentences,
+                       state.config, state.env_ranges,
+                       state.demo_stats, state.demos, obstacles=obstacles,
+                       novelty=NoveltyModel.from_state(state.novelty, lib.primitives, lib.dim))
 
         return load_system(path, build, device=None if dev.type == "cpu" else dev)
