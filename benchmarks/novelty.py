@@ -2,7 +2,7 @@
 motion unlike everything taught, and how often they flag held-out demonstrations.
 
     python benchmarks/novelty.py out=novelty.csv [train_seed=0] [test_seed=1]
-        [n_per_primitive=25] [online=true] [model_path=MODEL]
+        [n_per_primitive=25] [online=true] [model_path=MODEL] [cases=[heldout,stationary]]
 
 The default model (``phmm-train model=generalized``, navigation, ``train_seed``) is trained
 here (timed: the calibration's share of the fit is reported) unless ``model_path`` names
@@ -36,7 +36,7 @@ import pandas as pd
 from omegaconf import OmegaConf
 
 DEFAULTS = {"out": "novelty.csv", "train_seed": 0, "test_seed": 1, "n_per_primitive": 25,
-            "online": True, "model_path": None, "threads": 1}
+            "online": True, "model_path": None, "threads": 1, "cases": None}
 
 CASES = ("heldout", "stationary", "far_away", "stretched_x10", "scaled_x10", "mirrored",
          "mirrored_x")
@@ -111,7 +111,7 @@ def main():
     rng = np.random.default_rng(0)
     rows = []
     for i, d in enumerate(test):
-        for case in CASES:
+        for case in cfg.cases or CASES:
             t, pos = transform(case, np.asarray(d.t, float), np.asarray(d.pos, float), rng)
             c0 = time.perf_counter()
             res = system.describe((t, pos), env=d.env)

@@ -24,7 +24,8 @@ Online (:class:`NoveltyMonitor`, used by :class:`~phmm_pyro.online.OnlineRecogni
 checks are causal: the scene box, the running peak speed, path length and extent against
 their highest x ``factor``, the elapsed time against the longest duration x ``factor``, and
 "too little motion": an extent below what the slowest demonstration had reached by
-``elapsed / factor`` (the :attr:`NoveltyModel.envelope`). The online filter's log-likelihood
+``elapsed / factor`` (the :attr:`NoveltyModel.envelope`), once that is over 0.2 % of the
+shortest path. The online filter's log-likelihood
 increments are not used: on held-out navigation demonstrations their 25-sample mean fell to
 -122 nats per sample, below a stationary motion's -43 (benchmarks/novelty.py), so no
 threshold separates them; and early in a motion every primitive is alike, so the spread is
@@ -260,7 +261,9 @@ class NoveltyMonitor:
         r = model.ranges
         f = model.factor
         self._limits = {k: r[k][1] * f for k in RANGES}
-        self._floor = 0.01 * r["path_length"][0]  # "moved at all": 1 % of the shortest path
+        # "moved at all": 0.2 % of the shortest path (1 % missed stationary motions shorter
+        # than the time the slowest demonstration takes to move that far, about 2 s)
+        self._floor = 0.002 * r["path_length"][0]
         self._envelope = None if model.envelope is None else tuple(
             np.asarray(e, dtype=np.float64) for e in model.envelope)
         self.reset()
