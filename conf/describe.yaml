@@ -10,6 +10,7 @@ trajectory: null        # required: a CSV of one trajectory (t, x, y)
 demo_id: null           # which demonstration, when the file holds several
 env: {}                 # env.NAME=VALUE for each known feature (names from the model)
 uncertainty: false      # true: the posterior of the unknown features (MAP, mean, 90 % interval)
+strict: false           # true: refuse a novel motion (exit 2) instead of a warning
 hydra:
   job:
     name: describe

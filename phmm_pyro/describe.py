@@ -56,6 +56,9 @@ class Description:
     env_posterior : dict or None
         With ``uncertainty=True``: estimated feature -> ``{"map", "mean", "low", "high"}``,
         and ``"_method"`` (``laplace`` or ``nuts``), ``"_temperature"``, ``"_level"``.
+    novel : bool
+        The motion is unlike everything taught (:mod:`phmm_pyro.system.novelty`);
+        ``novelty`` says why, one reason per check that fired.
     """
 
     primitive: str
@@ -67,6 +70,8 @@ class Description:
     candidates: list
     env_interval: dict | None = None
     env_posterior: dict | None = None
+    novel: bool = False
+    novelty: tuple = ()
 
 
 def _env_grid(lib, env, unknown_grid):
@@ -138,7 +143,8 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
                     training_sentences: Mapping[str, Sequence[str]] | None = None,
                     uncertainty: bool = False, temperature: float | None = None,
                     num_samples: int = 100, seed: int = 0, refine: bool = True,
-                    calibration=None, method: str | None = None) -> Description:
+                    calibration=None, method: str | None = None,
+                    novelty=None) -> Description:
     """Describe a trajectory ``(t, xy)``; see the module docstring.
 
     Parameters
@@ -194,6 +200,8 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
     lls = np.array([best[p][3] for p in names])
     post = np.exp(lls - logsumexp(lls))
     prim = names[int(np.argmax(lls))]
+    reasons = () if novelty is None else novelty.check(
+        t, xy, getattr(z, "speed", None), prim, float(lls.max()) / len(seq), float(post.max()))
     _, (_, env_values), theta_hat, _ = best[prim]
     env_hat = dict(zip(lib.env_names, map(float, env_values), strict=True))
     log_lik = best[prim][0]
@@ -228,7 +236,8 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
     words, _ = lib.vocabulary.encode(sentence)
     theta = np.concatenate([words, list(env_hat.values())])
     return Description(prim, {n: float(p) for n, p in zip(names, post, strict=True)}, sentence,
-                       theta, env_hat, log_lik, ranked[:10], interval, posterior)
+                       theta, env_hat, log_lik, ranked[:10], interval, posterior,
+                       bool(reasons), reasons)
 
 
 def refine_env(phmm, sequence, theta_words, env_names, env, unknown, start) -> tuple[dict, float]:

@@ -73,6 +73,7 @@ class SystemState:
     demos: dict
     #: the calibrated environment posterior (an EnvCalibration), None in files without one
     env_posterior: object = None
+    novelty: dict | None = None  # the novelty calibration's state (files before it: None)
 
 
 def check_targets(node, where="config"):
@@ -219,6 +220,9 @@ def system_arrays(system):
     calibration = getattr(system, "env_posterior", None)
     if calibration is not None:
         meta["env_posterior"] = calibration.to_dict()
+    novelty = getattr(system, "novelty", None)
+    if novelty is not None and novelty.calibrated:  # the rule-only fallback is not stored
+        meta["novelty"] = novelty.state_dict()
     return {k: np.ascontiguousarray(v) for k, v in arrays.items()}, meta
 
 
@@ -347,4 +351,4 @@ def state_from_arrays(arrays, meta, device=None) -> SystemState:
     if calibration is not None:
         calibration = EnvCalibration.from_dict(calibration)
     return SystemState(library, lm, bigram, meta["training_sentences"], meta["config"], ranges,
-                       meta["demo_stats"], demos, calibration)
+                       meta["demo_stats"], demos, calibration, meta.get("novelty"))
