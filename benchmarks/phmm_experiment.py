@@ -7,6 +7,7 @@
         [theta_words_for=[effects]] [protocols=[paper,new_primitive]] [baselines=true]
         [regeneration=true] [first_implementation=true] [features=heading]
         [time_axis=phase] [n_states=8] [speeds=[dependency,pooled]] [signed_floor=0.03]
+        [reference=demo|task] [features=heading|position|...]
 
 Without options: one seed, every parametrisation x dependency x sharing, the theta words of
 the shared ``effects`` models, and the first implementation's row (state, gmm, no anchor).
@@ -19,6 +20,12 @@ Protocols (DESIGN.md sections 6 and 8):
   without ``go behind the box left`` (its own tHMM is still trained).
 - ``new_primitive``: ``go behind the box left`` is taught from its three plain demos only
   (no adverb, box 2); the other primitives are complete; the shared model never sees it.
+- ``siblings``: as ``paper``, with the held-out primitive's closest sibling
+  (``go behind the box right``) held out of the shared fit too; ``held_out`` is both
+  primitives, so the words and the box reach them only through the other five.
+
+``reference=task`` measures headings from the training demos' mean start heading (the
+encoder's ``reference`` option) instead of each demo's first 3 cm.
 
 ``scenario=perturbed`` uses a navigation scenario with other geometry, rate (30 Hz), speed,
 adverb factors, jitter and noise (``PERTURBED``), to check that nothing is tuned to the
@@ -54,13 +61,14 @@ from omegaconf import OmegaConf
 from phmm_pyro.data import ADVERBS, make_navigation_dataset
 from phmm_pyro.data.navigation import ScenarioConfig, ground_truth
 from phmm_pyro.evaluation import trajectory_errors
-from phmm_pyro.invariants import InvariantEncoder
+from phmm_pyro.invariants import InvariantEncoder, PositionEncoder
 from phmm_pyro.language import Vocabulary
 from phmm_pyro.library import few_demo_dataset, fit_library
 from phmm_pyro.models import ConvergenceWarning, TimeBasedHMM, fit_thmms
 from phmm_pyro.parametrisation.dependency import GMMDependency, LinearDependency, NoDependency
 
 HELD_OUT = "go behind the box left"
+SIBLING = "go behind the box right"
 METRICS = ["position_error_pct", "endpoint_error_m", "duration_error_pct"]
 EXTENT_BOXES = (0.8, 1.0, 2.0, 3.0, 4.0, 5.0)
 # Another navigation scenario with the same semantics: other geometry, rate, speed, adverb
@@ -84,7 +92,7 @@ DEFAULTS = {"out": "phmm.csv", "seeds": [0], "scenario": "default", "features": 
             "theta_words": ["all", "modifiers", "interactions"],
             "theta_words_for": ["effects"], "baselines": False, "first_implementation": True,
             "protocols": ["paper", "new_primitive"], "regeneration": False,
-            "speeds": ["dependency"], "signed_floor": None}
+            "speeds": ["dependency"], "signed_floor": None, "reference": "demo"}
 
 
 def sentence(primitive, adverb):
@@ -152,6 +160,7 @@ def orderings(lib, cfg, primitive=HELD_OUT, extent_boxes=EXTENT_BOXES):
     out["extent_increasing"] = bool(np.all(np.diff(ext) > 0))
     out["extent_slope_ratio"] = float(np.polyfit(extent_boxes, ext, 1)[0] /
                                       np.polyfit(extent_boxes, true, 1)[0])
+    out["extent_error_pct"] = float(100 * np.mean(np.abs(ext - true) / true))
     out["extent_m"] = " ".join(f"{e:.3f}" for e in ext)
     out["true_extent_m"] = " ".join(f"{e:.3f}" for e in true)
     return out
@@ -211,7 +220,10 @@ def run_protocol(protocol, seed, cfg, scen):
     if protocol == "new_primitive":
         data = new_primitive_dataset(data)
     held_boxes = (1.0, 2.0, 3.0, 5.0) if protocol == "new_primitive" else (1.0, 2.0, 3.0)
-    encoder = InvariantEncoder(features=cfg.features)
+    held_out = [HELD_OUT, SIBLING] if protocol == "siblings" else [HELD_OUT]
+    encoder = (PositionEncoder() if cfg.features == "position" else InvariantEncoder(
+        features=cfg.features, reference=cfg.reference).fit_reference(
+        [(d.t, d.xy) for d in data]))
     vocab = Vocabulary.from_sentences(data.sentences)
     seqs = {n: [np.column_stack([d.t, encoder.encode(d.t, d.xy).values])
                 for d in data.by_primitive(n)] for n in data.primitives}
@@ -225,22 +237,23 @@ def run_protocol(protocol, seed, cfg, scen):
             continue  # three plain demos: a per-primitive dependency has nothing to learn
         start = time.perf_counter()
         lib = fit_library(data, features=encoder, dependency=DEPENDENCIES[dep], sharing=sharing,
-                          holdout=[HELD_OUT] if sharing == "shared" else [],
+                          holdout=held_out if sharing == "shared" else [],
                           vocabulary=vocab, thmms=thmms,
                           phmm_kwargs={"parametrisation": par, "theta_words": words,
                                        "anchor": anchor, "speed": speed,
                                        "signed_floor": None if cfg.signed_floor is None
                                        else float(cfg.signed_floor)})
         fit_s = time.perf_counter() - start + thmm_s
-        others = [p for p in lib.primitives if p != HELD_OUT]
+        others = [p for p in lib.primitives if p not in held_out]
         seen = evaluate(lib, scen, others, (1.0, 2.0, 3.0))
-        held = evaluate(lib, scen, [HELD_OUT], held_boxes)
+        held = evaluate(lib, scen, held_out, held_boxes)
         extra = evaluate(lib, scen, lib.primitives, (0.8, 4.0, 5.0))
         base = {"protocol": protocol, "scenario": cfg.scenario, "seed": seed,
                 "parametrisation": par if dep != "none" else "-",
                 "theta_words": (words if anchor else f"{words}, no anchor")
                 if dep != "none" else "-",
-                "dependency": dep, "sharing": sharing, "speed": speed, "fit_seconds": fit_s}
+                "dependency": dep, "sharing": sharing, "speed": speed,
+                "reference": cfg.reference, "features": cfg.features, "fit_seconds": fit_s}
         order = orderings(lib, scen)
         for group, sub in (("seen", seen), ("held_out", held), ("extrapolated", extra)):
             row = {**base, "group": group, **summarise(sub)}
@@ -262,13 +275,14 @@ def run_protocol(protocol, seed, cfg, scen):
                         ("direct GMR", DirectGMR(data, vocab, features=encoder, rate=rate,
                                                  seed=seed))):
             gen = baseline_generator(b)
-            others = [p for p in data.primitives if p != HELD_OUT]
+            others = [p for p in data.primitives if p not in held_out]
             seen = evaluate(gen, scen, others, (1.0, 2.0, 3.0))
-            held = evaluate(gen, scen, [HELD_OUT], held_boxes)
+            held = evaluate(gen, scen, held_out, held_boxes)
             extra = evaluate(gen, scen, data.primitives, (0.8, 4.0, 5.0))
             base = {"protocol": protocol, "scenario": cfg.scenario, "seed": seed,
                     "parametrisation": "-", "theta_words": "-", "dependency": name,
-                    "sharing": "-", "speed": "-", "fit_seconds": np.nan}
+                    "sharing": "-", "speed": "-", "reference": "-",
+                    "features": cfg.features, "fit_seconds": np.nan}
             for group, sub in (("seen", seen), ("held_out", held), ("extrapolated", extra)):
                 rows.append({**base, "group": group, **summarise(sub)})
             rows += per_primitive_rows(base, seen, held)
@@ -308,8 +322,8 @@ def main():
                 regen.append(regeneration_bound(lib, data, scen).assign(seed=int(seed)))
             pd.DataFrame(rows).to_csv(out, index=False)
     table = pd.DataFrame(rows)
-    keys = ["protocol", "parametrisation", "theta_words", "dependency", "sharing", "speed",
-            "group"]
+    keys = ["protocol", "reference", "features", "parametrisation", "theta_words",
+            "dependency", "sharing", "speed", "group"]
     num = [c for c in table.columns if c not in keys + [
         "scenario", "seed", "worst_primitive", "worst_duration_primitive", "extent_m",
         "true_extent_m"]]

@@ -27,9 +27,9 @@ def _settings_from_state(cls, arrays, meta):
     if unknown:
         raise ValueError(f"unknown {cls.__name__} settings {unknown}")
     for k, v in meta.items():
-        if k == "features":
+        if k in ("features", "reference"):
             if not isinstance(v, str):
-                raise ValueError(f"features: expected a name, got {v!r}")
+                raise ValueError(f"{k}: expected a name, got {v!r}")
         elif v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
                                 or not np.isfinite(v)):
             raise ValueError(f"{k}: expected a finite number, got {v!r}")

@@ -24,11 +24,13 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 from scipy.special import logsumexp
 
 from .language import BigramModel, tokenize
+from .ops.gaussian import mvn_log_prob
 
-__all__ = ["Description", "describe_motion", "env_uncertainty", "licensed_sentences",
+__all__ = ["Description", "adverb_log_prob", "choose_words", "describe_motion", "env_uncertainty", "licensed_sentences",
            "refine_env", "variant_words"]
 
 
@@ -189,6 +191,16 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
         env_hat, log_lik = refine_env(lib.phmms[prim], seq, theta_hat[: len(lib.vocabulary)],
                                       lib.env_names, env, unknown, env_hat)
         theta_hat = np.concatenate([theta_hat[: len(lib.vocabulary)], list(env_hat.values())])
+    # The adverb: by the effect coordinates the modifiers drive (see adverb_log_prob).
+    words_hat = choose_words(lib, prim, seq, training_sentences[prim], env_hat,
+                             theta_hat[: len(lib.vocabulary)])
+    if not np.array_equal(words_hat, theta_hat[: len(lib.vocabulary)]):
+        if refine and unknown:
+            env_hat, log_lik = refine_env(lib.phmms[prim], seq, words_hat, lib.env_names, env,
+                                          unknown, env_hat)
+        theta_hat = np.concatenate([words_hat, list(env_hat.values())])
+        log_lik = float(lib.phmms[prim].thmm.score_under(
+            seq, lib.phmms[prim].parameters(theta_hat[None]).params)[0])
     # Licensed sentences with exactly the variant words (adverbs) of the estimated theta,
     # ranked by bigram + motion-language score: the motion decides the adverb.
     varying = variant_words(training_sentences[prim])
@@ -214,6 +226,47 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
     theta = np.concatenate([words, list(env_hat.values())])
     return Description(prim, {n: float(p) for n, p in zip(names, post, strict=True)}, sentence,
                        theta, env_hat, log_lik, ranked[:10], interval)
+
+
+def adverb_log_prob(lib, primitive: str, sequence, thetas) -> np.ndarray | None:
+    """log p(f_d | theta) (Q,) of the motion's own effect coordinates under each candidate
+    theta (Q, P): ``f_d`` measured on ``sequence`` ([t, features]) as the training demos'
+    are (the layout's ``encode``, after a one-step adaptation for the layouts that need
+    one), ``f(theta)`` the PHMM's prediction (``change``), and independent Gaussian
+    residuals per coordinate whose variances are pooled over the library's training demos
+    (their own f against the prediction at their theta). ``None`` where the predictions
+    do not depend on the candidates (``dependency=none``). Why not the tHMM likelihood:
+    docs/design.md, "Describe's adverb"."""
+    phmm = lib.phmms[primitive]
+    thetas = np.asarray(thetas, dtype=np.float64)
+    with torch.no_grad():
+        pred = phmm.change(phmm._tensor(thetas))[0].cpu().numpy()
+        if np.ptp(pred, axis=0).max() <= 0:
+            return None
+        res = [((p.f_ + p.f_offset_.cpu().numpy())
+                - p.change(p._tensor(p.theta_))[0].cpu().numpy())
+               for p in lib.phmms.values() if p.layout.size == phmm.layout.size]
+        var = np.maximum(np.mean(np.concatenate(res) ** 2, axis=0), 1e-8)
+        adapted = None
+        if phmm.layout.needs_adaptation:
+            from .infer.adapt import adapt_to_demos
+            adapted = adapt_to_demos(phmm.thmm, [sequence], phmm.n_adapt_iter, phmm.relevance)
+        f_d = phmm.layout.encode(adapted, phmm.thmm.params_, thmm=phmm.thmm,
+                                 sequences=[sequence]).cpu().numpy()[0]
+    return np.asarray(mvn_log_prob(f_d[None], pred, np.diag(var)[None]), dtype=np.float64)
+
+
+def choose_words(lib, primitive, sequence, sentences, env_hat, words_hat) -> np.ndarray:
+    """The word vector, among those of ``sentences`` (the primitive's training sentences),
+    that maximises :func:`adverb_log_prob` at ``env_hat``; ``words_hat`` (the tHMM
+    likelihood's choice) where the coordinates cannot tell the candidates apart."""
+    words = np.unique(np.stack([lib.vocabulary.encode(x)[0] for x in sentences]), axis=0)
+    env_values = np.array([env_hat[n] for n in lib.env_names], dtype=np.float64)
+    thetas = np.column_stack([words, np.tile(env_values, (len(words), 1))])
+    scores = adverb_log_prob(lib, primitive, sequence, thetas)
+    if scores is None or not np.isfinite(scores).all():
+        return np.asarray(words_hat, dtype=np.float64)
+    return words[int(np.argmax(scores))].astype(np.float64)
 
 
 def refine_env(phmm, sequence, theta_words, env_names, env, unknown, start) -> tuple[dict, float]:

@@ -41,16 +41,17 @@ task-space coordinates themselves, in any dimension, and decoding is the identit
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from ._encoder_state import _settings_from_state, _settings_state
+from ._smoothing import curvature_turns, smooth_positions
 from .ops.kinematics import path_length
 
 __all__ = [
     "FEATURES",
+    "REFERENCES",
     "EncodedTrajectory",
     "InvariantEncoder",
     "PositionEncoder",
@@ -63,6 +64,7 @@ __all__ = [
 ]
 
 FEATURES = ("curvature", "heading", "angular_rate")
+REFERENCES = ("demo", "task")
 
 
 @dataclass(frozen=True)
@@ -129,18 +131,6 @@ def _check_path(t, xy, dims=(2,)):
     return t, xy
 
 
-def smooth_positions(t, xy, window: float | None, polyorder: int = 3) -> np.ndarray:
-    """Savitzky-Golay smoothing with a window of ``window`` seconds (``None``: unchanged)."""
-    if window is None or window <= 0:
-        return xy
-    dt = float(np.median(np.diff(t)))
-    n = int(round(window / dt)) | 1  # odd
-    n = min(n, xy.shape[0] if xy.shape[0] % 2 else xy.shape[0] - 1)
-    if n <= polyorder + 1:
-        return xy
-    return savgol_filter(xy, n, polyorder, axis=0, mode="interp")
-
-
 def reference_heading(xy: np.ndarray, ref_distance: float = 0.03, ref_fraction: float = 0.1):
     """Heading of the displacement from the start to the first point at least ``d`` away.
 
@@ -172,44 +162,6 @@ def reference_elevation(xyz: np.ndarray, ref_distance: float = 0.03,
     return float(np.arctan2(disp[j, 2], np.linalg.norm(disp[j, :2])))
 
 
-def _curvature_turns(dphi, moving, step, t, smoothing, polyorder):
-    """Turning angles for the derivative features (curvature, angular rate).
-
-    Curvature is a derivative of the heading, which is noise at low speed, so (1) the heading
-    is smoothed over the moving samples before it is differentiated, and (2) the turn that a
-    held tangent accumulates over a run of slow steps is spread over that run in proportion to
-    the distance travelled (constant curvature), instead of landing as a spike on the first
-    moving step. The total turn, and hence the reconstructed heading, is unchanged.
-    """
-    psi = np.cumsum(dphi)
-    mv = np.flatnonzero(moving)
-    if mv.size == 0:
-        return np.zeros_like(dphi)
-    if smoothing:
-        lo, hi = mv[0], mv[-1] + 1
-        psi = psi.copy()
-        psi[lo:hi] = smooth_positions(t[lo:hi], psi[lo:hi, None], smoothing, polyorder)[:, 0]
-        # Held (not moving) steps keep the heading of the last moving one.
-        held = np.maximum.accumulate(np.where(moving, np.arange(len(psi)), -1))
-        psi = np.where(held >= 0, psi[np.maximum(held, 0)], 0.0)
-    turns = np.diff(psi, prepend=0.0)
-    # Segment of each step: the next moving step at or after it (trailing rest: none).
-    nxt = np.full(len(turns), -1)
-    nxt[mv] = mv
-    nxt = np.minimum.accumulate(np.where(nxt >= 0, nxt, len(turns))[::-1])[::-1]
-    inseg = nxt < len(turns)
-    seg_turn = np.bincount(nxt[inseg], weights=turns[inseg], minlength=len(turns))
-    seg_len = np.bincount(nxt[inseg], weights=step[inseg], minlength=len(turns))
-    out = np.zeros_like(turns)
-    share = np.where(seg_len[nxt[inseg]] > 0, step[inseg] / np.where(
-        seg_len[nxt[inseg]] > 0, seg_len[nxt[inseg]], 1.0), 0.0)
-    out[inseg] = seg_turn[nxt[inseg]] * share
-    # A segment with no travel at all keeps its turn on its moving step.
-    zero = inseg & (seg_len[np.where(inseg, nxt, 0)] <= 0) & moving
-    out[zero] = seg_turn[nxt[zero]]
-    return out
-
-
 @dataclass(frozen=True)
 class InvariantEncoder:
     """Encode/decode trajectories with fixed settings (what a config selects).
@@ -227,6 +179,15 @@ class InvariantEncoder:
         Travel (m) over which the reference heading is measured.
     min_speed : float
         Absolute floor (m/s) below which a step never counts as moving (rounding noise).
+    reference : {"demo", "task"}
+        The direction headings are measured from: ``"demo"``, each demonstration's own
+        (the displacement over its first ``ref_distance``); ``"task"``, one direction of
+        the task frame for every motion, ``task_heading`` (fitted by
+        :meth:`fit_reference` as the training demos' mean start heading). The per-demo
+        reference is rotation-invariant but takes each demo's onset deviation as a
+        rotation of the whole demo (docs/design.md, "Reference direction").
+    task_heading : float or None
+        Radians; the task frame's reference heading (``reference="task"``).
     """
 
     features: str = "heading"
@@ -235,11 +196,39 @@ class InvariantEncoder:
     moving_fraction: float = 0.2
     ref_distance: float = 0.03
     min_speed: float = 1e-6
+    reference: str = "demo"
+    task_heading: float | None = None
 
     def __post_init__(self):
         _check_kind(self.features)
         if not 0 <= self.moving_fraction < 1:
             raise ValueError(f"moving_fraction must be in [0, 1), got {self.moving_fraction}")
+        if self.reference not in REFERENCES:
+            raise ValueError(f"reference must be one of {REFERENCES}, got {self.reference!r}")
+        if self.task_heading is not None and not np.isfinite(self.task_heading):
+            raise ValueError(f"task_heading must be finite, got {self.task_heading!r}")
+
+    def fit_reference(self, paths) -> InvariantEncoder:
+        """With ``reference="task"`` and no ``task_heading``: this encoder with
+        ``task_heading`` the circular mean of the start headings of ``paths`` (an iterable
+        of ``(t, positions)``: the training demos); otherwise ``self``."""
+        if self.reference != "task" or self.task_heading is not None:
+            return self
+        phi = [reference_heading(smooth_positions(*_check_path(t, p, dims=(2, 3)),
+                                                  self.smoothing, self.polyorder)[:, :2],
+                                 self.ref_distance) for t, p in paths]
+        if not phi:
+            raise ValueError("fit_reference needs at least one demonstration")
+        mean = float(np.arctan2(np.mean(np.sin(phi)), np.mean(np.cos(phi))))
+        return replace(self, task_heading=mean)
+
+    def _phi_ref(self, p) -> float:
+        if self.reference == "demo":
+            return reference_heading(p[:, :2], self.ref_distance)
+        if self.task_heading is None:
+            raise ValueError("reference='task' needs task_heading: fit it to the training "
+                             "demonstrations with fit_reference(paths)")
+        return float(self.task_heading)
 
     def state_dict(self) -> tuple[dict, dict]:
         """``({}, settings)``: an encoder has no fitted arrays; its settings (every field)
@@ -294,7 +283,7 @@ class InvariantEncoder:
         v = step / dt
         peak = v.max()
         moving = v > max(self.moving_fraction * peak, self.min_speed)
-        phi_ref = reference_heading(p, self.ref_distance)
+        phi_ref = self._phi_ref(p)
         e_ref = np.array([np.cos(phi_ref), np.sin(phi_ref)])
         # Tangent: defined while moving, the previous one held elsewhere (e_{-1} = e_ref).
         safe = np.where(step > 0, step, 1.0)[:, None]
@@ -307,7 +296,7 @@ class InvariantEncoder:
         dot = (e_prev * e).sum(axis=1)
         dphi = np.arctan2(cross, dot)
         if self.features != "heading":
-            dphi = _curvature_turns(dphi, moving, step, t, self.smoothing, self.polyorder)
+            dphi = curvature_turns(dphi, moving, step, t, self.smoothing, self.polyorder)
         if self.features == "heading":
             f = np.cumsum(dphi)
             f = np.append(f, f[-1])
@@ -333,7 +322,7 @@ class InvariantEncoder:
         v = step / dt
         moving = v > max(self.moving_fraction * v.max(), self.min_speed)
         horiz = np.linalg.norm(d[:, :2], axis=1)
-        phi_ref = reference_heading(p[:, :2], self.ref_distance)
+        phi_ref = self._phi_ref(p)
         e_ref = np.array([np.cos(phi_ref), np.sin(phi_ref)])
         # Horizontal tangent where the step moves and is not (numerically) vertical; the
         # previous one held elsewhere, as in the plane. Elevation held while not moving.

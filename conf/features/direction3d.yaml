@@ -7,3 +7,5 @@ features: heading
 smoothing: 0.25
 moving_fraction: 0.05
 ref_distance: 0.03
+reference: demo        # demo: each demo's first ref_distance | task: one task-frame direction
+task_heading: null      # task: radians (null: the training demos' mean start heading)

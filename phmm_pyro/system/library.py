@@ -196,6 +196,8 @@ def fit_library(dataset: DemonstrationSet, features: str | InvariantEncoder = "h
         encoder = PositionEncoder(**(encoder_kwargs or {}))
     else:
         encoder = InvariantEncoder(features=features, **(encoder_kwargs or {}))
+    if hasattr(encoder, "fit_reference"):  # reference="task": the demos' mean start heading
+        encoder = encoder.fit_reference([(d.t, d.pos) for d in dataset])
     vocabulary = vocabulary or Vocabulary.from_sentences(dataset.sentences)
     seqs, thetas, starts = {}, {}, {}
     for name in dataset.primitives:
