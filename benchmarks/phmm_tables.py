@@ -5,7 +5,10 @@
 Prints two Markdown tables, one row per (scenario, configuration): the transfer table
 (seen, held out, orderings, extent slope, the new primitive) and the per-primitive table
 (the worst primitive's mean error in range, mean +- std over seeds; the worst single query in
-range on any seed; the extrapolated box sizes).
+range on any seed; the extrapolated box sizes). Where the runs carry ``reference`` (the
+encoder's reference direction) a third table compares the references and the ``siblings``
+protocol: seen and held-out errors, the held-out primitive's lateral extent error over box
+0.8-5 (% of the truth's), its slope over the truth's, per protocol.
 """
 
 from __future__ import annotations
@@ -53,6 +56,29 @@ def count(sub, col) -> str:
     return str(int(g[col].astype(bool).sum()))
 
 
+def extent(sub) -> str:
+    g = sub[sub.group == "held_out"]
+    if "extent_error_pct" not in g or g.extent_error_pct.isna().all():
+        return "-"
+    return f"{pm(g.extent_error_pct)} ({pm(g.extent_slope_ratio)})"
+
+
+def reference_table(table) -> list[str]:
+    out = ["| scenario | reference | features | system | paper: seen position / duration % "
+           "| paper: held out position / duration % | paper: extent error % (slope) | "
+           "siblings: held out position / duration % | siblings: extent error % (slope) | "
+           "seeds |", "|---|---|---|---|---|---|---|---|---|---|"]
+    keys = ["scenario", "reference", "features"] + CONFIG
+    for (scen, ref, feat, *cfg), sub in table.groupby(keys, sort=False, dropna=False):
+        if ref == "-":
+            continue
+        paper, sib = sub[sub.protocol == "paper"], sub[sub.protocol == "siblings"]
+        out.append(f"| {scen} | {ref} | {feat} | {label(dict(zip(CONFIG, cfg, strict=True)))}"
+                   f" | {pair(paper, 'seen')} | {pair(paper, 'held_out')} | {extent(paper)} | "
+                   f"{pair(sib, 'held_out')} | {extent(sib)} | {sub.seed.nunique()} |")
+    return out
+
+
 def main(paths):
     frames = []
     for p in paths:
@@ -93,6 +119,9 @@ def main(paths):
           "5): position / duration % | seeds |")
     print("|---|---|---|---|---|---|")
     print("\n".join(per))
+    if "reference" in table:
+        print()
+        print("\n".join(reference_table(table)))
 
 
 if __name__ == "__main__":

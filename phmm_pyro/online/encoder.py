@@ -25,6 +25,10 @@ class OnlineInvariantEncoder:
         Travel (m) over which the reference heading is measured.
     max_samples : int
         At most this many past samples in the fit (bounds the work at high rates).
+    reference_heading : float, optional
+        A fixed reference heading (radians; the offline encoder's ``reference="task"``):
+        the relative heading is then measured from it as soon as the motion moves, instead
+        of from the displacement over the first ``ref_distance``.
 
     ``update(t, x, y)`` returns ``(speed, feature)``; ``position`` is the smoothed current
     position, ``heading`` the current absolute heading, ``reference`` the reference heading
@@ -33,7 +37,7 @@ class OnlineInvariantEncoder:
 
     def __init__(self, features: str = "heading", window: float = 0.25, polyorder: int = 2,
                  moving_speed: float = 0.02, ref_distance: float = 0.03,
-                 max_samples: int = 64):
+                 max_samples: int = 64, reference_heading: float | None = None):
         if features not in ("heading", "curvature", "angular_rate"):
             raise ValueError(f"unknown invariant feature {features!r}")
         if not window > 0 or polyorder < 1 or max_samples < 2:
@@ -44,13 +48,14 @@ class OnlineInvariantEncoder:
         self.moving_speed = float(moving_speed)
         self.ref_distance = float(ref_distance)
         self.max_samples = int(max_samples)
+        self.reference_heading = None if reference_heading is None else float(reference_heading)
         self.reset()
 
     def reset(self):
         self._buf = deque(maxlen=self.max_samples)
         self.position = None
         self.start = None
-        self.reference = None
+        self.reference = self.reference_heading
         self.heading = None  # absolute heading of the held tangent
         self._psi = 0.0
         self._prev_pos = None
@@ -86,6 +91,10 @@ class OnlineInvariantEncoder:
             if math.hypot(disp[0], disp[1]) >= self.ref_distance:
                 self.reference = math.atan2(disp[1], disp[0])
                 self.heading = math.atan2(vel[1], vel[0]) if moving else self.reference
+                self._psi = math.remainder(self.heading - self.reference, 2 * math.pi)
+        elif self.heading is None:  # a fixed reference: the tangent is it until moving
+            if moving:
+                self.heading = math.atan2(vel[1], vel[0])
                 self._psi = math.remainder(self.heading - self.reference, 2 * math.pi)
         elif moving:
             dphi = math.remainder(math.atan2(vel[1], vel[0]) - self.heading, 2 * math.pi)

@@ -169,7 +169,9 @@ class OnlineRecognizer:
                 base.moving_fraction * min(float(m.lambda_bar.means[..., 1].max())
                                           for m in phmms), 1e-6),
             ref_distance=cfg.ref_distance if cfg.ref_distance is not None else
-            _ref_distance(base, thmms, [lib.starts[p] for p in self.primitives]))
+            _ref_distance(base, thmms, [lib.starts[p] for p in self.primitives]),
+            reference_heading=base.task_heading if getattr(base, "reference", "demo") == "task"
+            else None)
         self._phi0 = None
         if cfg.reference == "start" and base.features == "heading":
             self._phi0 = np.array([lib.starts[p][2] for p in self.primitives])
