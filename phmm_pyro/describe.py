@@ -30,8 +30,8 @@ from scipy.special import logsumexp
 from .language import BigramModel, tokenize
 from .ops.gaussian import mvn_log_prob
 
-__all__ = ["Description", "adverb_log_prob", "choose_words", "describe_motion", "env_uncertainty", "licensed_sentences",
-           "refine_env", "variant_words"]
+__all__ = ["Description", "adverb_log_prob", "choose_words", "describe_motion",
+           "env_uncertainty", "licensed_sentences", "refine_env", "variant_words"]
 
 
 @dataclass(frozen=True)
@@ -238,13 +238,17 @@ def adverb_log_prob(lib, primitive: str, sequence, thetas) -> np.ndarray | None:
     do not depend on the candidates (``dependency=none``). Why not the tHMM likelihood:
     docs/design.md, "Describe's adverb"."""
     phmm = lib.phmms[primitive]
-    thetas = np.asarray(thetas, dtype=np.float64)
+
+    def predict(p, theta):  # f(theta) (Q, M) as p decodes it
+        x = torch.as_tensor(np.asarray(theta, dtype=np.float64), dtype=p.lambda_bar.means.dtype,
+                            device=p.device)
+        return p.change(x)[0].cpu().numpy()
+
     with torch.no_grad():
-        pred = phmm.change(phmm._tensor(thetas))[0].cpu().numpy()
+        pred = predict(phmm, thetas)
         if np.ptp(pred, axis=0).max() <= 0:
             return None
-        res = [((p.f_ + p.f_offset_.cpu().numpy())
-                - p.change(p._tensor(p.theta_))[0].cpu().numpy())
+        res = [p.f_ + p.f_offset_.cpu().numpy() - predict(p, p.theta_)
                for p in lib.phmms.values() if p.layout.size == phmm.layout.size]
         var = np.maximum(np.mean(np.concatenate(res) ** 2, axis=0), 1e-8)
         adapted = None
