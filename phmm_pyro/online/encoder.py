@@ -37,6 +37,10 @@ class OnlineInvariantEncoder:
     smooth_positions : bool
         ``features="position"``: the fitted (smoothed) position as the feature; off, the
         sample as given (the offline ``PositionEncoder(smoothing=None)``).
+    reference_heading : float, optional
+        A fixed reference heading (radians; the offline encoder's ``reference="task"``):
+        the relative heading is then measured from it as soon as the motion moves, instead
+        of from the displacement over the first ``ref_distance``.
 
     ``update(t, *coords)`` returns ``values``, the observed features (F,): ``(speed,
     feature)`` in the plane, ``(speed, heading, elevation)`` in 3-D, the position with
@@ -47,7 +51,8 @@ class OnlineInvariantEncoder:
 
     def __init__(self, features: str = "heading", window: float = 0.25, polyorder: int = 2,
                  moving_speed: float = 0.02, ref_distance: float = 0.03,
-                 max_samples: int = 64, dim: int = 2, smooth_positions: bool = False):
+                 max_samples: int = 64, dim: int = 2, smooth_positions: bool = False,
+                 reference_heading: float | None = None):
         if features not in FEATURES:
             raise ValueError(f"unknown online feature {features!r}; expected one of {FEATURES}")
         if not window > 0 or polyorder < 1 or max_samples < 2:
@@ -66,13 +71,14 @@ class OnlineInvariantEncoder:
         # slice of it, as they were of the array built from a queue (the same arithmetic).
         self._a = np.empty((2 * self.max_samples, 1 + self.dim))
         self._powers = [np.arange(d + 1) for d in range(self.polyorder + 1)]
+        self.reference_heading = None if reference_heading is None else float(reference_heading)
         self.reset()
 
     def reset(self):
         self._lo = self._hi = 0
         self.position = None
         self.start = None
-        self.reference = None
+        self.reference = self.reference_heading
         self.heading = None  # absolute heading of the held tangent
         self._psi = 0.0
         self._el = 0.0
@@ -126,6 +132,10 @@ class OnlineInvariantEncoder:
         # 3-D: the horizontal tangent only where the step is not (numerically) vertical.
         turning = moving and (self.dim == 2 or hspeed > 1e-9 * speed)
         dphi = 0.0
+        # 3-D: the elevation before moving is the start displacement's (as offline),
+        # whatever gives the heading's reference.
+        elevation_pending = self.dim == 3 and not self._el_set and (
+            self.reference is None or self.reference_heading is not None)
         if self.reference is None:
             # Until the reference direction is known the tangent is the reference (as
             # offline, where the tangent before moving is the reference): psi = 0.
@@ -134,13 +144,18 @@ class OnlineInvariantEncoder:
                 self.reference = math.atan2(disp[1], disp[0])
                 self.heading = math.atan2(vel[1], vel[0]) if turning else self.reference
                 self._psi = math.remainder(self.heading - self.reference, 2 * math.pi)
-            if self.dim == 3 and not self._el_set and \
-                    math.sqrt(disp @ disp) >= self.ref_distance:
-                self._el = math.atan2(disp[2], math.hypot(disp[0], disp[1]))
+        elif self.heading is None:  # a fixed reference: the tangent is it until moving
+            if turning:
+                self.heading = math.atan2(vel[1], vel[0])
+                self._psi = math.remainder(self.heading - self.reference, 2 * math.pi)
         elif turning:
             dphi = math.remainder(math.atan2(vel[1], vel[0]) - self.heading, 2 * math.pi)
             self.heading += dphi
             self._psi += dphi
+        if elevation_pending:
+            disp = pos - self.start
+            if math.sqrt(disp @ disp) >= self.ref_distance:
+                self._el = math.atan2(disp[2], math.hypot(disp[0], disp[1]))
         if self.features == "heading":
             feat = self._psi if self.reference is not None else 0.0
         elif self.features == "curvature":

@@ -178,7 +178,9 @@ class OnlineRecognizer:
             max_samples=cfg.max_samples, moving_speed=moving,
             ref_distance=cfg.ref_distance if cfg.ref_distance is not None else
             _ref_distance(base, thmms, [lib.starts[p] for p in self.primitives]),
-            dim=self.dim, smooth_positions=getattr(base, "smoothing", None) is not None)
+            dim=self.dim, smooth_positions=getattr(base, "smoothing", None) is not None,
+            reference_heading=base.task_heading if getattr(base, "reference", "demo") == "task"
+            else None)
         self._phi0 = None
         if cfg.reference == "start" and base.features == "heading" and self.dim == 2:
             self._phi0 = np.array([lib.starts[p][-1] for p in self.primitives])
