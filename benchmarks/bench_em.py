@@ -2,6 +2,7 @@
 
     python benchmarks/bench_em.py out=em.csv [n_iter=10] [datasets=[navigation,lasa]]
         [scaling=true] [scaling_out=em_scaling.csv] [device=cpu] [clock=wall|cpu]
+        [repeats=3] [baseline=[/path/to/checkout,...]]
 
 Systems: ``phmm-pyro`` (numpy E-step backend), ``phmm-pyro-pyro`` (the E-step through
 Pyro's DiscreteHMM), hmmlearn (scaling and log implementations), pomegranate. On a GPU run
@@ -16,6 +17,11 @@ across models); phmm-pyro fits all primitives in one batched EM. pomegranate's D
 run where it is installed (its model adds start/end probabilities, so its log-likelihood
 is not the same model's; it is reported for speed).
 
+With ``baseline`` (one checkout or a list), the phmm-pyro rows are also timed for each other
+checkout's code, in the same run, right after this checkout's (a fresh process with
+``PYTHONPATH`` on that checkout and this script): the ``code`` column says whose code a row
+timed, so speed-ups are same-machine, same-load ratios.
+
 With ``scaling=true`` a second table reports how the time per EM iteration (and the peak
 resident memory, in a fresh process per configuration) grows with the sequence length
 (100 to 10,000 samples, 10 sequences) and with the number of sequences (10 to 10,000,
@@ -24,6 +30,7 @@ resident memory, in a fresh process per configuration) grows with the sequence l
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -33,6 +40,7 @@ import sys
 import time
 import warnings
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -52,7 +60,7 @@ DEFAULTS = {"out": "em.csv", "n_iter": 10, "repeats": 3, "datasets": ["navigatio
             "scaling": False, "scaling_out": "em_scaling.csv", "device": "cpu",
             "systems": ["phmm-pyro", "phmm-pyro-pyro", "hmmlearn", "hmmlearn-log",
                         "pomegranate"],
-            "clock": "wall", "_scaling_child": None}
+            "clock": "wall", "baseline": None, "_scaling_child": None, "_worker": False}
 CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
 _clock = CLOCKS["wall"]  # clock=cpu: process CPU seconds, steadier on a shared machine
 
@@ -198,10 +206,40 @@ def main_table(cfg):
                      "phmm-pyro-pyro": "phmm-pyro pyro"}.get(system, system)
             if system.startswith("phmm-pyro"):
                 label += f" ({cfg.device})"
-            rows.append({"dataset": ds, "system": label, "n_sequences": n,
-                         "seconds_per_iteration": sec, "log_likelihood": ll, "note": note})
+            rows.append({"dataset": ds, "system": label, "code": "this checkout",
+                         "n_sequences": n, "seconds_per_iteration": sec,
+                         "log_likelihood": ll, "note": note})
             print(f"{ds:12s} {label:18s} {sec:9.4f} s/iter  ll={ll:.6f} {note}", flush=True)
+        if not cfg._worker:
+            rows += baseline_rows(cfg, ds)
     return pd.DataFrame(rows)
+
+
+def baseline_rows(cfg, ds):
+    """The phmm-pyro rows of ``ds`` timed on each baseline checkout's code (a worker)."""
+    paths = cfg.baseline
+    if paths is None:
+        return []
+    paths = [paths] if isinstance(paths, str) else list(paths)
+    systems = [s for s in cfg.systems if s.startswith("phmm-pyro")]
+    rows = []
+    for path in paths:
+        env = {**os.environ, "PYTHONPATH": str(Path(path).resolve()), "OMP_NUM_THREADS":
+               os.environ.get("OMP_NUM_THREADS", "1")}
+        args = [f"datasets=[{ds}]", f"systems=[{','.join(systems)}]", f"n_iter={cfg.n_iter}",
+                f"repeats={cfg.repeats}", f"device={cfg.device}", f"clock={cfg.clock}",
+                "_worker=true"]
+        proc = subprocess.run([sys.executable, __file__, *args], env=env, capture_output=True,
+                              text=True, timeout=3600)
+        if proc.returncode != 0:
+            raise SystemExit(f"error: the baseline run on {path} failed: "
+                             f"{proc.stderr.strip()[-500:]}")
+        for r in json.loads(proc.stdout.strip().splitlines()[-1]):
+            r["code"] = str(path)
+            rows.append(r)
+            print(f"{ds:12s} {r['system']:18s} {r['seconds_per_iteration']:9.4f} s/iter  "
+                  f"ll={r['log_likelihood']:.6f} (code of {path})", flush=True)
+    return rows
 
 
 def scaling_child(spec):
@@ -254,12 +292,19 @@ def main():
     if cfg.clock not in CLOCKS:
         raise SystemExit(f"error: clock must be one of {sorted(CLOCKS)}, got {cfg.clock!r}")
     _clock = CLOCKS[cfg.clock]
-    print(f"machine: {machine()}, clock {cfg.clock}")
+    if cfg._worker:  # a baseline's side: the rows as JSON on the last line
+        with contextlib.redirect_stdout(sys.stderr):
+            table = main_table(cfg)
+        print(json.dumps(table.to_dict("records")))
+        return
+    print(f"machine: {machine()}, clock {cfg.clock}, load average "
+          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     table = main_table(cfg)
     table.to_csv(cfg.out, index=False)
     print()
     print(markdown_table(table, digits=6))
-    print(f"\nwrote {cfg.out}")
+    print(f"\nwrote {cfg.out} (load average at the end "
+          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())})")
     if cfg.scaling:
         sc = scaling_table(cfg)
         sc.to_csv(cfg.scaling_out, index=False)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from ..ops import forward_backward, posteriors_discrete_hmm, safe_cholesky
@@ -148,7 +149,7 @@ def e_step(params, packed, n_groups, end_state, max_elements=2_000_000, need_sta
             if phi_cache is not None and phi_cache.get("budget", 0) >= phi.numel():
                 phi_cache["budget"] -= phi.numel()
                 phi_cache[i] = phi
-        comp = torch.bmm(phi, W[g].transpose(1, 2)).reshape(e - s, T, N, K)
+        comp = _bmm(phi, W[g].transpose(1, 2)).reshape(e - s, T, N, K)
         log_init, log_trans, log_factors, offset, comp = hmm_factors(
             params.index(g), x, lens, end_state, comp_lp=comp)
         if G == 1:
@@ -170,10 +171,19 @@ def e_step(params, packed, n_groups, end_state, max_elements=2_000_000, need_sta
         # Responsibilities of the components within each state (zero past the end via gamma).
         r = post.gamma[..., None] if K == 1 else post.gamma[..., None] * torch.softmax(comp, -1)
         # Counts, sums and scatter about the shift in one product: r^T [1, x, x x^T].
-        S.index_add_(0, g, torch.bmm(r.reshape(e - s, T, N * K).transpose(1, 2), phi))
+        S.index_add_(0, g, _bmm(r.reshape(e - s, T, N * K).transpose(1, 2), phi))
     S = S.reshape(G, N, K, Q)
     return SufficientStats(ll_g, nseq_g, xi_g, S[..., 0], S[..., 1:1 + D],
                   S[..., 1 + D:].reshape(G, N, K, D, D), seq_ll)
+
+
+def _bmm(a, b):
+    """Batched matrix product; on the CPU NumPy's, which is faster than torch's for these
+    shapes (thin matrices, T x (1 + D + D^2) by (1 + D + D^2) x N K: 1.0 vs 2.4 ms for
+    175 navigation demos)."""
+    if a.device.type != "cpu":
+        return torch.bmm(a, b)
+    return torch.from_numpy(np.matmul(a.numpy(), b.numpy()))
 
 
 def m_step(params, stats, prior, mask=None, end_state=True) -> THMMParams:

@@ -95,16 +95,19 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
 
     Emission factors are rescaled per step by their maximum over states and the forward
     variables normalised per step (Rabiner's scaling), in the dtype of ``log_factors``
-    (use float64). Sequences are processed longest first so that each time step touches only
-    the sequences still running: no masking work, no wasted steps past a sequence's end.
+    (use float64). The sequences are packed time-major, longest first (as PyTorch's
+    ``PackedSequence``): the rows of step t are the sequences still running, so each step
+    reads and writes one contiguous block and no work is spent on padding. A left-to-right
+    chain (every transition a stay or an advance by one, as in every tHMM) takes O(N) per
+    step instead of a matrix product (see :func:`_scaled_recursion`).
 
     Parameters
     ----------
     backend : {"auto", "numpy", "torch"}
         Where the time loop runs. The loop issues a few tiny kernels per step, so on CPU
-        NumPy's lower per-call overhead makes it ~3x faster than torch (15 vs 51 ms for 175
-        sequences x 475 steps x 8 states, 2 cores); on CUDA the torch loop keeps the data on
-        the device. ``auto`` picks NumPy for CPU tensors. Both give the same numbers.
+        NumPy's lower per-call overhead makes it several times faster than torch; on CUDA
+        the torch loop keeps the data on the device. ``auto`` picks NumPy for CPU tensors.
+        Both give the same numbers.
     posteriors : bool
         ``False`` runs the forward pass only (``gamma`` and ``xi`` are then ``None``).
 
@@ -135,36 +138,47 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
     A = (log_trans[:1] if shared else log_trans[order]).exp()
     pi = log_init[order].exp()
     lens = lengths[order]
-    steps = torch.arange(T, device=device)
-    active = steps[None, :] < lens[:, None]  # (B, T)
-    n_active = active.sum(0).tolist()  # sequences still running at each step (a prefix)
-
-    # Time-major layout: each step reads and writes one contiguous (n, N) slab.
-    LT = L.transpose(0, 1).contiguous()
-    m = LT.max(-1).values  # (T, B) per-step shift of the emission factors
+    active = torch.arange(T, device=device)[None, :] < lens[:, None]  # (B, T)
+    # Sequences still running at each step (a prefix), up to the longest.
+    n_active = [n for n in active.sum(0).tolist() if n]
+    # Row r of the packed layout is step t_idx[r] of sequence b_idx[r].
+    t_idx, b_idx = torch.nonzero(active.T, as_tuple=True)
+    rows = b_idx * T + t_idx
+    bP = L.reshape(B * T, N).index_select(0, rows)  # (R, N) log factors, then factors
+    m = bP.amax(-1)  # (R,) per-step shift of the emission factors
     m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
-    bT = torch.exp(LT - m[..., None])
+    bP = bP.sub_(m[:, None]).exp_()
+    band = _band(A)
+    first = torch.cumsum(torch.tensor([0] + n_active[:-1], device=device), 0)  # step's row
+    last_row = first[lens - 1] + torch.arange(B, device=device)  # each sequence's last
+    args = (pi, bP, last_row, b_idx, A if band is None else band)
     if backend == "numpy":
-        out = _scaled_recursion(pi.cpu().numpy(), A.cpu().numpy(), bT.cpu().numpy(),
-                                lens.cpu().numpy(), n_active, posteriors)
-        alphaT, betaT, wT, c = (None if v is None else torch.from_numpy(v).to(device)
-                                for v in out)
+        out = _scaled_recursion(*_to_numpy(args), n_active, posteriors)
+        alpha, beta, c, w = (None if v is None else torch.from_numpy(v).to(device)
+                             for v in out)
     else:
         with single_thread():
-            alphaT, betaT, wT, c = _scaled_recursion(pi, A, bT, lens, n_active, posteriors)
-    cB = c.transpose(0, 1)
+            alpha, beta, c, w = _scaled_recursion(*args, n_active, posteriors)
     # Sequences whose scaled forward mass collapsed at some step (c below _UNDERFLOW, zero or
     # NaN): partial paths the scaled recursion dropped earlier (relative weight below
     # ~1e-308) may then matter, so they are recomputed exactly in log space. This happens
     # when a sequence is scored under a model it does not fit (another primitive's).
-    flagged = ~((cB > _UNDERFLOW) | ~active).all(-1)
-    log_c = torch.where(active, cB.clamp_min(torch.finfo(dtype).tiny).log(),
-                        torch.zeros_like(cB))
-    ll = log_c.sum(-1) + (m.transpose(0, 1) * active).sum(-1)
+    flagged = torch.zeros(B, dtype=torch.bool, device=device)
+    flagged[b_idx[~(c > _UNDERFLOW)]] = True
+    log_c = c.clamp_min(torch.finfo(dtype).tiny).log()
+    ll = torch.zeros(B, dtype=dtype, device=device).index_add_(0, b_idx, log_c + m)
     gamma = xi = None
     if posteriors:
-        gamma = alphaT.transpose(0, 1) * betaT.transpose(0, 1)
-        xi = torch.einsum("tbi,tbj->bij", alphaT[:-1], wT[1:]) * A
+        gamma = torch.zeros(B * T, N, dtype=dtype, device=device)
+        gamma[rows] = alpha * beta
+        gamma = gamma.reshape(B, T, N)
+        if band is None:  # sum_t alpha_{t-1} w_t^T * A; row (b, t - 1) is padded row - 1
+            n0, a_pad = n_active[0], gamma.new_zeros(B * T, N)
+            a_pad[rows] = alpha
+            xi = torch.zeros(B, N, N, dtype=dtype, device=device).index_add_(
+                0, b_idx[n0:], a_pad[rows[n0:] - 1][:, :, None] * w[n0:, None, :]) * A
+        else:
+            xi = _band_xi(gamma, lens, *band)
     if bool(flagged.any()):
         rows = torch.nonzero(flagged)[:, 0]
         ll_fb, g, x = _log_space_posteriors(log_init[order][rows], log_trans[order][rows],
@@ -178,6 +192,40 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
             raise FloatingPointError("forward-backward: non-finite posteriors")
         gamma, xi = gamma[inverse], xi[inverse]
     return Posterior(ll[inverse], gamma, xi)
+
+
+def _to_numpy(args):
+    return tuple(_to_numpy(a) if isinstance(a, tuple) else a.cpu().numpy() for a in args)
+
+
+def _band(A):
+    """``(stay, move)``, the diagonal (B, N) and superdiagonal (B, N - 1) of ``A``
+    (B, N, N), where every other entry is zero (a left-to-right chain); else ``None``."""
+    if bool(torch.triu(A, 2).any() | torch.tril(A, -1).any()):
+        return None
+    return torch.diagonal(A, 0, -2, -1), torch.diagonal(A, 1, -2, -1)
+
+
+def _band_xi(gamma, lens, stay, move):
+    """Summed xi of a left-to-right chain from its state posteriors alone.
+
+    States never decrease, so a path crosses from state i to i + 1 at most once, exactly
+    when it starts at or below i and ends above it: ``xi_{i,i+1} = P(s_last > i) - P(s_0 >
+    i)`` (a sum of terms of one sign when the chain starts in state 1). Every step leaves
+    its state by a stay or an advance, so ``xi_ii = sum_{t < T-1} gamma_t(i) - xi_{i,i+1}``.
+    """
+    B, T, N = gamma.shape
+    ar = torch.arange(N, device=gamma.device)
+    last = gamma[torch.arange(B, device=gamma.device), lens - 1]
+    above = last.flip(-1).cumsum(-1).flip(-1)[:, 1:] - \
+        gamma[:, 0].flip(-1).cumsum(-1).flip(-1)[:, 1:]  # P(s > i), i < N - 1
+    advance = above.clamp_min(0) * (move > 0)
+    stays = gamma.sum(1) - last
+    stays[:, :-1] -= advance
+    xi = gamma.new_zeros(B, N, N)
+    xi[:, ar, ar] = stays.clamp_min(0) * (stay > 0)
+    xi[:, ar[:-1], ar[1:]] = advance
+    return xi
 
 
 # A step whose scaled forward mass falls below this flags its sequence for the exact
@@ -213,63 +261,104 @@ def _log_space_posteriors(log_init, log_trans, L, lens, posteriors=True):
     return logz, gamma, xi
 
 
-def _scaled_recursion(pi, A, b, lens, n_active, posteriors=True):
-    """Scaled recursions on time-major arrays ``b`` (T, B, N) (emission factors divided by
-    their per-step maximum), NumPy or torch alike. Returns alpha, beta, w (= b beta / c)
-    and c.
+def _scaled_recursion(pi, b, last_row, b_idx, trans, n_active, posteriors=True):
+    """Scaled recursions on the packed emission factors ``b`` (R, N) (divided by their
+    per-step maximum), NumPy or torch alike: the rows of step t are ``n_active[t]``
+    sequences, longest first. Returns alpha, beta (R, N), c (R,) and, for a dense chain,
+    w = b beta / c (else ``None``). ``last_row`` (B,): each sequence's last row.
 
-    ``A`` is (1, N, N) (one matrix for all: a BLAS product per step) or (B, N, N). No
-    checks run inside the loop (it is overhead-bound): a step whose forward mass
-    underflows yields c ~ 0 (or NaN) for that sequence only, and the caller recomputes such
-    sequences in log space.
+    ``trans`` is ``A`` (1 or B, N, N) (one matrix for all: a BLAS product per step) or,
+    for a left-to-right chain, its ``(stay, move)`` diagonals. Then each step works on
+    one vector of n * N numbers, the running sequences' states side by side: the stay is
+    an elementwise product, the advance the same product shifted by one, whose factor
+    into each sequence's first state is zero (the matrix product of the dense chain only
+    adds zeros to the same numbers). No checks run inside the loop (it is overhead-bound):
+    a step whose forward mass underflows yields c ~ 0 for that sequence, whose posteriors
+    the caller recomputes in log space.
     """
     xp = namespace(b)
-    T, B, N = b.shape
-    shared = A.shape[0] == 1 and B > 1
-    A0 = A[0]
-    A0T = A0.T.copy() if xp is np else A0.T.contiguous()
-    AT = None if shared else (np.ascontiguousarray(np.swapaxes(A, -1, -2)) if xp is np
-                              else A.transpose(-1, -2).contiguous())
-    # zeros (calloc) rather than zeros_like: untouched padding pages are never written.
-    alpha = xp.zeros(b.shape, dtype=b.dtype) if xp is np else torch.zeros_like(b)
-    c = xp.ones((T, B), dtype=b.dtype) if xp is np else torch.ones(T, B, dtype=b.dtype,
-                                                                  device=b.device)
-    # The loop is bound by per-call overhead: NumPy's reduce and out= spare a Python-level
-    # wrapper and a copy per operation.
-    rowsum = (lambda a: np.add.reduce(a, -1)) if xp is np else (lambda a: a.sum(-1))
+    R, N = b.shape
+    B = len(last_row)
+    off = np.concatenate([[0], np.cumsum(n_active)]).tolist()  # first row of each step
+    bf = b.reshape(R * N)
+    alpha, c = _zeros(b, (R * N,)), _zeros(b, (R,)) + 1
+    tmp, wbuf, ones = _zeros(b, (B * N,)), _zeros(b, (B * N,)), _zeros(b, (N,)) + 1
+    mul, add = xp.multiply, xp.add
+    tiny = np.finfo(np.float64).tiny
+    floor = (lambda v: np.maximum(v, tiny, out=v)) if xp is np else (lambda v: v.clamp_min_(tiny))
+    dot = np.dot if xp is np else torch.mv
+    if isinstance(trans, tuple):
+        stay, move = (_zeros(b, (B, N)) + trans[0]).reshape(B * N), trans[1]
+        into, leave = _zeros(b, (B, N)), _zeros(b, (B, N))
+        into[:, 1:], leave[:, :-1] = move, move  # a_{i-1,i} on state i, a_{i,i+1} on i
+        into, leave = into.reshape(B * N), leave.reshape(B * N)
+
+        def forward(prev, n, out):
+            k = n * N
+            mul(prev, stay[:k], out=out)
+            add(out[1:], mul(prev[:-1], into[1:k], out=tmp[1:k]), out=out[1:])
+
+        def backward(w, n, out):
+            k = n * N
+            mul(w, stay[:k], out=out)
+            add(out[:-1], mul(w[1:], leave[:k - 1], out=tmp[:k - 1]), out=out[:-1])
+    else:
+        shared = trans.shape[0] == 1
+        A = trans
+        AT = (np.ascontiguousarray(np.swapaxes(A, -1, -2)) if xp is np
+              else A.transpose(-1, -2).contiguous())
+
+        def forward(prev, n, out):
+            p = prev.reshape(n, N)
+            out.reshape(n, N)[:] = p @ A[0] if shared else xp.matmul(p[:, None], A[:n])[:, 0]
+
+        def backward(w, n, out):
+            v = w.reshape(n, N)
+            out.reshape(n, N)[:] = v @ AT[0] if shared else xp.matmul(v[:, None], AT[:n])[:, 0]
     with np.errstate(all="ignore"):
-        a = pi * b[0]
-        s = rowsum(a)
-        alpha[0] = a / s[:, None]
-        c[0] = s
-        for t in range(1, T):
-            n = n_active[t]
-            if n == 0:
-                break
-            prev = alpha[t - 1, :n]
-            # Stacked (1, N) @ (N, N) products: a matmul, not an einsum (half the overhead).
-            a = prev @ A0 if shared else xp.matmul(prev[:, None, :], A[:n])[:, 0]
-            a *= b[t, :n]
-            s = rowsum(a)
-            xp.divide(a, s[:, None], out=alpha[t, :n])
-            c[t, :n] = s
-        if not posteriors:
-            return alpha, None, None, c
-        beta = xp.zeros(b.shape, dtype=b.dtype) if xp is np else torch.zeros_like(b)
-        ar = np.arange(B) if xp is np else torch.arange(B, device=b.device)
-        beta[lens - 1, ar] = 1.0
-        w = xp.zeros(b.shape, dtype=b.dtype) if xp is np else torch.zeros_like(b)
-        b_over_c = b / c[..., None]
-        for t in range(T - 2, -1, -1):
-            n = n_active[t + 1]
-            if n == 0:
-                continue
-            wt = xp.multiply(b_over_c[t + 1, :n], beta[t + 1, :n], out=w[t + 1, :n])
-            if shared:
-                xp.matmul(wt, A0T, out=beta[t, :n])
+        for t, n in enumerate(n_active):
+            o, k = off[t], n * N
+            a = alpha[o * N:o * N + k]
+            if t == 0:
+                mul(pi.reshape(B * N), bf[:k], out=a)
             else:
-                beta[t, :n] = xp.matmul(wt[:, None, :], AT[:n])[:, 0]
-    return alpha, beta, w, c
+                forward(alpha[off[t - 1] * N:off[t - 1] * N + k], n, a)
+                mul(a, bf[o * N:o * N + k], out=a)
+            a2, s = a.reshape(n, N), c[o:o + n]
+            dot(a2, ones, out=s)
+            # c = max(s, tiny): zeros, not 0/0 = NaN, where the mass underflowed (the banded
+            # shift would carry a NaN into the next sequence); such a c flags it anyway.
+            floor(s)
+            xp.divide(a2, s[:, None], out=a2)
+        if not posteriors:
+            return alpha.reshape(R, N), None, c, None
+        # The sequences the caller recomputes get no backward pass (b / c = 0): an overflow
+        # in them cannot reach a neighbour through the shift.
+        lost = _zeros(b, (B,)) > 0
+        lost[b_idx[~(c > _UNDERFLOW)]] = True
+        b_over_c = b / c[:, None]
+        if bool(lost.any()):
+            b_over_c[lost[b_idx]] = 0.0
+        bc = b_over_c.reshape(R * N)
+        beta = _zeros(b, (R, N))
+        beta[last_row] = 1.0
+        beta = beta.reshape(R * N)
+        w = None if isinstance(trans, tuple) else _zeros(b, (R * N,))
+        for t in range(len(n_active) - 2, -1, -1):
+            n = n_active[t + 1]
+            o, k = off[t + 1] * N, n * N
+            wt = mul(bc[o:o + k], beta[o:o + k], out=wbuf[:k] if w is None else w[o:o + k])
+            backward(wt, n, beta[off[t] * N:off[t] * N + k])
+    return (alpha.reshape(R, N), beta.reshape(R, N), c,
+            None if w is None else w.reshape(R, N))
+
+
+def _zeros(like, shape):
+    """Zeros in ``like``'s namespace, dtype and device (NumPy: calloc, so untouched pages
+    are never written)."""
+    if isinstance(like, np.ndarray):
+        return np.zeros(shape, dtype=like.dtype)
+    return torch.zeros(shape, dtype=like.dtype, device=like.device)
 
 
 def posteriors_discrete_hmm(log_init, log_trans, log_factors, lengths=None,

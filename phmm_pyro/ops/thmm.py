@@ -123,7 +123,8 @@ def hmm_factors(params: THMMParams, x, lengths, end_state: bool = True, comp_lp=
     log_factors = comp_lp[..., 0] if comp_lp.shape[-1] == 1 else torch.logsumexp(comp_lp, -1)
     steps = torch.arange(T, device=x.device)
     active = steps[None, :] < lengths[:, None]
-    log_factors = torch.where(active[..., None], log_factors, torch.zeros_like(log_factors))
+    # A fresh tensor (zero past each end): the end-state factors are added in place.
+    log_factors = log_factors.masked_fill(~active[..., None], 0.0)
     trans = params.trans
     log_init = torch.full((B, N), -math.inf, dtype=x.dtype, device=x.device)
     log_init[:, 0] = 0.0
@@ -134,14 +135,12 @@ def hmm_factors(params: THMMParams, x, lengths, end_state: bool = True, comp_lp=
         trans[:, N - 1, :] = 0.0
         trans[:, N - 1, N - 1] = 1.0
         log_stay = torch.log(stay)
-        extra = torch.zeros(B, T, N, dtype=x.dtype, device=x.device)
-        extra[:, :, N - 1] = log_stay[:, None] * active
-        last = (lengths - 1).clamp_min(0)
-        end = torch.full((B, N), -math.inf, dtype=x.dtype, device=x.device)
-        end[:, N - 1] = torch.log1p(-stay)
+        log_factors[:, :, N - 1] += log_stay[:, None] * active
         if terminal:
-            extra[torch.arange(B, device=x.device), last] += end
-        log_factors = log_factors + extra
+            last = (lengths - 1).clamp_min(0)
+            end = torch.full((B, N), -math.inf, dtype=x.dtype, device=x.device)
+            end[:, N - 1] = torch.log1p(-stay)
+            log_factors[torch.arange(B, device=x.device), last] += end
         offset = offset - log_stay
     log_trans = torch.log(trans)
     return log_init, log_trans, log_factors, offset, comp_lp
