@@ -420,3 +420,28 @@ def test_chain_durations_and_transitions():
     rng = np.random.default_rng(0)
     lengths = sum(rng.geometric(1 - a, size=200_000) for a in stay)
     assert lengths.mean() == pytest.approx(16, rel=0.01)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_underflow_in_one_sequence_leaves_its_neighbours_exact(backend):
+    """The left-to-right recursion lays the running sequences' states side by side and
+    shifts them by one: a sequence whose scaled mass underflows to zero, between two normal
+    ones, must not reach them (forwards or backwards), and is itself recomputed exactly."""
+    N, T = 3, 9
+    log_init = torch.tensor([0.0, -math.inf, -math.inf], dtype=DT)
+    leave = 1e-152
+    A = torch.tensor([[1 - leave, leave, 0], [0, 1 - leave, leave], [0, 0, 1]], dtype=DT)
+    gen = torch.Generator().manual_seed(2)
+    factors = 2 * torch.randn(3, T, N, generator=gen, dtype=DT)
+    factors[1] = -800.0  # exp(-800) is 0 in float64: the scaled mass is exactly zero
+    factors[1, :4, 0] = 0.0
+    factors[1, 4:, 2] = 0.0
+    lengths = torch.tensor([T, T - 1, T - 2])
+    post = forward_backward(log_init, A.log(), factors, lengths, backend=backend)
+    for b in range(3):
+        n = int(lengths[b])
+        logz, gamma, xi = sequential_log_space(log_init, A.log(), factors[b, :n])
+        assert torch.isfinite(logz)
+        torch.testing.assert_close(post.log_likelihood[b], logz, rtol=1e-12, atol=1e-9)
+        torch.testing.assert_close(post.gamma[b, :n], gamma, rtol=1e-9, atol=1e-12)
+        torch.testing.assert_close(post.xi[b], xi, rtol=1e-9, atol=1e-12)
