@@ -116,7 +116,7 @@ def e_step(params, packed, n_groups, end_state, max_elements=2_000_000, need_sta
     max_elements : int
         Padded samples per chunk (sequences are processed in length buckets).
     need_stats : bool
-        ``False``: log-likelihoods only (forward pass).
+        ``False``: log-likelihoods only (forward pass; the statistics are zero).
     shift : (G, D), optional
         Centre of the moments (default: the mean of each model's state means).
     phi_cache : dict, optional
@@ -164,9 +164,9 @@ def e_step(params, packed, n_groups, end_state, max_elements=2_000_000, need_sta
                                     posteriors=need_stats)
         ll = post.log_likelihood + offset
         seq_ll[s:e] = ll
+        ll_g.index_add_(0, g, ll)
         if not need_stats:
             continue
-        ll_g.index_add_(0, g, ll)
         xi_g.index_add_(0, g, post.xi)
         # Responsibilities of the components within each state (zero past the end via gamma).
         r = post.gamma[..., None] if K == 1 else post.gamma[..., None] * torch.softmax(comp, -1)
@@ -311,9 +311,9 @@ def run_em(packed, n_groups, n_states, n_components, prior, end_state=True, max_
         params = m_step(params, stats, prior, mask, end_state)
     else:
         # The last M-step was not followed by an evaluation; keep the evaluated parameters
-        # consistent with the history by scoring once more.
+        # consistent with the history by scoring once more (the log-likelihoods only).
         stats = e_step(params, packed, n_groups, end_state, max_elements, shift=prior.shift,
-                        phi_cache=phi_cache, backend=backend)
+                        phi_cache=phi_cache, backend=backend, need_stats=False)
         log_post = stats.log_lik + log_prior(params, prior, mask, end_state)
         for g in range(n_groups):
             history[g].append(float(log_post[g]))

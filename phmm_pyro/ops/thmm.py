@@ -124,7 +124,7 @@ def hmm_factors(params: THMMParams, x, lengths, end_state: bool = True, comp_lp=
     steps = torch.arange(T, device=x.device)
     active = steps[None, :] < lengths[:, None]
     # A fresh tensor (zero past each end): the end-state factors are added in place.
-    log_factors = log_factors.masked_fill(~active[..., None], 0.0)
+    log_factors = torch.where(active[..., None], log_factors, 0.0)
     trans = params.trans
     log_init = torch.full((B, N), -math.inf, dtype=x.dtype, device=x.device)
     log_init[:, 0] = 0.0
