@@ -206,7 +206,8 @@ def main_table(cfg):
                      "phmm-pyro-pyro": "phmm-pyro pyro"}.get(system, system)
             if system.startswith("phmm-pyro"):
                 label += f" ({cfg.device})"
-            rows.append({"dataset": ds, "system": label, "code": "this checkout",
+            code = "this checkout" if system.startswith("phmm-pyro") else "-"
+            rows.append({"dataset": ds, "system": label, "code": code,
                          "n_sequences": n, "seconds_per_iteration": sec,
                          "log_likelihood": ll, "note": note})
             print(f"{ds:12s} {label:18s} {sec:9.4f} s/iter  ll={ll:.6f} {note}", flush=True)
