@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from ..ops import forward_backward, posteriors_discrete_hmm, safe_cholesky
@@ -115,7 +116,7 @@ def e_step(params, packed, n_groups, end_state, max_elements=2_000_000, need_sta
     max_elements : int
         Padded samples per chunk (sequences are processed in length buckets).
     need_stats : bool
-        ``False``: log-likelihoods only (forward pass).
+        ``False``: log-likelihoods only (forward pass; the statistics are zero).
     shift : (G, D), optional
         Centre of the moments (default: the mean of each model's state means).
     phi_cache : dict, optional
@@ -148,7 +149,7 @@ def e_step(params, packed, n_groups, end_state, max_elements=2_000_000, need_sta
             if phi_cache is not None and phi_cache.get("budget", 0) >= phi.numel():
                 phi_cache["budget"] -= phi.numel()
                 phi_cache[i] = phi
-        comp = torch.bmm(phi, W[g].transpose(1, 2)).reshape(e - s, T, N, K)
+        comp = _bmm(phi, W[g].transpose(1, 2)).reshape(e - s, T, N, K)
         log_init, log_trans, log_factors, offset, comp = hmm_factors(
             params.index(g), x, lens, end_state, comp_lp=comp)
         if G == 1:
@@ -163,17 +164,26 @@ def e_step(params, packed, n_groups, end_state, max_elements=2_000_000, need_sta
                                     posteriors=need_stats)
         ll = post.log_likelihood + offset
         seq_ll[s:e] = ll
+        ll_g.index_add_(0, g, ll)
         if not need_stats:
             continue
-        ll_g.index_add_(0, g, ll)
         xi_g.index_add_(0, g, post.xi)
         # Responsibilities of the components within each state (zero past the end via gamma).
         r = post.gamma[..., None] if K == 1 else post.gamma[..., None] * torch.softmax(comp, -1)
         # Counts, sums and scatter about the shift in one product: r^T [1, x, x x^T].
-        S.index_add_(0, g, torch.bmm(r.reshape(e - s, T, N * K).transpose(1, 2), phi))
+        S.index_add_(0, g, _bmm(r.reshape(e - s, T, N * K).transpose(1, 2), phi))
     S = S.reshape(G, N, K, Q)
     return SufficientStats(ll_g, nseq_g, xi_g, S[..., 0], S[..., 1:1 + D],
                   S[..., 1 + D:].reshape(G, N, K, D, D), seq_ll)
+
+
+def _bmm(a, b):
+    """Batched matrix product; on the CPU NumPy's, which is faster than torch's for these
+    shapes (thin matrices, T x (1 + D + D^2) by (1 + D + D^2) x N K: 1.0 vs 2.4 ms for
+    175 navigation demos)."""
+    if a.device.type != "cpu":
+        return torch.bmm(a, b)
+    return torch.from_numpy(np.matmul(a.numpy(), b.numpy()))
 
 
 def m_step(params, stats, prior, mask=None, end_state=True) -> THMMParams:
@@ -301,9 +311,9 @@ def run_em(packed, n_groups, n_states, n_components, prior, end_state=True, max_
         params = m_step(params, stats, prior, mask, end_state)
     else:
         # The last M-step was not followed by an evaluation; keep the evaluated parameters
-        # consistent with the history by scoring once more.
+        # consistent with the history by scoring once more (the log-likelihoods only).
         stats = e_step(params, packed, n_groups, end_state, max_elements, shift=prior.shift,
-                        phi_cache=phi_cache, backend=backend)
+                        phi_cache=phi_cache, backend=backend, need_stats=False)
         log_post = stats.log_lik + log_prior(params, prior, mask, end_state)
         for g in range(n_groups):
             history[g].append(float(log_post[g]))
