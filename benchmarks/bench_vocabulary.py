@@ -12,13 +12,17 @@ model) with fit seconds, the peak of the memory NumPy and Python allocate during
 Before the sparse bigram counts the bigram's state was a dense (V + 3)^2 table (3.2 MB at
 300 words, 33 MB at 1000, 800 MB at 10,000).
 
-Part 2 (``system=true``): the whole :meth:`MotionLanguageSystem.fit` and ``save`` on a tiny
-navigation dataset (7 primitives x 15 demonstrations, at most 4 EM iterations) whose sentences
-carry V extra words (the primitive's name, then up to 90 of the V words: every word used at
-least once), each V in a fresh process limited to ``system_limit_gb`` of address space and
-``system_timeout_s``: fit seconds, peak resident memory, model file size, or why it failed.
-The parts outside the language layer (the dependency model's theta includes one column per
-word) decide this table; the lead runs it after merging.
+Part 2 (``system=true``): the whole :meth:`MotionLanguageSystem.fit` of the default model
+(``phmm-train``'s settings, :mod:`default_model`; ``max_iter=N`` caps the tHMMs' EM) and
+``save`` on a small navigation dataset (7 primitives x 15 demonstrations) whose sentences
+carry V extra words (the primitive's name, then up to 90 of the V words, each word in at most
+one sentence once V > 1000; all of them used while 90 x 105 >= V), each V in a fresh process
+limited to ``system_limit_gb`` of address space and ``system_timeout_s``: fit seconds, peak
+resident memory (getrusage), peak NumPy/Python allocation during the fit (tracemalloc), the
+model file size, the columns the dependency sees, or why it failed. Before the dependency
+left out the words fewer than two demonstrations contain (``MIN_WORD_DEMOS``) and the file
+stored the training theta sparse, the file was 74.5 MB at 1012 words (a GMM over one column
+per word: covariances (8, 1093, 1093)) and a 10,000-word vocabulary did not train.
 """
 
 from __future__ import annotations
@@ -41,7 +45,7 @@ from phmm_pyro.language import BigramModel, MotionLanguageModel, NaiveBayesLangu
 
 DEFAULTS = {"out": "vocabulary.csv", "sizes": [100, 1000, 10000], "system": False,
             "system_out": "vocabulary_system.csv", "system_limit_gb": 8,
-            "system_timeout_s": 600, "_child": None}
+            "system_timeout_s": 600, "max_iter": None, "_child": None}
 
 
 def language_pairs(n_words: int, n_symbols: int = 10, per_sentence: int = 10, seed: int = 0):
@@ -107,23 +111,34 @@ def system_dataset(n_words: int, n_per_primitive: int = 15, seed: int = 0):
     return DemonstrationSet(out)
 
 
-def system_child(n_words: int) -> dict:
-    """One full fit + save in this process (run by :func:`system_table`)."""
+def system_child(n_words: int, max_iter: int | None = None) -> dict:
+    """One full fit of the default model + save in this process (run by
+    :func:`system_table`)."""
+    import warnings
+
+    from default_model import default_settings
+
     from phmm_pyro.system import MotionLanguageSystem
 
     data = system_dataset(n_words)
-    t0 = time.perf_counter()
-    system = MotionLanguageSystem.fit(data, thmm_kwargs={"max_iter": 4})
-    seconds = time.perf_counter() - t0
+    settings = default_settings()
+    if max_iter is not None:
+        settings["thmm_kwargs"]["max_iter"] = int(max_iter)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # EM convergence
+        system, seconds, peak = measure(lambda: MotionLanguageSystem.fit(data, **settings))
     with tempfile.TemporaryDirectory() as tmp:
         path = system.save(os.path.join(tmp, "model.safetensors"))
         size = os.path.getsize(path)
+    dep = next(iter(system.library.phmms.values())).dependency
     return {"vocabulary": len(system.library.vocabulary), "fit_s": round(seconds, 2),
             "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-            "file_mb": round(size / 2**20, 3), "status": "ok"}
+            "peak_alloc_mb": round(peak / 2**20, 1), "file_mb": round(size / 2**20, 3),
+            "theta": len(system.library.theta_names), "dependency_theta": int(dep.n_theta_),
+            "status": "ok"}
 
 
-def system_table(sizes, limit_gb: float, timeout_s: float) -> pd.DataFrame:
+def system_table(sizes, limit_gb: float, timeout_s: float, max_iter=None) -> pd.DataFrame:
     rows = []
     for v in sizes:
         limit = int(limit_gb * 2**30)
@@ -132,7 +147,8 @@ def system_table(sizes, limit_gb: float, timeout_s: float) -> pd.DataFrame:
             resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
 
         try:
-            proc = subprocess.run([sys.executable, __file__, f"_child={int(v)}"],
+            extra = [] if max_iter is None else [f"max_iter={int(max_iter)}"]
+            proc = subprocess.run([sys.executable, __file__, f"_child={int(v)}", *extra],
                                   capture_output=True, text=True, timeout=timeout_s,
                                   preexec_fn=cap)
             lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
@@ -149,14 +165,14 @@ def system_table(sizes, limit_gb: float, timeout_s: float) -> pd.DataFrame:
 def main():
     cfg = OmegaConf.merge(OmegaConf.create(DEFAULTS), OmegaConf.from_cli())
     if cfg._child is not None:
-        print(json.dumps(system_child(int(cfg._child))))
+        print(json.dumps(system_child(int(cfg._child), cfg.max_iter)))
         return
     table = language_table(list(cfg.sizes))
     table.to_csv(cfg.out, index=False)
     print(markdown_table(table))
     if cfg.system:
         st = system_table(list(cfg.sizes), float(cfg.system_limit_gb),
-                          float(cfg.system_timeout_s))
+                          float(cfg.system_timeout_s), cfg.max_iter)
         st.to_csv(cfg.system_out, index=False)
         print(markdown_table(st))
 

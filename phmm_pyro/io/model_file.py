@@ -296,9 +296,10 @@ def state_from_arrays(arrays, meta, device=None) -> SystemState:
         p = phmm_from_state(arrays, pm, f"primitive/{i}", device=device)
         dep = deps[int(pm["dependency"])]
         p.set_dependency(dep)
-        if dep.n_theta_ != p.theta_.shape[1]:
+        if dep.n_theta_ != p.design.width(p.theta_.shape[1]):  # what the design keeps
             raise ModelFileError(f"primitive {pm['name']!r}: theta has "
-                                 f"{p.theta_.shape[1]} components, its dependency "
+                                 f"{p.theta_.shape[1]} components (its design "
+                                 f"{p.design.width(p.theta_.shape[1])}), its dependency "
                                  f"{dep.n_theta_}")
         phmms[pm["name"]] = p
         start = np.asarray(arrays.get(f"primitive/{i}/start"), dtype=np.float64)
@@ -313,7 +314,8 @@ def state_from_arrays(arrays, meta, device=None) -> SystemState:
                "vocabulary": vocab, "env_names": tuple(meta["env_names"]), "starts": starts,
                "dependency_kind": meta["dependency_kind"], "sharing": meta["sharing"],
                "holdout": tuple(meta["holdout"]), "dim": int(meta.get("dim", 2))}
-    if len(theta_names(vocab.words, library["env_names"])) != next(iter(deps)).n_theta_:
+    n_theta = next(iter(phmms.values())).theta_.shape[1]
+    if len(theta_names(vocab.words, library["env_names"])) != n_theta:
         raise ModelFileError("vocabulary and environment do not match theta's size")
     lm = language_from_state(arrays, meta["language"], "language")
     bigram = bigram_from_state(arrays, meta["bigram"], "bigram")

@@ -219,7 +219,7 @@ class ParametricHMM:
         if theta_range is None:
             theta_range = getattr(self, "theta_range_", None)
         if theta_range is None:
-            if self.design.mode != "all":
+            if self.design.mode != "all" or self.design.keep is not None:
                 raise ValueError("pass theta_range: the dependency was fitted on a design "
                                  "of theta, not on theta")
             theta_range = (dependency.theta_min_, dependency.theta_max_)

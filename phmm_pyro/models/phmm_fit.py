@@ -49,11 +49,12 @@ def fit_dependency(phmms: Mapping, kind="gmm", sharing: str = "shared",
                          f"parametrisation's size; got {sorted(modes)} and {sorted(sizes)}")
     mode = modes.pop()
     train = [n for n in phmms if n not in set(holdout)]
+    names = next(iter(phmms.values())).theta_names  # None: every component is seen
     out = {}
     if sharing == "per_primitive":
         # Within one primitive the naming words are constant: only the modifiers inform.
         design = ThetaDesign.from_groups("all" if mode == "all" else "modifiers",
-                                         [p.theta_ for p in phmms.values()])
+                                         [p.theta_ for p in phmms.values()], names)
         for name, p in phmms.items():
             dep = new().fit(design.transform(p.theta_), p.f_, groups=[name] * len(p.f_))
             p.set_dependency(dep, design, (p.theta_.min(0), p.theta_.max(0)),
@@ -62,7 +63,7 @@ def fit_dependency(phmms: Mapping, kind="gmm", sharing: str = "shared",
     else:
         if not train:
             raise ValueError("every primitive is held out; nothing to fit the shared model on")
-        design = ThetaDesign.from_groups(mode, [phmms[n].theta_ for n in train])
+        design = ThetaDesign.from_groups(mode, [phmms[n].theta_ for n in train], names)
         theta = np.concatenate([phmms[n].theta_ for n in train])
         f = np.concatenate([phmms[n].f_ for n in train])
         groups = [n for n in train for _ in range(len(phmms[n].f_))]

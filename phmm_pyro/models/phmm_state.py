@@ -8,6 +8,7 @@ import torch
 
 from ..ops.thmm import DTYPE
 from ..parametrisation import ThetaDesign
+from ..parametrisation.design import pack_theta, unpack_theta
 from .thmm import TimeBasedHMM
 
 __all__ = ["phmm_from_state", "phmm_state_dict"]
@@ -26,7 +27,8 @@ def phmm_state_dict(p) -> tuple[dict, dict]:
         raise RuntimeError(f"ParametricHMM.state_dict does not store {unknown}")
     ta, tmeta = p.thmm.state_dict()
     arrays = {f"thmm/{k}": v for k, v in ta.items()}
-    arrays.update({"f_offset": _np(p.f_offset_), "f": _np(p.f_), "theta": _np(p.theta_),
+    arrays.update(pack_theta(_np(p.theta_)))  # sparse for a large vocabulary
+    arrays.update({"f_offset": _np(p.f_offset_), "f": _np(p.f_),
                    "duration_lo": _np(p.state_duration_range_[0]),
                    "duration_hi": _np(p.state_duration_range_[1]),
                    "f_anchor": _np(p.f_anchor_), "f_lo": _np(p.f_range_[0]),
@@ -75,6 +77,7 @@ def phmm_from_state(cls, arrays, meta, device=None):
         return torch.as_tensor(get(key, shape), dtype=DTYPE, device=dev)
 
     M, N = p.layout.size, thmm.n_states
+    arrays = unpack_theta(arrays)
     f = np.asarray(arrays.get("f", np.zeros((0, M))))
     theta = np.asarray(arrays.get("theta", np.zeros((0, 0))))
     if theta.ndim != 2:
