@@ -376,10 +376,10 @@ class _Stub:
         self.demos = demos
         self.demo_stats = {}
 
-    def demo_paths(self, primitive):
+    def demo_paths(self, primitive, model_units=False):
         return list(self.demos.get(primitive) or [])
 
-    def demo_statistics(self, primitive):
+    def demo_statistics(self, primitive, model_units=False):
         return dict(self.demo_stats.get(primitive) or {})
 
 

@@ -70,6 +70,9 @@ class SystemState:
     env_ranges: dict
     demo_stats: dict
     demos: dict
+    #: the length and time scales (``{"length", "time"}``; None: a file written before
+    #: them, scale 1): :class:`~phmm_pyro.system.units.Units`
+    units: dict | None = None
 
 
 def check_targets(node, where="config"):
@@ -212,6 +215,7 @@ def system_arrays(system):
         "language": lmeta, "bigram": bmeta,
         "training_sentences": system.training_sentences,
         "demo_stats": system.demo_stats,
+        "units": system.units.state(),
     }
     return {k: np.ascontiguousarray(v) for k, v in arrays.items()}, meta
 
@@ -336,5 +340,12 @@ def state_from_arrays(arrays, meta, device=None) -> SystemState:
             raise ModelFileError(f"demos of {name!r}: inconsistent shapes")
         cuts = np.cumsum(lengths)[:-1]
         demos[name] = list(zip(env_arr, np.split(xy, cuts), strict=True))
+    units = meta.get("units")  # files written before units have none: scale 1
+    if units is not None and not (isinstance(units, dict) and set(units) == {"length", "time"}
+                                  and all(isinstance(v, int | float) and not isinstance(v, bool)
+                                          and np.isfinite(v) and v > 0
+                                          for v in units.values())):
+        raise ModelFileError(f"units: expected finite positive length and time scales, got "
+                             f"{units!r}")
     return SystemState(library, lm, bigram, meta["training_sentences"], meta["config"], ranges,
-                       meta["demo_stats"], demos)
+                       meta["demo_stats"], demos, units)

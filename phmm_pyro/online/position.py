@@ -22,7 +22,7 @@ def mean_path_length(system, primitives) -> float:
     """Mean planar path length of the demos stored with ``system`` (the scale of the
     position channels' spreads)."""
     return max(float(np.mean([path_length(np.asarray(xy)[:, :2]) for p in primitives
-                              for _, xy in system.demo_paths(p)])), 1e-9)
+                              for _, xy in system.demo_paths(p, model_units=True)])), 1e-9)
 
 
 def _weights_2d(mean, cov) -> np.ndarray:
@@ -99,14 +99,14 @@ class PositionModel:
         names = tuple(system.library.env_names)
         q = np.array([float(env[e]) for e in names], dtype=np.float64)
         grid = np.linspace(0.0, 1.0, n_grid)
-        if not all(system.demo_paths(p) for p in primitives):
+        if not all(system.demo_paths(p, model_units=True) for p in primitives):
             return None
         # One floor for every primitive: a floor that grew with each primitive's own path
         # length would favour the short ones wherever all primitives agree (the start).
         var_floor = (floor * mean_path_length(system, primitives)) ** 2
         means, covs, starts = [], [], []
         for p in primitives:
-            paths = system.demo_paths(p)
+            paths = system.demo_paths(p, model_units=True)
             E = np.stack([np.asarray(e, dtype=np.float64).reshape(-1) for e, _ in paths])
             Y = np.stack([cls._on_grid(np.asarray(xy, dtype=np.float64)[:, :2], grid)
                           for _, xy in paths])  # (n, G, 2)
@@ -205,8 +205,8 @@ class DemoPaths:
         q = np.array([float(env[e]) for e in names], dtype=np.float64)
         disp, owner, envs, durs = [], [], [], []
         for i, p in enumerate(primitives):
-            paths = system.demo_paths(p)
-            d = system.demo_statistics(p).get("durations")
+            paths = system.demo_paths(p, model_units=True)
+            d = system.demo_statistics(p, model_units=True).get("durations")
             if not paths or d is None or len(d) != len(paths):
                 return None
             for (e, xy), T in zip(paths, d, strict=True):

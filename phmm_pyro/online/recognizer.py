@@ -16,6 +16,7 @@ from ..ops.backend import exp_floor, logsumexp
 from ..ops.chain import remaining_steps, stay_of
 from ..ops.kinematics import path_length
 from ..ops.thmm import THMMParams
+from ..system.units import UNIT
 from .config import RecognizerConfig
 from .encoder import OnlineInvariantEncoder
 from .filter import FilterBank, duration_aware_states, duration_grid, feature_noise
@@ -96,6 +97,8 @@ class OnlineRecognizer:
             raise TypeError(f"config must be a RecognizerConfig, got {type(cfg).__name__}")
         self.config = cfg
         lib = system.library
+        #: the system's units: samples in, times and remainders out (README, "Units")
+        self.units = getattr(system, "units", None) or UNIT
         if getattr(lib, "dim", 2) != 2 or not hasattr(lib.encoder, "moving_fraction"):
             raise ValueError("online recognition takes planar motions encoded as speed and "
                              "heading, curvature or angular rate (not features=position or "
@@ -207,6 +210,7 @@ class OnlineRecognizer:
         Raises :class:`~phmm_pyro.data.DemonstrationFormatError` (``bad_value``,
         ``time_not_increasing``) for a bad sample, which is then not taken.
         """
+        t, x, y, z = self.units.sample(t, x, y, z)  # the model's units
         t, x, y = check_sample(self._n, self._t_prev, t, x, y, z)
         speed, feat = self.encoder.update(t, x, y)
         if self._phi0 is not None:
@@ -233,7 +237,7 @@ class OnlineRecognizer:
         self._t_prev = t
         self._n += 1
         self._last = self._estimate(t, trel)
-        return self._last
+        return self.units.estimate(self._last)
 
     def _position_update(self, trel, x, y, weight):
         """Where the motion is: one more emission, given the primitive and the duration
@@ -327,7 +331,7 @@ class OnlineRecognizer:
     @property
     def estimate(self) -> OnlineEstimate | None:
         """The estimate after the latest sample (``None`` before the first)."""
-        return self._last
+        return self.units.estimate(self._last)
 
     def log_alpha(self, primitive: str, position: bool = True) -> np.ndarray:
         """The log forward variable of ``primitive`` (J, N) after the latest sample, with the
@@ -354,7 +358,8 @@ class OnlineRecognizer:
         (:func:`phmm_pyro.online.remainder.predict_remainder`)."""
         from .remainder import predict_remainder
 
-        return predict_remainder(self, primitive, weighting, model, use_sentence)
+        return self.units.frame(predict_remainder(self, primitive, weighting, model,
+                                                  use_sentence))
 
 
 def check_sample(n, t_prev, t, x, y, z=None):

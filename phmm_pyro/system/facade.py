@@ -46,6 +46,7 @@ from .query import (
     recognize_sentence,
     stored_teaching_gap,
 )
+from .units import UNIT, Units
 
 __all__ = ["GenerationResult", "MotionLanguageSystem"]
 
@@ -117,8 +118,13 @@ class MotionLanguageSystem:
                  demo_stats: Mapping[str, Mapping] | None = None,
                  demos: Mapping[str, Sequence] | None = None,
                  policy: GenerationPolicy | None = None,
-                 obstacles: Callable[[Mapping[str, float]], Sequence] | None = None):
+                 obstacles: Callable[[Mapping[str, float]], Sequence] | None = None,
+                 units: Units = UNIT):
         self.library = library
+        #: the length and time scales the user's data are divided by before any model sees
+        #: them (:class:`~phmm_pyro.system.units.Units`); the library, ``demo_stats`` and
+        #: ``demos`` are in the model's units, every input and output in the user's
+        self.units = units
         self.language_model = language_model
         self.bigram = bigram
         self.training_sentences = {k: list(v) for k, v in training_sentences.items()}
@@ -151,6 +157,8 @@ class MotionLanguageSystem:
         ``obstacles``). ``thmm_kwargs={"device": ...}`` puts the models on a device.
         """
         check_fit_inputs(dataset, holdout, sharing)
+        units = Units.of(dataset)  # positions and times by powers of ten: README, "Units"
+        dataset = units.dataset(dataset)
         lib = fit_library(dataset, features=features, n_states=n_states, time_axis=time_axis,
                           dependency=dependency, sharing=sharing, holdout=holdout,
                           thmm_kwargs=thmm_kwargs, phmm_kwargs=phmm_kwargs,
@@ -165,7 +173,7 @@ class MotionLanguageSystem:
                   for e in dataset.env_names}
         stats, demos = demonstration_summary(dataset, lib.encoder)
         return cls(lib, lm, bigram, sentences, config, ranges, stats, demos,
-                   obstacles=obstacles)
+                   obstacles=obstacles, units=units)
 
     @property
     def primitives(self) -> tuple:
@@ -274,13 +282,16 @@ class MotionLanguageSystem:
                                                warnings, strict)
         if obstacles is None and planar and self.avoids_obstacles(prim):
             obstacles = self.scene_obstacles(q.env)
+        obstacles = self.units.obstacles(obstacles)  # the model's units from here on
         if obstacles and planar:
+            # the margin is in the model's units, as every fixed length (README, "Units")
             new_pos, moved = clear_obstacles(pos, obstacles, self.policy.obstacle_margin)
+            moved_user = moved * self.units.length
             if moved > 0:
                 if strict:
                     raise GenerationError(f"strict: the motion passes through an obstacle "
-                                          f"(it would have to move {moved:.3f} m)")
-                warnings.append(f"path moved by up to {moved:.3f} m to clear the obstacles")
+                                          f"(it would have to move {moved_user:.3g})")
+                warnings.append(f"path moved by up to {moved_user:.3g} to clear the obstacles")
                 pos = new_pos
                 speed, curv = path_invariants(t, pos, moving_fraction)
         data = {"t": t, **dict(zip(cols, pos.T, strict=True)), "speed": speed}
@@ -288,6 +299,8 @@ class MotionLanguageSystem:
             data["curvature"] = curv
         recog = q.recognition
         prob = float(recog.probabilities[recog.symbols.index(prim)])
+        data = self.units.columns(data)  # back to the user's units
+        t = data["t"]
         return GenerationResult(prim, prob, float(t[-1]), q.unknown, data, q.theta,
                                 list(q.extrapolated), recog, dict(q.clamped),
                                 q.ambiguity is not None, q.ambiguity, warnings)
@@ -300,20 +313,25 @@ class MotionLanguageSystem:
         """Paths (thinned, (n, 2)) of the ``k`` demonstrations of ``primitive`` nearest to
         ``theta`` (distance over theta's components, each scaled by its spread in the
         primitive's demonstrations), nearest first; empty if none were stored."""
-        return nearest_demos(self.demos.get(primitive, []),
-                             getattr(self.library.phmms[primitive], "theta_", None), theta,
-                             len(self.library.vocabulary), k)
+        paths = nearest_demos(self.demos.get(primitive, []),
+                              getattr(self.library.phmms[primitive], "theta_", None), theta,
+                              len(self.library.vocabulary), k)
+        return [xy * self.units.length for xy in paths]
 
-    def demo_statistics(self, primitive: str) -> dict:
+    def demo_statistics(self, primitive: str, model_units: bool = False) -> dict:
         """The statistics of ``primitive``'s demonstrations stored with the model
         (``duration`` (min, max) s, ``peak_speed``, ``path_length`` (min, max), and
-        ``durations``, one per stored demo where the file has them); ``{}`` if none."""
-        return dict(self.demo_stats.get(primitive) or {})
+        ``durations``, one per stored demo where the file has them); ``{}`` if none.
+        In the user's units, or ``model_units`` (:attr:`units`)."""
+        stats = self.demo_stats.get(primitive) or {}
+        return dict(stats) if model_units else self.units.statistics(stats)
 
-    def demo_paths(self, primitive: str) -> list:
+    def demo_paths(self, primitive: str, model_units: bool = False) -> list:
         """``primitive``'s stored demonstrations, ``[(env values (E,), positions (n, D))]``
-        (thinned uniformly in time); ``[]`` if the model file has none."""
-        return list(self.demos.get(primitive) or [])
+        (thinned uniformly in time); ``[]`` if the model file has none. In the user's
+        units, or ``model_units`` (:attr:`units`)."""
+        paths = self.demos.get(primitive) or []
+        return list(paths) if model_units else self.units.paths(paths)
 
     def avoids_obstacles(self, primitive: str) -> bool:
         """Whether every stored demonstration of ``primitive`` keeps clear of the
@@ -324,8 +342,9 @@ class MotionLanguageSystem:
         key = (primitive, id(self.obstacles))
         cache = self.__dict__.setdefault("_avoids", {})
         if key not in cache:
-            cache[key] = demos_clear_of(self.demos.get(primitive, []), self.env_names,
-                                        self.obstacles)
+            scene = self.obstacles if self.units.identity else (
+                lambda env: self.units.obstacles(self.obstacles(env)))
+            cache[key] = demos_clear_of(self.demos.get(primitive, []), self.env_names, scene)
         return cache[key]
 
     # Motion -> sentence -----------------------------------------------------------------------
@@ -354,6 +373,7 @@ class MotionLanguageSystem:
         else:
             t, xy = trajectory
         t, xy = check_trajectory(t, xy, self.library.dim)
+        t, xy = self.units.trajectory(t, xy)  # the model's units
         env = self.query_parser.check_env(env, require_all=False)
         check_env_window(env, self.env_ranges, self.policy.extrapolation_limit, "describe")
         grids = dict(unknown or {})
@@ -398,6 +418,7 @@ class MotionLanguageSystem:
         def build(state: SystemState) -> MotionLanguageSystem:
             return cls(PrimitiveLibrary(**state.library), state.language_model, state.bigram,
                        state.training_sentences, state.config, state.env_ranges,
-                       state.demo_stats, state.demos, obstacles=obstacles)
+                       state.demo_stats, state.demos, obstacles=obstacles,
+                       units=Units.from_state(getattr(state, "units", None)))
 
         return load_system(path, build, device=None if dev.type == "cpu" else dev)

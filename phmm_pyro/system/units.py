@@ -1,0 +1,192 @@
+"""The units of a trained system: what the user's positions and times are divided by.
+
+The library's fixed lengths and times (the first few centimetres that set an invariant
+encoder's reference heading, moving thresholds, regularisers, floors, the policy's limits)
+were set for demonstrations whose median path length and median duration lie between 1 and
+10 (metres and seconds in the navigation scenario). :meth:`Units.of` reads two scales off
+the training demonstrations: the power of ten at or below their median path length, and the
+one at or below their median duration; :meth:`MotionLanguageSystem.fit
+<phmm_pyro.system.MotionLanguageSystem.fit>` divides every position by the first and every
+time by the second before any model sees them, and every output (generated positions and
+times, speed, curvature, durations, the online recognizer's times and remainders) is
+multiplied back. Demonstrations that differ by a power of ten, in millimetres, metres or
+kilometres, in milliseconds or seconds, therefore train the same models on the same numbers
+(up to rounding) and generate the same motions up to the scale. Data whose medians already
+lie in [1, 10) (the navigation scenario) have scales 1 and are used exactly as they are.
+
+A power of ten, not the median itself: it keeps every model on data in the range it was
+tuned for without moving data already in that range, and makes a change of units by a
+power of ten exact. A factor that is not a power of ten (inches, minutes) is brought within
+a factor of ten of the working range, not removed.
+
+Environment features stay in the user's units (the PHMM standardises theta); the scene's
+obstacles are positions and are divided like them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..data import Demonstration, DemonstrationSet
+from ..errors import DataError
+from ..ops.kinematics import path_length
+
+__all__ = ["UNIT", "Units", "decade"]
+
+#: The components of a generated motion's columns and how each scales: name -> (length
+#: power, time power). Headings and phases do not scale.
+COLUMN_POWERS = {"t": (0, 1), "x": (1, 0), "y": (1, 0), "z": (1, 0), "speed": (1, -1),
+                 "curvature": (-1, 0), "angular_rate": (0, -1), "elapsed": (0, 1),
+                 "duration": (0, 1)}
+
+
+def decade(value: float, what: str) -> float:
+    """The power of ten at or below ``value`` (> 0, finite); ``DataError`` otherwise."""
+    if not (np.isfinite(value) and value > 0):
+        raise DataError(f"the demonstrations' median {what} is {value!r}: the units cannot "
+                        "be read off them (a positive, finite median is needed)")
+    k = math.floor(math.log10(value))
+    # log10 rounds: make 10**k <= value < 10**(k + 1) hold exactly
+    if 10.0 ** k > value:
+        k -= 1
+    elif 10.0 ** (k + 1) <= value:
+        k += 1
+    return 10.0 ** k
+
+
+@dataclass(frozen=True)
+class Units:
+    """Length and time scales (user units per model unit); ``Units()`` is the identity."""
+
+    length: float = 1.0
+    time: float = 1.0
+
+    def __post_init__(self):
+        for name in ("length", "time"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (
+                    math.isfinite(v) and v > 0):
+                raise ValueError(f"units: {name} scale must be a finite positive number, "
+                                 f"got {v!r}")
+
+    @classmethod
+    def of(cls, dataset: DemonstrationSet) -> Units:
+        """The scales of a training set: the powers of ten at or below its demonstrations'
+        median path length and median duration (module docstring)."""
+        lengths = [path_length(np.asarray(d.pos, dtype=np.float64)) for d in dataset]
+        durations = [float(d.t[-1] - d.t[0]) for d in dataset]
+        return cls(decade(float(np.median(lengths)), "path length"),
+                   decade(float(np.median(durations)), "duration"))
+
+    @property
+    def identity(self) -> bool:
+        return self.length == 1.0 and self.time == 1.0
+
+    def scale(self, name: str) -> float:
+        """The factor from model units to the user's for a column ``name`` (1 for one that
+        does not scale: headings, phases, probabilities)."""
+        a, b = COLUMN_POWERS.get(name, (0, 0))
+        return self.length ** a * self.time ** b
+
+    # In: the user's units -> the model's --------------------------------------------------
+    def dataset(self, dataset: DemonstrationSet) -> DemonstrationSet:
+        """The demonstrations in the model's units (the same object when the identity)."""
+        if self.identity:
+            return dataset
+        return DemonstrationSet([
+            Demonstration(d.demo_id, d.sentence, d.primitive,
+                          np.asarray(d.t, dtype=np.float64) / self.time,
+                          np.asarray(d.pos, dtype=np.float64) / self.length, dict(d.env))
+            for d in dataset])
+
+    def trajectory(self, t, pos) -> tuple[np.ndarray, np.ndarray]:
+        """``(t, positions)`` in the model's units."""
+        t, pos = np.asarray(t, dtype=np.float64), np.asarray(pos, dtype=np.float64)
+        if self.identity:
+            return t, pos
+        return t / self.time, pos / self.length
+
+    def sample(self, t, x, y, z=None):
+        """One online sample ``(t, x, y, z)`` in the model's units (non-numbers are left
+        for the recognizer's own checks to refuse)."""
+        if self.identity:
+            return t, x, y, z
+        try:
+            return (float(t) / self.time, float(x) / self.length, float(y) / self.length,
+                    None if z is None else float(z) / self.length)
+        except (TypeError, ValueError):
+            return t, x, y, z
+
+    def obstacles(self, boxes: Sequence | None) -> list | None:
+        """Axis-aligned boxes ``(x_min, y_min, x_max, y_max)`` in the model's units."""
+        if boxes is None or self.identity:
+            return boxes if boxes is None else list(boxes)
+        return [tuple(float(v) / self.length for v in b) for b in boxes]
+
+    # Out: the model's units -> the user's --------------------------------------------------
+    def columns(self, columns: Mapping[str, np.ndarray]) -> dict:
+        """A motion's columns in the user's units (:data:`COLUMN_POWERS`)."""
+        if self.identity:
+            return dict(columns)
+        return {k: np.asarray(v) * self.scale(k) for k, v in columns.items()}
+
+    def frame(self, frame):
+        """A DataFrame's columns in the user's units (a copy; the same one when identity)."""
+        if self.identity:
+            return frame
+        out = frame.copy()
+        for c in out.columns:
+            if self.scale(c) != 1.0:
+                out[c] = out[c] * self.scale(c)
+        return out
+
+    def estimate(self, estimate):
+        """An online estimate with its times (t, elapsed, duration) in the user's units."""
+        if self.identity or estimate is None:
+            return estimate
+        fields = {f.name for f in dataclasses.fields(estimate)}
+        return dataclasses.replace(estimate, **{
+            k: getattr(estimate, k) * self.time for k in ("t", "elapsed", "duration")
+            if k in fields and getattr(estimate, k) is not None})
+
+    def paths(self, demos: Sequence) -> list:
+        """Stored demonstrations ``[(env, positions)]`` with positions in the user's units."""
+        if self.identity:
+            return list(demos)
+        return [(env, np.asarray(xy) * self.length) for env, xy in demos]
+
+    def statistics(self, stats: Mapping) -> dict:
+        """Stored demonstration statistics in the user's units."""
+        out = dict(stats)
+        if self.identity:
+            return out
+        time_keys, length_keys = ("duration", "durations"), ("path_length",)
+        for k, v in stats.items():
+            f = (self.time if k in time_keys else self.length if k in length_keys
+                 else self.length / self.time if k == "peak_speed" else None)
+            if f is not None:
+                out[k] = (np.asarray(v, dtype=np.float64) * f).tolist() if isinstance(
+                    v, list | tuple) else float(v) * f
+        return out
+
+    # File ----------------------------------------------------------------------------------
+    def state(self) -> dict:
+        return {"length": self.length, "time": self.time}
+
+    @classmethod
+    def from_state(cls, state: Mapping | None) -> Units:
+        """From a model file's ``units`` entry; files written before it have none (scale
+        1). ``ValueError`` for anything but finite positive ``length`` and ``time``."""
+        if state is None:
+            return cls()
+        if not isinstance(state, Mapping) or set(state) != {"length", "time"}:
+            raise ValueError(f"units: expected {{'length': ..., 'time': ...}}, got {state!r}")
+        return cls(state["length"], state["time"])
+
+
+UNIT = Units()
