@@ -82,7 +82,11 @@ def main():
     cfg = OmegaConf.merge(OmegaConf.create(DEFAULTS), OmegaConf.from_cli())
     table = scale_table(list(cfg.scales), bool(cfg.time_too), int(cfg.n_per_primitive))
     table.to_csv(cfg.out, index=False)
-    print(markdown_table(table))
+    shown = table.assign(max_rel_error=table["max_rel_error"].map("{:.1e}".format),
+                         units_length=table["units_length"].map("{:g}".format),
+                         units_time=table["units_time"].map("{:g}".format),
+                         scale=table["scale"].map("{:g}".format))
+    print(markdown_table(shown))
 
 
 if __name__ == "__main__":

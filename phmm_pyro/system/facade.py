@@ -121,10 +121,7 @@ class MotionLanguageSystem:
                  obstacles: Callable[[Mapping[str, float]], Sequence] | None = None,
                  units: Units = UNIT):
         self.library = library
-        #: the length and time scales the user's data are divided by before any model sees
-        #: them (:class:`~phmm_pyro.system.units.Units`); the library, ``demo_stats`` and
-        #: ``demos`` are in the model's units, every input and output in the user's
-        self.units = units
+        self.units = units  #: user units per model unit (README, "Units"; inputs, outputs)
         self.language_model = language_model
         self.bigram = bigram
         self.training_sentences = {k: list(v) for k, v in training_sentences.items()}
@@ -157,8 +154,7 @@ class MotionLanguageSystem:
         ``obstacles``). ``thmm_kwargs={"device": ...}`` puts the models on a device.
         """
         check_fit_inputs(dataset, holdout, sharing)
-        units = Units.of(dataset)  # positions and times by powers of ten: README, "Units"
-        dataset = units.dataset(dataset)
+        dataset = (units := Units.of(dataset)).dataset(dataset)  # README, "Units"
         lib = fit_library(dataset, features=features, n_states=n_states, time_axis=time_axis,
                           dependency=dependency, sharing=sharing, holdout=holdout,
                           thmm_kwargs=thmm_kwargs, phmm_kwargs=phmm_kwargs,
@@ -282,16 +278,15 @@ class MotionLanguageSystem:
                                                warnings, strict)
         if obstacles is None and planar and self.avoids_obstacles(prim):
             obstacles = self.scene_obstacles(q.env)
-        obstacles = self.units.obstacles(obstacles)  # the model's units from here on
         if obstacles and planar:
-            # the margin is in the model's units, as every fixed length (README, "Units")
-            new_pos, moved = clear_obstacles(pos, obstacles, self.policy.obstacle_margin)
-            moved_user = moved * self.units.length
+            new_pos, moved = clear_obstacles(pos, self.units.obstacles(obstacles),  # model's
+                                             self.policy.obstacle_margin)
+            moved *= self.units.length  # in the user's units
             if moved > 0:
                 if strict:
                     raise GenerationError(f"strict: the motion passes through an obstacle "
-                                          f"(it would have to move {moved_user:.3g})")
-                warnings.append(f"path moved by up to {moved_user:.3g} to clear the obstacles")
+                                          f"(it would have to move {moved:.3g})")
+                warnings.append(f"path moved by up to {moved:.3g} to clear the obstacles")
                 pos = new_pos
                 speed, curv = path_invariants(t, pos, moving_fraction)
         data = {"t": t, **dict(zip(cols, pos.T, strict=True)), "speed": speed}
@@ -300,8 +295,7 @@ class MotionLanguageSystem:
         recog = q.recognition
         prob = float(recog.probabilities[recog.symbols.index(prim)])
         data = self.units.columns(data)  # back to the user's units
-        t = data["t"]
-        return GenerationResult(prim, prob, float(t[-1]), q.unknown, data, q.theta,
+        return GenerationResult(prim, prob, float(data["t"][-1]), q.unknown, data, q.theta,
                                 list(q.extrapolated), recog, dict(q.clamped),
                                 q.ambiguity is not None, q.ambiguity, warnings)
 
@@ -313,25 +307,19 @@ class MotionLanguageSystem:
         """Paths (thinned, (n, 2)) of the ``k`` demonstrations of ``primitive`` nearest to
         ``theta`` (distance over theta's components, each scaled by its spread in the
         primitive's demonstrations), nearest first; empty if none were stored."""
-        paths = nearest_demos(self.demos.get(primitive, []),
-                              getattr(self.library.phmms[primitive], "theta_", None), theta,
-                              len(self.library.vocabulary), k)
-        return [xy * self.units.length for xy in paths]
+        return self.units.positions(nearest_demos(
+            self.demos.get(primitive, []), getattr(self.library.phmms[primitive], "theta_",
+                                                   None), theta, len(self.library.vocabulary), k))
 
     def demo_statistics(self, primitive: str, model_units: bool = False) -> dict:
-        """The statistics of ``primitive``'s demonstrations stored with the model
-        (``duration`` (min, max) s, ``peak_speed``, ``path_length`` (min, max), and
-        ``durations``, one per stored demo where the file has them); ``{}`` if none.
-        In the user's units, or ``model_units`` (:attr:`units`)."""
-        stats = self.demo_stats.get(primitive) or {}
-        return dict(stats) if model_units else self.units.statistics(stats)
+        """``primitive``'s stored demo statistics (``duration`` and ``path_length`` (min, max),
+        ``peak_speed``, ``durations`` per demo; user's units or ``model_units``), or ``{}``."""
+        return self.units.statistics(self.demo_stats.get(primitive) or {}, model_units)
 
     def demo_paths(self, primitive: str, model_units: bool = False) -> list:
         """``primitive``'s stored demonstrations, ``[(env values (E,), positions (n, D))]``
-        (thinned uniformly in time); ``[]`` if the model file has none. In the user's
-        units, or ``model_units`` (:attr:`units`)."""
-        paths = self.demos.get(primitive) or []
-        return list(paths) if model_units else self.units.paths(paths)
+        (thinned uniformly in time; the user's units or ``model_units``); ``[]`` if none."""
+        return self.units.paths(self.demos.get(primitive) or [], model_units)
 
     def avoids_obstacles(self, primitive: str) -> bool:
         """Whether every stored demonstration of ``primitive`` keeps clear of the
@@ -342,9 +330,8 @@ class MotionLanguageSystem:
         key = (primitive, id(self.obstacles))
         cache = self.__dict__.setdefault("_avoids", {})
         if key not in cache:
-            scene = self.obstacles if self.units.identity else (
-                lambda env: self.units.obstacles(self.obstacles(env)))
-            cache[key] = demos_clear_of(self.demos.get(primitive, []), self.env_names, scene)
+            cache[key] = demos_clear_of(self.demos.get(primitive, []), self.env_names,
+                                        self.units.scene(self.obstacles))
         return cache[key]
 
     # Motion -> sentence -----------------------------------------------------------------------
@@ -372,8 +359,7 @@ class MotionLanguageSystem:
             xy = trajectory[pos_cols].to_numpy(np.float64)
         else:
             t, xy = trajectory
-        t, xy = check_trajectory(t, xy, self.library.dim)
-        t, xy = self.units.trajectory(t, xy)  # the model's units
+        t, xy = self.units.trajectory(*check_trajectory(t, xy, self.library.dim))  # model's
         env = self.query_parser.check_env(env, require_all=False)
         check_env_window(env, self.env_ranges, self.policy.extrapolation_limit, "describe")
         grids = dict(unknown or {})
@@ -418,7 +404,7 @@ class MotionLanguageSystem:
         def build(state: SystemState) -> MotionLanguageSystem:
             return cls(PrimitiveLibrary(**state.library), state.language_model, state.bigram,
                        state.training_sentences, state.config, state.env_ranges,
-                       state.demo_stats, state.demos, obstacles=obstacles,
-                       units=Units.from_state(getattr(state, "units", None)))
+                       state.demo_stats, state.demos, None, obstacles,
+                       Units.from_state(state.units))
 
         return load_system(path, build, device=None if dev.type == "cpu" else dev)

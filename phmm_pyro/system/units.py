@@ -154,16 +154,29 @@ class Units:
             k: getattr(estimate, k) * self.time for k in ("t", "elapsed", "duration")
             if k in fields and getattr(estimate, k) is not None})
 
-    def paths(self, demos: Sequence) -> list:
-        """Stored demonstrations ``[(env, positions)]`` with positions in the user's units."""
-        if self.identity:
+    def scene(self, obstacles):
+        """A scene's obstacles function (env -> boxes in the user's units) giving boxes in
+        the model's units; None stays None."""
+        if obstacles is None or self.identity:
+            return obstacles
+        return lambda env: self.obstacles(obstacles(env))
+
+    def positions(self, paths: Sequence) -> list:
+        """Paths (n, D) of the model's units in the user's."""
+        return list(paths) if self.identity else [np.asarray(xy) * self.length for xy in paths]
+
+    def paths(self, demos: Sequence, model_units: bool = False) -> list:
+        """Stored demonstrations ``[(env, positions)]`` with positions in the user's units
+        (as stored with ``model_units``)."""
+        if self.identity or model_units:
             return list(demos)
         return [(env, np.asarray(xy) * self.length) for env, xy in demos]
 
-    def statistics(self, stats: Mapping) -> dict:
-        """Stored demonstration statistics in the user's units."""
+    def statistics(self, stats: Mapping, model_units: bool = False) -> dict:
+        """Stored demonstration statistics in the user's units (as stored with
+        ``model_units``)."""
         out = dict(stats)
-        if self.identity:
+        if self.identity or model_units:
             return out
         time_keys, length_keys = ("duration", "durations"), ("path_length",)
         for k, v in stats.items():
