@@ -2,7 +2,7 @@
 
     python benchmarks/bench_vocabulary.py out=vocabulary.csv [sizes=[100,1000,10000]]
         [system=false] [system_out=vocabulary_system.csv] [system_limit_gb=8]
-        [system_timeout_s=600]
+        [system_timeout_s=600] [max_iter=N] [language=true]
 
 Part 1 (always): for V words, 10 primitives and sentences of the primitive's name plus 10 of
 the V words (each word in two sentences, so 2 V / 10 sentences), fit the latent
@@ -14,15 +14,17 @@ Before the sparse bigram counts the bigram's state was a dense (V + 3)^2 table (
 
 Part 2 (``system=true``): the whole :meth:`MotionLanguageSystem.fit` of the default model
 (``phmm-train``'s settings, :mod:`default_model`; ``max_iter=N`` caps the tHMMs' EM) and
-``save`` on a small navigation dataset (7 primitives x 15 demonstrations) whose sentences
-carry V extra words (the primitive's name, then up to 90 of the V words, each word in at most
-one sentence once V > 1000; all of them used while 90 x 105 >= V), each V in a fresh process
-limited to ``system_limit_gb`` of address space and ``system_timeout_s``: fit seconds, peak
-resident memory (getrusage), peak NumPy/Python allocation during the fit (tracemalloc), the
-model file size, the columns the dependency sees, or why it failed. Before the dependency
-left out the words fewer than two demonstrations contain (``MIN_WORD_DEMOS``) and the file
-stored the training theta sparse, the file was 74.5 MB at 1012 words (a GMM over one column
-per word: covariances (8, 1093, 1093)) and a 10,000-word vocabulary did not train.
+``save`` on a small navigation dataset (7 primitives x 16 demonstrations) whose sentences
+carry V extra words (the primitive's name, then up to 90 of the V words, as a sentence holds
+at most 100 words; each word in one sentence or two, and every word used while 90 x 112 >= V),
+each V in a fresh process limited to ``system_limit_gb`` of address space and
+``system_timeout_s``: fit wall and CPU seconds, peak resident memory of the process and its
+growth during the fit and save (getrusage; no tracemalloc here, it slows the fit
+several-fold), the model file size, the columns the dependency sees, or why it failed.
+Before the dependency left out the words fewer than two demonstrations contain
+(``MIN_WORD_DEMOS``) and the file stored the training theta sparse, the file was 74.5 MB at
+1012 words (a GMM over one column per word: covariances (8, 1093, 1093)) and a 10,000-word
+vocabulary did not train.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ from phmm_pyro.language import BigramModel, MotionLanguageModel, NaiveBayesLangu
 
 DEFAULTS = {"out": "vocabulary.csv", "sizes": [100, 1000, 10000], "system": False,
             "system_out": "vocabulary_system.csv", "system_limit_gb": 8,
-            "system_timeout_s": 600, "max_iter": None, "_child": None}
+            "system_timeout_s": 600, "max_iter": None, "language": True, "_child": None}
 
 
 def language_pairs(n_words: int, n_symbols: int = 10, per_sentence: int = 10, seed: int = 0):
@@ -94,8 +96,9 @@ def language_table(sizes) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def system_dataset(n_words: int, n_per_primitive: int = 15, seed: int = 0):
-    """The navigation demonstrations with up to 90 of ``n_words`` extra words per sentence."""
+def system_dataset(n_words: int, n_per_primitive: int = 16, seed: int = 0):
+    """The navigation demonstrations with up to 90 of ``n_words`` extra words per sentence
+    (every word used at least once while 90 x 7 x ``n_per_primitive`` >= ``n_words``)."""
     from phmm_pyro.data import Demonstration, DemonstrationSet, make_navigation_dataset
 
     data = make_navigation_dataset(seed=seed, n_per_primitive=n_per_primitive)
@@ -124,16 +127,20 @@ def system_child(n_words: int, max_iter: int | None = None) -> dict:
     settings = default_settings()
     if max_iter is not None:
         settings["thmm_kwargs"]["max_iter"] = int(max_iter)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # EM convergence
-        system, seconds, peak = measure(lambda: MotionLanguageSystem.fit(data, **settings))
+        t0, c0 = time.perf_counter(), time.process_time()
+        system = MotionLanguageSystem.fit(data, **settings)
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     with tempfile.TemporaryDirectory() as tmp:
         path = system.save(os.path.join(tmp, "model.safetensors"))
         size = os.path.getsize(path)
     dep = next(iter(system.library.phmms.values())).dependency
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {"vocabulary": len(system.library.vocabulary), "fit_s": round(seconds, 2),
-            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-            "peak_alloc_mb": round(peak / 2**20, 1), "file_mb": round(size / 2**20, 3),
+            "fit_cpu_s": round(cpu, 2), "peak_rss_mb": round(rss / 1024, 1),
+            "rss_growth_mb": round((rss - rss0) / 1024, 1), "file_mb": round(size / 2**20, 3),
             "theta": len(system.library.theta_names), "dependency_theta": int(dep.n_theta_),
             "status": "ok"}
 
@@ -167,9 +174,10 @@ def main():
     if cfg._child is not None:
         print(json.dumps(system_child(int(cfg._child), cfg.max_iter)))
         return
-    table = language_table(list(cfg.sizes))
-    table.to_csv(cfg.out, index=False)
-    print(markdown_table(table))
+    if cfg.language:
+        table = language_table(list(cfg.sizes))
+        table.to_csv(cfg.out, index=False)
+        print(markdown_table(table))
     if cfg.system:
         st = system_table(list(cfg.sizes), float(cfg.system_limit_gb),
                           float(cfg.system_timeout_s), cfg.max_iter)

@@ -146,6 +146,7 @@ def test_bench_vocabulary_system_scales_linearly(monkeypatch):
     import bench_vocabulary
 
     small, large = (bench_vocabulary.system_child(v) for v in (1000, 10000))
-    assert large["fit_s"] < 60 and large["file_mb"] < 8
-    assert large["file_mb"] < 4 * small["file_mb"]  # 10x the words, not 100x the bytes
+    assert large["vocabulary"] >= 10000 and large["fit_cpu_s"] < 60 and large["file_mb"] < 8
+    assert large["file_mb"] < 12 * small["file_mb"]  # 10x the words: ~10x the bytes, not 100x
+    assert large["dependency_theta"] < 200 < large["theta"]
     del sys.modules["bench_vocabulary"]

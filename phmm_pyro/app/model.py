@@ -94,7 +94,8 @@ class AppModel:
     def _extent(self) -> list:
         """(x_min, y_min, x_max, y_max) over the stored demonstrations and the obstacles of
         the training range's corners, padded by 10 %: a scene every query fits in."""
-        pts = [xy[:, :2] for paths in self.system.demos.values() for _, xy in paths]
+        pts = [xy[:, :2] for p in self.system.primitives  # in the user's units
+               for _, xy in self.system.demo_paths(p)]
         boxes = []
         for lo_hi in ({n: v[i] for n, v in self.system.env_ranges.items()} for i in (0, 1)):
             try:
