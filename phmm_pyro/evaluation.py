@@ -180,11 +180,13 @@ def cross_validate(dataset, fit: Callable, n_folds: int = 5, seed: int = 0,
 def held_out_metrics(system, demo) -> dict:
     """The :data:`CV_METRICS` of one demonstration against a system trained without it."""
     lib = system.library
+    units = system.units  # the library works in the model's units (README, "Units")
+    t, pos = units.trajectory(demo.t, demo.pos)
     theta, _ = lib.theta(demo.sentence, demo.env)
     motion = lib.generate(demo.primitive, theta)
-    errors = trajectory_errors(motion.positions, motion.duration, demo.pos, demo.duration)
-    z = lib.encoder.encode(demo.t, demo.pos)
-    seq = np.column_stack([demo.t, z.values])
+    errors = trajectory_errors(motion.positions, motion.duration, pos, float(t[-1] - t[0]))
+    z = lib.encoder.encode(t, pos)
+    seq = np.column_stack([t, z.values])
     phmm = lib.phmms[demo.primitive]
     ll = float(phmm.thmm.score_under(seq, phmm.parameters(theta[None]).params)[0])
     scores = {p: lib.phmms[p].thmm.score(seq) for p in lib.primitives}
@@ -194,7 +196,7 @@ def held_out_metrics(system, demo) -> dict:
         said = None
     return {"position_error_pct": errors["position_error_pct"],
             "duration_error_pct": errors["duration_error_pct"],
-            "endpoint_error": errors["endpoint_error_m"],
+            "endpoint_error": errors["endpoint_error_m"] * units.length,
             "log_likelihood_per_sample": ll / len(demo),
             "sentence_recognition_pct": 100.0 * (said == demo.primitive),
             "motion_recognition_pct": 100.0 * (max(scores, key=scores.get) == demo.primitive)}

@@ -136,6 +136,21 @@ def test_describe_and_recognize_agree_on_scaled_inputs(base_data, systems, scale
     assert rel(rb["t"] / T, ra["t"]) < 1e-9 and rel(rb["duration"] / T, ra["duration"]) < 1e-6
 
 
+def test_held_out_metrics_do_not_depend_on_the_units(base_data, systems):
+    """Cross-validation's per-demo metrics: the same, the end-point error in the data's unit."""
+    from phmm_pyro.evaluation import held_out_metrics
+
+    L, T = SCALES[0]
+    for d in list(base_data)[::13]:
+        a = held_out_metrics(systems[1.0, 1.0], d)
+        b = held_out_metrics(systems[L, T], Demonstration(d.demo_id, d.sentence, d.primitive,
+                                                          d.t * T, d.pos * L, d.env))
+        assert b["endpoint_error"] / L == pytest.approx(a["endpoint_error"], rel=1e-6)
+        for k in ("position_error_pct", "duration_error_pct", "log_likelihood_per_sample",
+                  "motion_recognition_pct", "sentence_recognition_pct"):
+            assert b[k] == pytest.approx(a[k], rel=1e-6, abs=1e-9), k
+
+
 def test_obstacles_are_cleared_in_the_user_units(systems):
     """A path pushed clear of the box moves by the same amount up to the scale."""
     L, T = SCALES[1]
