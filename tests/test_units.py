@@ -18,7 +18,7 @@ from phmm_pyro.data.navigation import box_obstacles
 from phmm_pyro.errors import DataError, ModelFileError
 from phmm_pyro.online import OnlineRecognizer, recognize_trajectory
 from phmm_pyro.system import MotionLanguageSystem
-from phmm_pyro.system.units import Units, decade
+from phmm_pyro.system.units import Units, prefix_step
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 QUERIES = [("go straight", 2.0), ("turn left fast", 1.0), ("go behind the box left slow", 3.0),
@@ -60,15 +60,18 @@ def systems(base_data):
     return out
 
 
-def test_decade_is_the_power_of_ten_at_or_below():
-    assert decade(2.4, "x") == 1.0 and decade(9.999, "x") == 1.0 and decade(1.0, "x") == 1.0
-    assert decade(10.0, "x") == 10.0 and decade(2.4e-6, "x") == 1e-6
-    assert decade(2.4e6, "x") == 1e6 and decade(0.001, "x") == 0.001
-    for k in range(-15, 16):  # every power of ten maps to itself, x 1.5 to the same
-        assert decade(10.0 ** k, "x") == 10.0 ** k == decade(1.5 * 10.0 ** k, "x")
+def test_prefix_step_brings_the_median_into_the_working_range():
+    # the shipped scenarios' medians (LASA 0.09 m, reaches 0.58 m, navigation 2.1 m, 2-5 s)
+    for v in (0.01, 0.092, 0.58, 2.1, 4.5, 9.999):
+        assert prefix_step(v, "x") == 1.0
+    assert prefix_step(10.0, "x") == 1e3 and prefix_step(0.00999, "x") == 1e-3
+    assert prefix_step(2.1e-6, "x") == 1e-6 and prefix_step(2.1e6, "x") == 1e6
+    for k in range(-6, 7):  # x 1000**k: the step is 1000**k, the rest the same
+        for v in (0.01, 0.5, 9.9):
+            assert prefix_step(v * 1000.0 ** k, "x") == pytest.approx(1000.0 ** k, rel=1e-12)
     for bad in (0.0, -1.0, np.nan, np.inf):
         with pytest.raises(DataError, match="median length"):
-            decade(bad, "length")
+            prefix_step(bad, "length")
 
 
 def test_units_record_checks_and_scales():
@@ -83,12 +86,15 @@ def test_units_record_checks_and_scales():
             Units.from_state(bad)
 
 
-def test_navigation_in_metres_is_used_as_it_is(base_data, systems):
-    """Medians 1-10 m and 1-10 s: scales 1, the data reach the models unchanged."""
+def test_shipped_scenarios_are_used_as_they_are(base_data, systems):
+    """Medians in the working range: scales 1, the data reach the models unchanged."""
+    from phmm_pyro.scenarios.reach3d import make_reach_dataset
+
     assert Units.of(base_data) == Units()
+    assert Units.of(make_reach_dataset(seed=0, n_per_primitive=4)) == Units()
     assert systems[1.0, 1.0].units == Units()
     for (L, T), s in systems.items():
-        assert s.units == Units(decade(L, "l"), decade(T, "t"))
+        assert s.units == Units(prefix_step(L, "l"), prefix_step(T, "t"))
 
 
 @pytest.mark.parametrize("scale", SCALES)

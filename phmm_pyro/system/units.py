@@ -1,23 +1,26 @@
 """The units of a trained system: what the user's positions and times are divided by.
 
 The library's fixed lengths and times (the first few centimetres that set an invariant
-encoder's reference heading, moving thresholds, regularisers, floors, the policy's limits)
-were set for demonstrations whose median path length and median duration lie between 1 and
-10 (metres and seconds in the navigation scenario). :meth:`Units.of` reads two scales off
-the training demonstrations: the power of ten at or below their median path length, and the
-one at or below their median duration; :meth:`MotionLanguageSystem.fit
+encoder's reference heading, moving thresholds, regularisers, floors) were set on
+demonstrations whose median path length lies between 1 cm and 10 m (LASA 9 cm, the 3-D
+reaches 58 cm, navigation 2.1 m) and whose median duration lies between 10 ms and 10 s (2-5 s).
+:meth:`Units.of` reads two scales off the training demonstrations: the power of 1000 (one SI
+prefix step) that brings their median path length into [0.01, 10), and the one that brings
+their median duration there; :meth:`MotionLanguageSystem.fit
 <phmm_pyro.system.MotionLanguageSystem.fit>` divides every position by the first and every
 time by the second before any model sees them, and every output (generated positions and
 times, speed, curvature, durations, the online recognizer's times and remainders) is
-multiplied back. Demonstrations that differ by a power of ten, in millimetres, metres or
-kilometres, in milliseconds or seconds, therefore train the same models on the same numbers
-(up to rounding) and generate the same motions up to the scale. Data whose medians already
-lie in [1, 10) (the navigation scenario) have scales 1 and are used exactly as they are.
+multiplied back. Demonstrations that differ by a power of 1000, in micrometres, millimetres,
+metres or kilometres, in microseconds, milliseconds or seconds, therefore train the same
+models on the same numbers (up to rounding) and generate the same motions up to the scale.
+Data whose medians already lie in the working range (every shipped scenario) have scales 1
+and are used exactly as they are.
 
-A power of ten, not the median itself: it keeps every model on data in the range it was
-tuned for without moving data already in that range, and makes a change of units by a
-power of ten exact. A factor that is not a power of ten (inches, minutes) is brought within
-a factor of ten of the working range, not removed.
+A power of 1000, not the median itself: it keeps every model on data in the range it was
+tuned for without moving data already in that range (the scenarios' results are unchanged),
+and makes a change of units by an SI prefix exact. A factor that is not a power of 1000
+(centimetres, inches, minutes) is brought into the working range, not removed: the answers
+are close to, not the same as, those in metres.
 
 Environment features stay in the user's units (the PHMM standardises theta); the scene's
 obstacles are positions and are divided like them.
@@ -36,7 +39,11 @@ from ..data import Demonstration, DemonstrationSet
 from ..errors import DataError
 from ..ops.kinematics import path_length
 
-__all__ = ["UNIT", "Units", "decade"]
+__all__ = ["UNIT", "WORKING_RANGE", "Units", "prefix_step"]
+
+#: [low, high) of the median path length and median duration the models are given
+#: (high = 1000 low: one SI prefix step wide)
+WORKING_RANGE = (0.01, 10.0)
 
 #: The components of a generated motion's columns and how each scales: name -> (length
 #: power, time power). Headings and phases do not scale.
@@ -45,18 +52,20 @@ COLUMN_POWERS = {"t": (0, 1), "x": (1, 0), "y": (1, 0), "z": (1, 0), "speed": (1
                  "duration": (0, 1)}
 
 
-def decade(value: float, what: str) -> float:
-    """The power of ten at or below ``value`` (> 0, finite); ``DataError`` otherwise."""
+def prefix_step(value: float, what: str) -> float:
+    """The power of 1000 ``s`` with ``value / s`` in :data:`WORKING_RANGE` (``value`` > 0,
+    finite); ``DataError`` otherwise."""
     if not (np.isfinite(value) and value > 0):
         raise DataError(f"the demonstrations' median {what} is {value!r}: the units cannot "
                         "be read off them (a positive, finite median is needed)")
-    k = math.floor(math.log10(value))
-    # log10 rounds: make 10**k <= value < 10**(k + 1) hold exactly
-    if 10.0 ** k > value:
+    low, high = WORKING_RANGE
+    k = math.floor(math.log10(value / low) / 3)
+    # log10 rounds: make low <= value / 1000**k < high hold exactly
+    if value / 1000.0 ** k < low:
         k -= 1
-    elif 10.0 ** (k + 1) <= value:
+    elif value / 1000.0 ** k >= high:
         k += 1
-    return 10.0 ** k
+    return 1000.0 ** k
 
 
 @dataclass(frozen=True)
@@ -76,12 +85,13 @@ class Units:
 
     @classmethod
     def of(cls, dataset: DemonstrationSet) -> Units:
-        """The scales of a training set: the powers of ten at or below its demonstrations'
-        median path length and median duration (module docstring)."""
+        """The scales of a training set: the powers of 1000 that bring its demonstrations'
+        median path length and median duration into :data:`WORKING_RANGE` (module
+        docstring)."""
         lengths = [path_length(np.asarray(d.pos, dtype=np.float64)) for d in dataset]
         durations = [float(d.t[-1] - d.t[0]) for d in dataset]
-        return cls(decade(float(np.median(lengths)), "path length"),
-                   decade(float(np.median(durations)), "duration"))
+        return cls(prefix_step(float(np.median(lengths)), "path length"),
+                   prefix_step(float(np.median(durations)), "duration"))
 
     @property
     def identity(self) -> bool:
