@@ -74,6 +74,9 @@ class SystemState:
     #: the calibrated environment posterior (an EnvCalibration), None in files without one
     env_posterior: object = None
     novelty: dict | None = None  # the novelty calibration's state (files before it: None)
+    #: the length and time scales (``{"length", "time"}``; None: a file written before
+    #: them, scale 1): :class:`~phmm_pyro.system.units.Units`
+    units: dict | None = None
 
 
 def check_targets(node, where="config"):
@@ -216,6 +219,7 @@ def system_arrays(system):
         "language": lmeta, "bigram": bmeta,
         "training_sentences": system.training_sentences,
         "demo_stats": system.demo_stats,
+        "units": system.units.state(),
     }
     calibration = getattr(system, "env_posterior", None)
     if calibration is not None:
@@ -309,9 +313,10 @@ def state_from_arrays(arrays, meta, device=None) -> SystemState:
         p = phmm_from_state(arrays, pm, f"primitive/{i}", device=device)
         dep = deps[int(pm["dependency"])]
         p.set_dependency(dep)
-        if dep.n_theta_ != p.theta_.shape[1]:
+        if dep.n_theta_ != p.design.width(p.theta_.shape[1]):  # what the design keeps
             raise ModelFileError(f"primitive {pm['name']!r}: theta has "
-                                 f"{p.theta_.shape[1]} components, its dependency "
+                                 f"{p.theta_.shape[1]} components (its design "
+                                 f"{p.design.width(p.theta_.shape[1])}), its dependency "
                                  f"{dep.n_theta_}")
         phmms[pm["name"]] = p
         start = np.asarray(arrays.get(f"primitive/{i}/start"), dtype=np.float64)
@@ -326,7 +331,8 @@ def state_from_arrays(arrays, meta, device=None) -> SystemState:
                "vocabulary": vocab, "env_names": tuple(meta["env_names"]), "starts": starts,
                "dependency_kind": meta["dependency_kind"], "sharing": meta["sharing"],
                "holdout": tuple(meta["holdout"]), "dim": int(meta.get("dim", 2))}
-    if len(theta_names(vocab.words, library["env_names"])) != next(iter(deps)).n_theta_:
+    n_theta = next(iter(phmms.values())).theta_.shape[1]
+    if len(theta_names(vocab.words, library["env_names"])) != n_theta:
         raise ModelFileError("vocabulary and environment do not match theta's size")
     lm = language_from_state(arrays, meta["language"], "language")
     bigram = bigram_from_state(arrays, meta["bigram"], "bigram")
@@ -350,5 +356,12 @@ def state_from_arrays(arrays, meta, device=None) -> SystemState:
     calibration = meta.get("env_posterior")
     if calibration is not None:
         calibration = EnvCalibration.from_dict(calibration)
+    units = meta.get("units")  # files written before units have none: scale 1
+    if units is not None and not (isinstance(units, dict) and set(units) == {"length", "time"}
+                                  and all(isinstance(v, int | float) and not isinstance(v, bool)
+                                          and np.isfinite(v) and v > 0
+                                          for v in units.values())):
+        raise ModelFileError(f"units: expected finite positive length and time scales, got "
+                             f"{units!r}")
     return SystemState(library, lm, bigram, meta["training_sentences"], meta["config"], ranges,
-                       meta["demo_stats"], demos, calibration, meta.get("novelty"))
+                       meta["demo_stats"], demos, calibration, meta.get("novelty"), units)

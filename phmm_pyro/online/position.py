@@ -20,9 +20,9 @@ __all__ = ["DemoPaths", "PositionModel", "mean_path_length"]
 
 def mean_path_length(system, primitives, dim: int = 2) -> float:
     """Mean path length (of the first ``dim`` coordinates) of the demos stored with
-    ``system`` (the scale of the position channels' spreads)."""
+    ``system`` (the scale of the position channels' spreads), in the model's units."""
     return max(float(np.mean([path_length(np.asarray(xy)[:, :dim]) for p in primitives
-                              for _, xy in system.demo_paths(p)])), 1e-9)
+                              for _, xy in system.demo_paths(p, model_units=True)])), 1e-9)
 
 
 def _model_dim(system) -> int:
@@ -114,7 +114,7 @@ class PositionModel:
         names = tuple(system.library.env_names)
         q = np.array([float(env[e]) for e in names], dtype=np.float64)
         grid = np.linspace(0.0, 1.0, n_grid)
-        if not all(system.demo_paths(p) for p in primitives):
+        if not all(system.demo_paths(p, model_units=True) for p in primitives):
             return None
         D = _model_dim(system)
         # One floor for every primitive: a floor that grew with each primitive's own path
@@ -122,7 +122,7 @@ class PositionModel:
         var_floor = (floor * mean_path_length(system, primitives, D)) ** 2
         means, covs, starts = [], [], []
         for p in primitives:
-            paths = system.demo_paths(p)
+            paths = system.demo_paths(p, model_units=True)
             E = np.stack([np.asarray(e, dtype=np.float64).reshape(-1) for e, _ in paths])
             Y = np.stack([cls._on_grid(np.asarray(xy, dtype=np.float64)[:, :D], grid)
                           for _, xy in paths])  # (n, G, D)
@@ -232,8 +232,8 @@ class DemoPaths:
         disp, owner, envs, durs = [], [], [], []
         dim = _model_dim(system)
         for i, p in enumerate(primitives):
-            paths = system.demo_paths(p)
-            d = system.demo_statistics(p).get("durations")
+            paths = system.demo_paths(p, model_units=True)
+            d = system.demo_statistics(p, model_units=True).get("durations")
             if not paths or d is None or len(d) != len(paths):
                 return None
             for (e, xy), T in zip(paths, d, strict=True):

@@ -15,6 +15,7 @@ from ..ops.backend import exp_floor, logsumexp
 from ..ops.chain import remaining_steps, stay_of
 from ..ops.kinematics import path_length
 from ..ops.thmm import THMMParams
+from ..system.units import UNIT
 from .config import RecognizerConfig
 from .encoder import OnlineInvariantEncoder
 from .filter import FilterBank, duration_aware_states, duration_grid, feature_noise
@@ -104,6 +105,8 @@ class OnlineRecognizer:
         self.dim = int(getattr(lib, "dim", 2))
         # What the model observes: the encoder's kinds (speed, angle, signed, position).
         self.kinds = tuple(lib.encoder.kinds(self.dim))
+        #: the system's units: samples in, times and remainders out (README, "Units")
+        self.units = getattr(system, "units", None) or UNIT
         self.system, self.library = system, lib
         self.env = dict(env or {})
         self.sentence = sentence
@@ -225,6 +228,7 @@ class OnlineRecognizer:
         ``time_not_increasing``; ``missing_columns`` for a 3-D model's missing ``z``) for a
         bad sample, which is then not taken.
         """
+        t, x, y, z = self.units.sample(t, x, y, z)  # the model's units
         t, coords = check_sample(self._n, self._t_prev, t, x, y, z, self.dim)
         values = self.encoder.update(t, *coords)
         if self._phi0 is not None:
@@ -255,7 +259,7 @@ class OnlineRecognizer:
         if self.novelty is not None and self.novelty.update(  # novelty flag
                 t, coords, self.encoder.speed):
             self._last = replace(self._last, novel=True, novelty=self.novelty.reasons)
-        return self._last
+        return self.units.estimate(self._last)
 
     def _position_update(self, trel, coords, weight):
         """Where the motion is: one more emission, given the primitive and the duration
@@ -359,7 +363,7 @@ class OnlineRecognizer:
     @property
     def estimate(self) -> OnlineEstimate | None:
         """The estimate after the latest sample (``None`` before the first)."""
-        return self._last
+        return self.units.estimate(self._last)
 
     def log_alpha(self, primitive: str, position: bool = True) -> np.ndarray:
         """The log forward variable of ``primitive`` (J, N) after the latest sample, with the
@@ -386,7 +390,8 @@ class OnlineRecognizer:
         (:func:`phmm_pyro.online.remainder.predict_remainder`)."""
         from .remainder import predict_remainder
 
-        return predict_remainder(self, primitive, weighting, model, use_sentence)
+        return self.units.frame(predict_remainder(self, primitive, weighting, model,
+                                                  use_sentence))
 
 
 def check_sample(n, t_prev, t, x, y, z=None, dim=2):

@@ -48,6 +48,7 @@ from .query import (
     stored_teaching_gap,
 )
 from .uncertainty import with_env_calibration
+from .units import UNIT, Units
 
 __all__ = ["GenerationResult", "MotionLanguageSystem"]
 
@@ -132,8 +133,9 @@ class MotionLanguageSystem:
                  demos: Mapping[str, Sequence] | None = None,
                  policy: GenerationPolicy | None = None,
                  obstacles: Callable[[Mapping[str, float]], Sequence] | None = None,
-                 novelty: NoveltyModel | None = None):
+                 novelty: NoveltyModel | None = None, units: Units = UNIT):
         self.library = library
+        self.units = units  #: user units per model unit (README, "Units"; inputs, outputs)
         self.language_model = language_model
         self.bigram = bigram
         self.training_sentences = {k: list(v) for k, v in training_sentences.items()}
@@ -168,6 +170,7 @@ class MotionLanguageSystem:
         ``env_calibration``: see :func:`~phmm_pyro.system.uncertainty.with_env_calibration`.
         """
         check_fit_inputs(dataset, holdout, sharing)
+        dataset = (units := Units.of(dataset)).dataset(dataset)  # README, "Units"
         lib = fit_library(dataset, features=features, n_states=n_states, time_axis=time_axis,
                           dependency=dependency, sharing=sharing, holdout=holdout,
                           thmm_kwargs=thmm_kwargs, phmm_kwargs=phmm_kwargs,
@@ -184,8 +187,8 @@ class MotionLanguageSystem:
         novelty = calibrate_novelty(dataset, lib.encoder, dict(  # the novelty flag's folds
             thmm_kwargs or {}, n_states=n_states, time_axis=time_axis))
         return with_env_calibration(cls(lib, lm, bigram, sentences, config, ranges, stats,
-                                        demos, obstacles=obstacles, novelty=novelty),
-                                    dataset, env_calibration)
+                                        demos, obstacles=obstacles, novelty=novelty,
+                                        units=units), dataset, env_calibration)
 
     @property
     def primitives(self) -> tuple:
@@ -295,12 +298,14 @@ class MotionLanguageSystem:
         if obstacles is None and planar and self.avoids_obstacles(prim):
             obstacles = self.scene_obstacles(q.env)
         if obstacles and planar:
-            new_pos, moved = clear_obstacles(pos, obstacles, self.policy.obstacle_margin)
+            new_pos, moved = clear_obstacles(pos, self.units.obstacles(obstacles),  # model's
+                                             self.policy.obstacle_margin)
+            moved *= self.units.length  # in the user's units
             if moved > 0:
                 if strict:
                     raise GenerationError(f"strict: the motion passes through an obstacle "
-                                          f"(it would have to move {moved:.3f} m)")
-                warnings.append(f"path moved by up to {moved:.3f} m to clear the obstacles")
+                                          f"(it would have to move {moved:.3g})")
+                warnings.append(f"path moved by up to {moved:.3g} to clear the obstacles")
                 pos = new_pos
                 speed, curv = path_invariants(t, pos, moving_fraction)
         data = {"t": t, **dict(zip(cols, pos.T, strict=True)), "speed": speed}
@@ -308,7 +313,8 @@ class MotionLanguageSystem:
             data["curvature"] = curv
         recog = q.recognition
         prob = float(recog.probabilities[recog.symbols.index(prim)])
-        return GenerationResult(prim, prob, float(t[-1]), q.unknown, data, q.theta,
+        data = self.units.columns(data)  # back to the user's units
+        return GenerationResult(prim, prob, float(data["t"][-1]), q.unknown, data, q.theta,
                                 list(q.extrapolated), recog, dict(q.clamped),
                                 q.ambiguity is not None, q.ambiguity, warnings)
 
@@ -320,20 +326,19 @@ class MotionLanguageSystem:
         """Paths (thinned, (n, 2)) of the ``k`` demonstrations of ``primitive`` nearest to
         ``theta`` (distance over theta's components, each scaled by its spread in the
         primitive's demonstrations), nearest first; empty if none were stored."""
-        return nearest_demos(self.demos.get(primitive, []),
-                             getattr(self.library.phmms[primitive], "theta_", None), theta,
-                             len(self.library.vocabulary), k)
+        return self.units.positions(nearest_demos(
+            self.demos.get(primitive, []), getattr(self.library.phmms[primitive], "theta_",
+                                                   None), theta, len(self.library.vocabulary), k))
 
-    def demo_statistics(self, primitive: str) -> dict:
-        """The statistics of ``primitive``'s demonstrations stored with the model
-        (``duration`` (min, max) s, ``peak_speed``, ``path_length`` (min, max), and
-        ``durations``, one per stored demo where the file has them); ``{}`` if none."""
-        return dict(self.demo_stats.get(primitive) or {})
+    def demo_statistics(self, primitive: str, model_units: bool = False) -> dict:
+        """``primitive``'s stored demo statistics (``duration`` and ``path_length`` (min, max),
+        ``peak_speed``, ``durations`` per demo; user's units or ``model_units``), or ``{}``."""
+        return self.units.statistics(self.demo_stats.get(primitive) or {}, model_units)
 
-    def demo_paths(self, primitive: str) -> list:
+    def demo_paths(self, primitive: str, model_units: bool = False) -> list:
         """``primitive``'s stored demonstrations, ``[(env values (E,), positions (n, D))]``
-        (thinned uniformly in time); ``[]`` if the model file has none."""
-        return list(self.demos.get(primitive) or [])
+        (thinned uniformly in time; the user's units or ``model_units``); ``[]`` if none."""
+        return self.units.paths(self.demos.get(primitive) or [], model_units)
 
     def avoids_obstacles(self, primitive: str) -> bool:
         """Whether every stored demonstration of ``primitive`` keeps clear of the
@@ -345,7 +350,7 @@ class MotionLanguageSystem:
         cache = self.__dict__.setdefault("_avoids", {})
         if key not in cache:
             cache[key] = demos_clear_of(self.demos.get(primitive, []), self.env_names,
-                                        self.obstacles)
+                                        self.units.scene(self.obstacles))
         return cache[key]
 
     # Motion -> sentence -----------------------------------------------------------------------
@@ -373,7 +378,7 @@ class MotionLanguageSystem:
             xy = trajectory[pos_cols].to_numpy(np.float64)
         else:
             t, xy = trajectory
-        t, xy = check_trajectory(t, xy, self.library.dim)
+        t, xy = self.units.trajectory(*check_trajectory(t, xy, self.library.dim))  # model's
         env = self.query_parser.check_env(env, require_all=False)
         check_env_window(env, self.env_ranges, self.policy.extrapolation_limit, "describe")
         grids = dict(unknown or {})
@@ -420,8 +425,9 @@ class MotionLanguageSystem:
         def build(state: SystemState) -> MotionLanguageSystem:
             lib = PrimitiveLibrary(**state.library)
             return cls(lib, state.language_model, state.bigram, state.training_sentences,
-                       state.config, state.env_ranges,
-                       state.demo_stats, state.demos, obstacles=obstacles,
-                       novelty=NoveltyModel.from_state(state.novelty, lib.primitives, lib.dim))
+                       state.config, state.env_ranges, state.demo_stats, state.demos,
+                       obstacles=obstacles,
+                       novelty=NoveltyModel.from_state(state.novelty, lib.primitives, lib.dim),
+                       units=Units.from_state(state.units))
 
         return load_system(path, build, device=None if dev.type == "cpu" else dev)
