@@ -122,6 +122,55 @@ class GenerationResult(FrameOnAccess):
         return bool(self.novelty)
 
 
+def motion_result(system, q: PreparedQuery, motion, obstacles) -> GenerationResult:
+    """The :class:`GenerationResult` of a generated ``motion`` for query ``q``: kinematic
+    columns, the policy's bounds, teaching gaps, obstacles cleared, in the user's units."""
+    col = motion.columns
+    enc = system.library.encoder
+    moving_fraction = float(getattr(enc, "moving_fraction", 0.2))
+    t = col["t"]
+    cols = ["x", "y", "z"] if "z" in col else ["x", "y"]
+    pos = np.column_stack([col[c] for c in cols])
+    planar = len(cols) == 2
+    if planar and enc.features in ("heading", "curvature", "angular_rate"):
+        speed, curv = invariant_columns(t, col["speed"], col[enc.features], enc.features,
+                                        moving_fraction)
+    elif planar:
+        speed, curv = path_invariants(t, pos, moving_fraction)
+    else:
+        speed, curv = np.clip(col["speed"], 0.0, None), None
+    warnings, strict, prim = list(q.warnings), q.strict, motion.primitive
+    gap = stored_teaching_gap(prim, system.demos.get(prim, []), system.env_names)
+    if gap is not None:  # "the box was never varied for this primitive"
+        warnings.extend(gap.query_warnings(q.env))
+    stats = system.demo_stats.get(prim)
+    if stats is not None:
+        t, pos, speed, curv = bound_motion(system.policy, prim, stats, t, pos, speed, curv,
+                                           warnings, strict)
+    if obstacles is None and planar and system.avoids_obstacles(prim):
+        obstacles = system.scene_obstacles(q.env)
+    if obstacles and planar:
+        new_pos, moved = clear_obstacles(pos, system.units.obstacles(obstacles),  # model's
+                                         system.policy.obstacle_margin)
+        moved *= system.units.length  # in the user's units
+        if moved > 0:
+            if strict:
+                raise GenerationError(f"strict: the motion passes through an obstacle "
+                                      f"(it would have to move {moved:.3g})")
+            warnings.append(f"path moved by up to {moved:.3g} to clear the obstacles")
+            pos = new_pos
+            speed, curv = path_invariants(t, pos, moving_fraction)
+    data = {"t": t, **dict(zip(cols, pos.T, strict=True)), "speed": speed}
+    if curv is not None:
+        data["curvature"] = curv
+    recog = q.recognition
+    prob = float(recog.probabilities[recog.symbols.index(prim)])
+    data = system.units.columns(data)  # back to the user's units
+    return GenerationResult(prim, prob, float(data["t"][-1]), q.unknown, data, q.theta,
+                            list(q.extrapolated), recog, dict(q.clamped),
+                            q.ambiguity is not None, q.ambiguity, warnings)
+
+
 class MotionLanguageSystem:
     """The whole trained pipeline (usable without Hydra)."""
 
@@ -273,50 +322,7 @@ class MotionLanguageSystem:
         return parser.prepare(sentence, env, recog, primitive, self.policy, strict)
 
     def _result(self, q: PreparedQuery, motion, obstacles) -> GenerationResult:
-        col = motion.columns
-        enc = self.library.encoder
-        moving_fraction = float(getattr(enc, "moving_fraction", 0.2))
-        t = col["t"]
-        cols = ["x", "y", "z"] if "z" in col else ["x", "y"]
-        pos = np.column_stack([col[c] for c in cols])
-        planar = len(cols) == 2
-        if planar and enc.features in ("heading", "curvature", "angular_rate"):
-            speed, curv = invariant_columns(t, col["speed"], col[enc.features], enc.features,
-                                            moving_fraction)
-        elif planar:
-            speed, curv = path_invariants(t, pos, moving_fraction)
-        else:
-            speed, curv = np.clip(col["speed"], 0.0, None), None
-        warnings, strict, prim = list(q.warnings), q.strict, motion.primitive
-        gap = stored_teaching_gap(prim, self.demos.get(prim, []), self.env_names)
-        if gap is not None:  # "the box was never varied for this primitive"
-            warnings.extend(gap.query_warnings(q.env))
-        stats = self.demo_stats.get(prim)
-        if stats is not None:
-            t, pos, speed, curv = bound_motion(self.policy, prim, stats, t, pos, speed, curv,
-                                               warnings, strict)
-        if obstacles is None and planar and self.avoids_obstacles(prim):
-            obstacles = self.scene_obstacles(q.env)
-        if obstacles and planar:
-            new_pos, moved = clear_obstacles(pos, self.units.obstacles(obstacles),  # model's
-                                             self.policy.obstacle_margin)
-            moved *= self.units.length  # in the user's units
-            if moved > 0:
-                if strict:
-                    raise GenerationError(f"strict: the motion passes through an obstacle "
-                                          f"(it would have to move {moved:.3g})")
-                warnings.append(f"path moved by up to {moved:.3g} to clear the obstacles")
-                pos = new_pos
-                speed, curv = path_invariants(t, pos, moving_fraction)
-        data = {"t": t, **dict(zip(cols, pos.T, strict=True)), "speed": speed}
-        if curv is not None:
-            data["curvature"] = curv
-        recog = q.recognition
-        prob = float(recog.probabilities[recog.symbols.index(prim)])
-        data = self.units.columns(data)  # back to the user's units
-        return GenerationResult(prim, prob, float(data["t"][-1]), q.unknown, data, q.theta,
-                                list(q.extrapolated), recog, dict(q.clamped),
-                                q.ambiguity is not None, q.ambiguity, warnings)
+        return motion_result(self, q, motion, obstacles)
 
     def scene_obstacles(self, env: Mapping[str, float]) -> list:
         """Obstacles of the scene ``env`` (:attr:`obstacles`); empty when none is set."""
