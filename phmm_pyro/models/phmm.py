@@ -44,6 +44,7 @@ from ..parametrisation import (
     make_layout,
     project,
 )
+from ..parametrisation.arrays import namespace, numpy_view, use_numpy
 from ..parametrisation.dependency import NoDependency, pooled_speed
 from .phmm_state import phmm_from_state, phmm_state_dict
 from .thmm import TimeBasedHMM
@@ -259,59 +260,85 @@ class ParametricHMM:
         if self.dependency is None:
             raise RuntimeError("this ParametricHMM has no dependency model; call fit")
 
-    def change(self, theta: torch.Tensor, given=None):
+    def change(self, theta, given=None):
         """f(theta) (Q, M) as the layout decodes it: the dependency's prediction bounded,
         anchored, offset, and (``speed="pooled"``) the pooled speed; and the (Q,) bool
-        tensor of queries whose prediction was clipped."""
+        array of queries whose prediction was clipped. Torch for a tensor theta, NumPy for
+        a NumPy one (:mod:`phmm_pyro.parametrisation.arrays`)."""
+        fit = self._fitted_as(isinstance(theta, np.ndarray))
         f = self.predict_f(theta, given)
-        clipped = torch.zeros(f.shape[0], dtype=torch.bool, device=f.device)
+        xp = namespace(f)
+        clipped = np.zeros(f.shape[0], dtype=bool) if xp is np else \
+            torch.zeros(f.shape[0], dtype=torch.bool, device=f.device)
         if self.dependency.kind != "none":
-            low, high = self._f_bounds
-            centred = f - self.f_anchor_
-            bounded = torch.minimum(torch.maximum(centred, low), high)
+            low, high = fit("_f_bounds")
+            centred = f - fit("f_anchor_")
+            bounded = xp.minimum(xp.maximum(centred, low), high)
             # (Comparing before and after the bounds, not bounded + anchor with f, whose
             # round-off flagged queries well inside them.)
             clipped = (bounded != centred).any(-1)
             # The primitive's own mean adaptation offset is the intercept of its dependency
             # (kept out of the centred samples, so a shared model never learns it); the
             # anchor removes the dependency's mean response over this primitive's demos.
-            f = bounded + self.f_offset_
+            f = bounded + fit("f_offset_")
         if self.speed == "pooled":
-            f = self._pooled_speed(f, theta, given)
+            if getattr(self, "speed_coef_", None) is None:
+                raise RuntimeError("speed='pooled' but no pooled speed model was fitted; fit "
+                                   "the library (fit_dependency) first")
+            known = None
+            if given is not None:
+                known = np.isin(np.arange(theta.shape[1]), list(given))
+                known = known if xp is np else torch.as_tensor(known, device=theta.device)
+            f = pooled_speed(f, theta if xp is np else self._tensor(theta), fit("speed_coef_"),
+                             fit("speed_centre_"), fit("speed_intercept_")[0], known)
         return f, clipped
 
-    def _pooled_speed(self, f, theta, given):
-        if getattr(self, "speed_coef_", None) is None:
-            raise RuntimeError("speed='pooled' but no pooled speed model was fitted; fit the "
-                               "library (fit_dependency) first")
-        known = None if given is None else torch.isin(
-            torch.arange(theta.shape[1], device=theta.device),
-            torch.as_tensor(list(given), dtype=torch.long, device=theta.device))
-        return pooled_speed(f, self._tensor(theta), self.speed_coef_, self.speed_centre_,
-                            self.speed_intercept_[0], known)
+    def _fitted_as(self, numpy: bool):
+        """``attr -> `` the fitted tensor ``attr``, or its cached NumPy view."""
+        if numpy:
+            return lambda attr: numpy_view(self, attr, getattr(self, attr))
+        return lambda attr: getattr(self, attr)
 
     def parameters(self, theta, given=None, group_weights: bool = False) -> Parameterisation:
         """Valid tHMM parameters for each query theta (Q, P) (or one theta (P,)).
 
         ``theta``: array-like or a tensor (a tensor that requires grad gives parameters
         differentiable with respect to it). ``group_weights=True`` also reports which
-        training primitives the dependency model's responsibilities lean on.
+        training primitives the dependency model's responsibilities lean on. A NumPy theta
+        on a CPU model is computed in NumPy (the same functions, no gradient; the parameters
+        are returned as tensors all the same).
         """
         self.check_ready()
-        theta = self._tensor(theta)
-        theta = theta[None] if theta.dim() == 1 else theta
+        numpy = use_numpy(theta, self.device)
+        if numpy:
+            theta = np.asarray(theta, dtype=np.float64)
+        else:
+            theta = self._tensor(theta)
+        theta = theta[None] if theta.ndim == 1 else theta
         P = len(self.theta_range_[0])
-        if theta.dim() != 2 or theta.shape[1] != P:
+        if theta.ndim != 2 or theta.shape[1] != P:
             raise ValueError(f"expected theta with {P} components, got shape "
                              f"{tuple(theta.shape)}")
         f, f_clipped = self.change(theta, given)
-        if not bool(torch.isfinite(f).all()):
+        if not bool(namespace(f).isfinite(f).all()):
             raise FloatingPointError("the dependency model returned non-finite values")
+        fit = self._fitted_as(numpy)
         bar = self.thmm.params_
-        proj = project(*self.layout.decode(f, bar), bar, self.state_duration_range_,
-                       self.duration_bound, self._eig_floor, self.thmm.end_state)
+        if numpy:
+            bar = THMMParams(*(numpy_view(self, f"bar.{k}", v)
+                               for k, v in bar._asdict().items()))
+            if getattr(self.layout, "numpy_decode", False):
+                raw = self.layout.decode(f, bar)
+            else:  # a torch-only layout: decoded in torch
+                raw = tuple(np.ascontiguousarray(r.numpy()) for r in self.layout.decode(
+                    torch.from_numpy(f), self.thmm.params_))
+        else:
+            raw = self.layout.decode(f, bar)
+        proj = project(*raw, bar, fit("state_duration_range_"), self.duration_bound,
+                       numpy_view(self, "floor", self._eig_floor) if numpy else
+                       self._eig_floor, self.thmm.end_state)
         lo, hi = self.theta_range_
-        q = theta.detach().cpu().numpy()
+        q = theta if numpy else theta.detach().cpu().numpy()
         out = (q < lo - 1e-12) | (q > hi + 1e-12)
         names = self.theta_names or [f"theta[{i}]" for i in range(P)]
         known = range(P) if given is None else given
@@ -320,6 +347,10 @@ class ParametricHMM:
         if group_weights and getattr(self.dependency, "groups_", None) is not None:
             gw = self.dependency.group_weights(self.design.transform(q),
                                                self.design.given(given))
+        if numpy:
+            params = THMMParams(*(torch.from_numpy(a) for a in proj.params))
+            return Parameterisation(params, extra, proj.duration_clipped,
+                                    proj.covariance_floored, gw, f_clipped)
         flags = torch.stack([proj.duration_clipped, proj.covariance_floored, f_clipped]).cpu()
         return Parameterisation(proj.params, extra, flags[0].numpy(), flags[1].numpy(), gw,
                                 flags[2].numpy())

@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from .backend import logsumexp, namespace
+from .backend import namespace
 
 __all__ = [
     "ConditionTables",
@@ -61,7 +61,8 @@ def safe_cholesky(cov, what: str = "covariance"):
 def _solve_lower(L, B):
     """``L^-1 B`` for lower-triangular L (..., D, D) and B (..., D, n)."""
     if isinstance(L, np.ndarray):
-        return np.linalg.solve(L, B)
+        # one dimension (the tHMM's time input): the division LAPACK's solve would do
+        return B / L if L.shape[-1] == 1 else np.linalg.solve(L, B)
     return torch.linalg.solve_triangular(L, B, upper=False)
 
 
@@ -72,7 +73,7 @@ def _log_diagonal_sum(L):
     return torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
 
 
-def mvn_log_prob(x, means, covs=None, chol=None):
+def mvn_log_prob(x, means, covs=None, chol=None, chol_inv=None):
     """Log density of ``x`` under Gaussians; all arguments broadcast (NumPy or torch,
     differentiable in torch).
 
@@ -82,6 +83,8 @@ def mvn_log_prob(x, means, covs=None, chol=None):
     means : (..., D)
     covs : (..., D, D)
     chol : optional precomputed Cholesky factor of ``covs`` (then ``covs`` may be None).
+    chol_inv : optional NumPy ``chol^-1`` with ``chol`` (many evaluations of fixed
+        Gaussians: a matrix product instead of a triangular solve).
 
     Returns
     -------
@@ -105,11 +108,12 @@ def mvn_log_prob(x, means, covs=None, chol=None):
         flat = diff.reshape(n, c, D)
         rhs = (flat.transpose(1, 2, 0) if xp is np else flat.permute(1, 2, 0)).reshape(
             *cb, D, n)  # the evaluations as right-hand sides
-        z = _solve_lower(chol, rhs)
+        z = _solve_lower(chol, rhs) if chol_inv is None else chol_inv @ rhs
         maha = (z * z).sum(-2).reshape(c, n).T.reshape(*lead, *cb)
     else:
         L = np.broadcast_to(chol, (*shape, D, D)) if xp is np else chol.expand(*shape, D, D)
-        z = _solve_lower(L, diff[..., None])[..., 0]
+        z = (_solve_lower(L, diff[..., None]) if chol_inv is None else
+             np.broadcast_to(chol_inv, L.shape) @ diff[..., None])[..., 0]
         maha = (z * z).sum(-1)
     return -0.5 * (maha + 2 * _log_diagonal_sum(chol) + D * _LOG_2PI)
 
@@ -197,6 +201,8 @@ class ConditionTables(NamedTuple):
     gain: torch.Tensor  # (K, O, I): S_oi S_ii^-1
     chol: torch.Tensor  # (K, I, I): Cholesky factor of S_ii
     cond_cov: torch.Tensor | None  # (K, O, O) or None
+    # (K, I, I) L^-1, NumPy tables with I > 1 only: a product per query instead of a solve
+    chol_inv: np.ndarray | None = None
 
 
 def condition_tables(means, covs, in_idx, out_idx, with_cov: bool = True) -> ConditionTables:
@@ -219,7 +225,8 @@ def condition_tables(means, covs, in_idx, out_idx, with_cov: bool = True) -> Con
         s_oo = covs[:, o][:, :, o]
         cond_cov = s_oo - gain @ s_oi.swapaxes(-1, -2)
         cond_cov = 0.5 * (cond_cov + cond_cov.swapaxes(-1, -2))
-    return ConditionTables(mu_i, mu_o, gain, chol, cond_cov)
+    chol_inv = np.linalg.inv(chol) if numpy and chol.shape[-1] > 1 else None
+    return ConditionTables(mu_i, mu_o, gain, chol, cond_cov, chol_inv)
 
 
 def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True,
@@ -256,10 +263,17 @@ def gaussian_condition(means, covs, in_idx, out_idx, x_in, with_cov: bool = True
     elif with_cov and tables.cond_cov is None:
         raise ValueError("the precomputed tables have no conditional covariances")
     diff = x_in[:, None, :] - tables.mu_i[None]  # (M, K, I)
-    # Broadcast products, not batched matmuls: M * K tiny (O, I) products are dominated
-    # by per-matrix overhead.
-    cond_mean = tables.mu_o[None] + (tables.gain[None] * diff[:, :, None, :]).sum(-1)
-    log_marginal = mvn_log_prob(x_in[:, None, :], tables.mu_i, chol=tables.chol)
+    if isinstance(diff, np.ndarray):
+        # NumPy: one (M, I) @ (I, O) product per component (its broadcast-and-sum over a
+        # short last axis is several times slower).
+        cond_mean = tables.mu_o[None] + (diff.transpose(1, 0, 2) @ tables.gain.transpose(
+            0, 2, 1)).transpose(1, 0, 2)
+    else:
+        # torch: broadcast products, not batched matmuls: M * K tiny (O, I) products are
+        # dominated by per-matrix overhead.
+        cond_mean = tables.mu_o[None] + (tables.gain[None] * diff[:, :, None, :]).sum(-1)
+    log_marginal = mvn_log_prob(x_in[:, None, :], tables.mu_i, chol=tables.chol,
+                                chol_inv=tables.chol_inv)
     return cond_mean, tables.cond_cov if with_cov else None, log_marginal
 
 
@@ -302,20 +316,28 @@ def gmr(weights, means, covs, in_idx, out_idx, x_in, with_cov: bool = True,
         logh = (weights if log_weights else xp.log(weights.clip(min=0))) + log_marg
     # Far outside every component all log_marg are hugely negative; normalise in log space.
     if xp is np:
+        # Normalised by the largest term (one exp instead of logsumexp's and another); a
+        # query whose terms are all -inf (or any +inf) has no finite maximum: nan, refused.
+        top = np.maximum.reduce(logh, axis=-1, keepdims=True)
         with np.errstate(invalid="ignore"):
-            h = np.exp(logh - logsumexp(logh, -1, keepdims=True))
+            h = np.exp(logh - top)
+            h /= np.add.reduce(h, axis=-1, keepdims=True)
     else:
         h = torch.softmax(logh, dim=-1)
     if not bool(xp.isfinite(h).all()):
         raise ValueError("GMR responsibilities are not finite (all weights zero?)")
-    mean = (h[..., None] * cond_mean).sum(1)
+    numpy = xp is np
+    # NumPy: sums over k as batched matrix products (its reductions over a middle axis are
+    # several times slower); torch: the broadcast sums.
+    mean = (h[:, None, :] @ cond_mean)[:, 0] if numpy else (h[..., None] * cond_mean).sum(1)
     if not with_cov:
         return GMRResult(mean[0] if squeeze else mean, None, h[0] if squeeze else h)
     n_out = mean.shape[-1]
     # sum_k h_k (S_k + m_k m_k^T) - m m^T, as two matrix products over k.
     hm = h[..., None] * cond_mean
-    second = (h @ cond_cov.reshape(-1, n_out * n_out)).reshape(-1, n_out, n_out) + \
-        (hm[..., :, None] * cond_mean[..., None, :]).sum(1)
+    second = (h @ cond_cov.reshape(-1, n_out * n_out)).reshape(-1, n_out, n_out) + (
+        hm.transpose(0, 2, 1) @ cond_mean if numpy else
+        (hm[..., :, None] * cond_mean[..., None, :]).sum(1))
     cov = second - mean[..., :, None] * mean[..., None, :]
     cov = 0.5 * (cov + cov.swapaxes(-1, -2))
     if squeeze:

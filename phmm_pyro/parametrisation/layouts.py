@@ -22,9 +22,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
+from ..ops.chain import stay_of
 from ..ops.thmm import THMMParams
+from .arrays import expand, namespace
 
 __all__ = ["ADAPTABLE", "PARAMETRISATIONS", "SIGNED_FLOOR", "RelativeLayout", "StateLayout",
            "check_adapt", "log_duration", "make_layout"]
@@ -39,9 +42,11 @@ SIGNED_FLOOR = {"relative": 0.1, "effects": 0.03}
 EPS = 1e-6
 
 
-def log_duration(stay: torch.Tensor) -> torch.Tensor:
-    """log of the expected number of samples in a state, ``-log(1 - a_ii)`` (>= 0)."""
-    return -torch.log1p(-stay.clamp(0.0, 1 - EPS))
+def log_duration(stay):
+    """log of the expected number of samples in a state, ``-log(1 - a_ii)`` (>= 0); torch
+    or NumPy."""
+    xp = namespace(stay)
+    return -xp.log1p(-xp.clip(stay, 0.0, 1 - EPS))
 
 
 def check_adapt(adapt: Sequence[str]) -> tuple:
@@ -53,9 +58,11 @@ def check_adapt(adapt: Sequence[str]) -> tuple:
     return tuple(a for a in ADAPTABLE if a in adapt)
 
 
-def _symmetric(chunk: torch.Tensor, iu: torch.Tensor, D: int) -> torch.Tensor:
-    """(..., D*(D+1)/2) upper triangles -> (..., D, D) symmetric matrices."""
-    out = chunk.new_zeros(*chunk.shape[:-1], D, D)
+def _symmetric(chunk, iu, D: int):
+    """(..., D*(D+1)/2) upper triangles -> (..., D, D) symmetric matrices (torch or NumPy,
+    ``iu`` in the same namespace)."""
+    out = chunk.new_zeros(*chunk.shape[:-1], D, D) if isinstance(chunk, torch.Tensor) else \
+        np.zeros((*chunk.shape[:-1], D, D))
     out[..., iu[0], iu[1]] = chunk
     out[..., iu[1], iu[0]] = chunk
     return out
@@ -66,11 +73,14 @@ class StateLayout:
 
     #: f is read off each demo's one-step EM adaptation lambda_d (``encode(lambda_d, bar)``).
     needs_adaptation = True
+    #: ``decode`` takes NumPy f and bar too (:mod:`phmm_pyro.parametrisation.arrays`).
+    numpy_decode = True
 
     def __init__(self, bar: THMMParams, adapt: Sequence[str] = ADAPTABLE):
         self.adapt = check_adapt(adapt)
         self.N, self.K, self.D = bar.means.shape[-3:]
         self.iu = torch.triu_indices(self.D, self.D, device=bar.means.device)
+        self.iu_np = self.iu.cpu().numpy()
         self.sizes = {"transitions": self.N, "means": self.N * self.K * self.D,
                       "covariances": self.N * self.K * self.iu.shape[1]}
 
@@ -103,35 +113,47 @@ class StateLayout:
             pos += self.sizes[a]
         return out
 
-    def flatten(self, p: THMMParams) -> torch.Tensor:
-        """(..., size) from parameters with leading dimensions ``...``."""
+    def flatten(self, p: THMMParams):
+        """(..., size) from parameters with leading dimensions ``...`` (torch or NumPy)."""
+        numpy = isinstance(p.means, np.ndarray)
         lead = p.means.shape[:-3]
+        iu = self.iu_np if numpy else self.iu
         parts = []
         for a in self.adapt:
             if a == "transitions":
-                parts.append(log_duration(torch.diagonal(p.trans, dim1=-2, dim2=-1)))
+                parts.append(log_duration(stay_of(p.trans)))
             elif a == "means":
                 parts.append(p.means.reshape(*lead, -1))
             else:
-                parts.append(p.covs[..., self.iu[0], self.iu[1]].reshape(*lead, -1))
-        return torch.cat(parts, -1)
+                parts.append(p.covs[..., iu[0], iu[1]].reshape(*lead, -1))
+        return np.concatenate(parts, -1) if numpy else torch.cat(parts, -1)
 
     def encode(self, p: THMMParams, bar: THMMParams, **_) -> torch.Tensor:
         """f of adapted parameters ``p`` (leading dimension D_demos)."""
         return self.flatten(p) - self.flatten(bar)
 
-    def decode(self, f: torch.Tensor, bar: THMMParams):
-        """Raw parameters of the models ``lambda_bar + f`` for f (Q, size)."""
+    def decode(self, f, bar: THMMParams):
+        """Raw parameters of the models ``lambda_bar + f`` for f (Q, size); torch, or NumPy
+        with a NumPy ``bar``."""
         Q = f.shape[0]
-        c = self._chunks(f + self.flatten(bar))
+        numpy = isinstance(f, np.ndarray)
+        c = self._chunks(f + self._flat_bar(bar) if numpy else f + self.flatten(bar))
         N, K, D = self.N, self.K, self.D
         log_dur = c["transitions"] if "transitions" in c else \
-            log_duration(torch.diagonal(bar.trans, dim1=-2, dim2=-1)).expand(Q, N)
+            expand(log_duration(stay_of(bar.trans)), Q, N)
         means = c["means"].reshape(Q, N, K, D) if "means" in c else \
-            bar.means.expand(Q, N, K, D)
-        covs = _symmetric(c["covariances"].reshape(Q, N, K, -1), self.iu, D) \
-            if "covariances" in c else bar.covs.expand(Q, N, K, D, D)
+            expand(bar.means, Q, N, K, D)
+        covs = _symmetric(c["covariances"].reshape(Q, N, K, -1),
+                          self.iu_np if numpy else self.iu, D) \
+            if "covariances" in c else expand(bar.covs, Q, N, K, D, D)
         return log_dur, means, covs
+
+    def _flat_bar(self, bar: THMMParams):
+        """:meth:`flatten` of a NumPy ``bar``, once per bar object."""
+        cached = self.__dict__.get("_flat_cache")
+        if cached is None or cached[0] is not bar.means:
+            cached = self._flat_cache = (bar.means, self.flatten(bar))
+        return cached[1]
 
 
 class RelativeLayout(StateLayout):
@@ -152,6 +174,8 @@ class RelativeLayout(StateLayout):
         if self.D < 3:
             raise ValueError("relative parametrisations need time, speed and a signed feature")
         self.e2 = float(signed_floor) ** 2
+
+    numpy_decode = False  # torch only: NumPy queries decode in torch (converted)
 
     def names(self) -> list[str]:
         out = []

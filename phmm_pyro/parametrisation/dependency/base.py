@@ -9,8 +9,9 @@ One interface (docs/design.md section 6)::
 
 Fitting may use NumPy or scikit-learn; the fitted parameters are float64 torch tensors
 (``to(device)`` moves them), and :meth:`DependencyModel.predict` on a tensor is torch end
-to end, so autograd flows from theta to f. A NumPy theta gives a NumPy f (a convenience for
-tables and baselines).
+to end, so autograd flows from theta to f. A NumPy theta gives a NumPy f, computed in
+NumPy on a CPU model (the same code, :mod:`phmm_pyro.parametrisation.arrays`: generation's
+queries need no gradient and pay ~1 us per operation instead of torch's ~5-10 us).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 import torch
 
 from ...ops.thmm import DTYPE
+from ..arrays import numpy_view
 
 __all__ = ["DependencyModel", "as_2d", "check_count", "state_array"]
 
@@ -66,6 +68,8 @@ class DependencyModel:
     """
 
     kind = "base"
+    #: ``_mean`` takes a NumPy theta too (then reads :meth:`_fitted` as NumPy).
+    numpy_mean = False
     #: Fitted attributes :meth:`state_dict` stores (subclasses extend it).
     FITTED = ("n_theta_", "n_f_", "theta_min_", "theta_max_")
     #: ``(attribute, array key)`` of the fitted tensors.
@@ -129,6 +133,14 @@ class DependencyModel:
     def predict(self, theta, given=None):
         """E[f | theta] (Q, M) for theta (Q, P): a tensor for a tensor (differentiable), a
         NumPy array for anything else."""
+        if (self.numpy_mean and not isinstance(theta, torch.Tensor)
+                and self.device.type == "cpu"):
+            given = self._check_given(given)
+            theta = as_2d(theta, "theta")
+            if theta.shape[1] != self.n_theta_:
+                raise ValueError(f"expected theta with {self.n_theta_} components, got "
+                                 f"shape {theta.shape}")
+            return self._mean(theta, given)
         theta, given, numpy_in = self._query(theta, given)
         f = self._mean(theta, given)
         return f.detach().cpu().numpy() if numpy_in else f
@@ -136,6 +148,11 @@ class DependencyModel:
     def responsibilities(self, theta, given=None):
         """Mixture responsibilities of a query (only the GMM has them)."""
         return None
+
+    def _fitted(self, attr: str, numpy: bool):
+        """The fitted tensor ``attr``, or its NumPy view (CPU models, cached)."""
+        value = getattr(self, attr)
+        return numpy_view(self, attr, value) if numpy else value
 
     def _cached(self, key, make):
         """Input-independent pieces (index tensors) built once per key on the device."""

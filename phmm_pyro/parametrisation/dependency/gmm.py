@@ -13,7 +13,8 @@ import numpy as np
 import torch
 
 from ...ops import gmr, mvn_log_prob
-from ...ops.gaussian import condition_tables
+from ...ops.gaussian import ConditionTables, condition_tables
+from ..arrays import expand
 from .base import DependencyModel, state_array
 
 __all__ = ["GMMDependency"]
@@ -52,6 +53,7 @@ class GMMDependency(DependencyModel):
     """
 
     kind = "gmm"
+    numpy_mean = True
     FITTED = DependencyModel.FITTED + ("mean_", "std_", "weights_", "means_", "covs_",
                                        "history_", "train_resp_", "groups_")
     ARRAYS = (("mean_", "mean"), ("std_", "std"), ("weights_", "weights"),
@@ -148,7 +150,29 @@ class GMMDependency(DependencyModel):
         self.history_ = [float(h) for h in history]
 
     def _gmr(self, theta, given):
-        """GMR of the standardised outputs on the standardised known inputs."""
+        """GMR of the standardised outputs on the standardised known inputs (torch, or
+        NumPy for a NumPy theta: the same tables as NumPy views)."""
+        if isinstance(theta, np.ndarray):
+            def make_numpy():
+                pick, centre, scale, ins, outs, tables = self._gmr_tables(given)
+                arr = ConditionTables(*(None if a is None else a.cpu().numpy()
+                                        for a in tables[:5]))
+                inv = np.linalg.inv(arr.chol) if arr.chol.shape[-1] > 1 else None
+                return (None if pick is None else pick.cpu().numpy(), centre.cpu().numpy(),
+                        scale.cpu().numpy(), ins, outs, arr._replace(chol_inv=inv))
+
+            pick, centre, scale, ins, outs, tables = self._cached(
+                ("gmr numpy", tuple(given)), make_numpy)
+            zin = ((theta if pick is None else theta[:, pick]) - centre) / scale
+            return gmr(self._fitted("weights_", True), None, None, ins, outs, zin,
+                       with_cov=False, tables=tables)
+        pick, centre, scale, ins, outs, tables = self._gmr_tables(given)
+        zin = ((theta if pick is None else theta[:, pick]) - centre) / scale
+        return gmr(self.weights_, self.means_, self.covs_, ins, outs, zin, with_cov=False,
+                   tables=tables)
+
+    def _gmr_tables(self, given):
+        """The conditioning's input-independent parts, once per fit and set of inputs."""
         M = self.n_f_
 
         def make():
@@ -162,17 +186,16 @@ class GMMDependency(DependencyModel):
                                                       device=self.device),
                     self.mean_[cols], self.std_[cols], ins, outs, tables)
 
-        pick, centre, scale, ins, outs, tables = self._cached(("gmr", tuple(given)), make)
-        zin = ((theta if pick is None else theta[:, pick]) - centre) / scale
-        return gmr(self.weights_, self.means_, self.covs_, ins, outs, zin, with_cov=False,
-                   tables=tables)
+        return self._cached(("gmr", tuple(given)), make)
 
     def _mean(self, theta, given):
         M = self.n_f_
+        a = {k: self._fitted(k, isinstance(theta, np.ndarray))
+             for k in ("mean_", "std_", "weights_", "means_")}
         if not given:
-            out = self.mean_[:M] + self.std_[:M] * (self.weights_ @ self.means_[:, :M])
-            return out.expand(theta.shape[0], M)
-        return self.mean_[:M] + self.std_[:M] * self._gmr(theta, given).mean
+            out = a["mean_"][:M] + a["std_"][:M] * (a["weights_"] @ a["means_"][:, :M])
+            return expand(out, theta.shape[0], M)
+        return a["mean_"][:M] + a["std_"][:M] * self._gmr(theta, given).mean
 
     def responsibilities(self, theta, given=None):
         """GMR responsibilities h_k(theta), shape (Q, K) (NumPy for NumPy input)."""

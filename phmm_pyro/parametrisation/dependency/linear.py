@@ -16,8 +16,11 @@ class NoDependency(DependencyModel):
     """``f(theta) = 0``: the parameterised model is the trained tHMM."""
 
     kind = "none"
+    numpy_mean = True
 
     def _mean(self, theta, given):
+        if isinstance(theta, np.ndarray):
+            return np.zeros((theta.shape[0], self.n_f_))
         return theta.new_zeros(theta.shape[0], self.n_f_)
 
 
@@ -36,6 +39,7 @@ class LinearDependency(DependencyModel):
     """
 
     kind = "linear"
+    numpy_mean = True
     FITTED = DependencyModel.FITTED + ("mean_", "std_", "f_mean_", "coef_", "theta_cov_")
     ARRAYS = (("mean_", "mean"), ("std_", "std"), ("f_mean_", "f_mean"), ("coef_", "coef"),
               ("theta_cov_", "theta_cov"))
@@ -69,18 +73,27 @@ class LinearDependency(DependencyModel):
             setattr(self, attr, self._tensor(state_array(arrays, key, shape)))
 
     def _mean(self, theta, given):
+        numpy = isinstance(theta, np.ndarray)
         if len(given) < self.n_theta_:
-            theta = self._fill_unknown(theta, given)
-        return self.f_mean_ + ((theta - self.mean_) / self.std_) @ self.coef_
+            theta = self._fill_unknown(theta, given, numpy)
+        mean, std, f_mean, coef = (self._fitted(k, numpy)
+                                   for k in ("mean_", "std_", "f_mean_", "coef_"))
+        return f_mean + ((theta - mean) / std) @ coef
 
-    def _fill_unknown(self, theta, given):
+    def _fill_unknown(self, theta, given, numpy: bool = False):
         rest = [i for i in range(self.n_theta_) if i not in given]
+        mean = self._fitted("mean_", numpy)
+        if not given:
+            fill = mean[rest][None].repeat(theta.shape[0], 0) if numpy else \
+                mean[rest].expand(theta.shape[0], len(rest))
+        else:
+            cm, _, _ = gaussian_condition(mean[None], self._fitted("theta_cov_", numpy)[None],
+                                          given, rest, theta[:, given], with_cov=False)
+            fill = cm[:, 0]
+        if numpy:
+            out = theta.copy()
+            out[:, rest] = fill
+            return out
         idx = self._cached(("rest", tuple(given)), lambda: torch.as_tensor(
             rest, dtype=torch.long, device=self.device))
-        if not given:
-            fill = self.mean_[idx].expand(theta.shape[0], len(rest))
-        else:
-            cm, _, _ = gaussian_condition(self.mean_[None], self.theta_cov_[None], given, rest,
-                                          theta[:, given], with_cov=False)
-            fill = cm[:, 0]
         return theta.index_copy(1, idx, fill)

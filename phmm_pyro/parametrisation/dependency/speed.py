@@ -4,15 +4,16 @@ The log speed gain of every primitive is one linear effect of theta's modifiers 
 the training primitives, with partially pooled intercepts (fitted by
 :func:`phmm_pyro.models.phmm.fit_pooled_speed`); at a query it replaces the dependency's
 log speed gain while the dependency keeps the log path-length ratio (log duration ratio +
-log speed gain). Here: the within-primitive slopes (a ridge solve) and the torch map
+log speed gain). Here: the within-primitive slopes (a ridge solve) and the map
 applied at a query.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import torch
 from sklearn.linear_model import Ridge
+
+from ..arrays import cat, namespace
 
 __all__ = ["pooled_speed", "within_primitive_slopes"]
 
@@ -34,13 +35,13 @@ def within_primitive_slopes(X: np.ndarray, y: np.ndarray, ridge: float = 1e-3):
     return coef, mods
 
 
-def pooled_speed(f: torch.Tensor, theta: torch.Tensor, coef: torch.Tensor,
-                 centre: torch.Tensor, intercept: torch.Tensor, known=None) -> torch.Tensor:
+def pooled_speed(f, theta, coef, centre, intercept, known=None):
     """f (Q, M) with its log speed gain (column 1) replaced by
     ``intercept + (theta - centre) . coef`` and its log path-length ratio (columns 0 + 1)
     kept. ``known`` (P,) bool: theta's known components (the others sit at ``centre``,
-    no effect); None: all known."""
-    q = theta if known is None else torch.where(known, theta, centre)
+    no effect); None: all known. Torch or NumPy (:mod:`phmm_pyro.parametrisation.arrays`)."""
+    xp = namespace(f)
+    q = theta if known is None else xp.where(known, theta, centre)
     gain = intercept + (q - centre) @ coef  # (Q,)
     length = f[:, 0] + f[:, 1]
-    return torch.cat([(length - gain)[:, None], gain[:, None], f[:, 2:]], 1)
+    return cat([(length - gain)[:, None], gain[:, None], f[:, 2:]], 1)
