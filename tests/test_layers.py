@@ -38,11 +38,10 @@ MAX_CLASS_LINES = 300
 # importing upwards when this test was written: the lead empties this after the merge.
 ALLOWED_UNTIL_MERGE = {
     "module lines": set(),
-    "class lines": {"phmm_pyro.online.OnlineRecognizer", "phmm_pyro.phmm.ParametricHMM",
+    "class lines": {"phmm_pyro.online.OnlineRecognizer",
                     "phmm_pyro.models.thmm.TimeBasedHMM",
                     # the same classes where the other branches move them
-                    "phmm_pyro.online.recognizer.OnlineRecognizer",
-                    "phmm_pyro.models.phmm.ParametricHMM"},
+                    "phmm_pyro.online.recognizer.OnlineRecognizer"},
     "upward imports": set(),
 }
 

@@ -50,7 +50,7 @@ def test_numpy_parameters_equal_torch(setting, parametrisation, dependency):
         lib = fit_library(data, dependency=dependency, sharing="shared", phmm_kwargs=kw,
                           holdout=["go behind the box left"], thmms=thmms)
     box = lib.index_of("env:box_size")
-    for prim, p in lib.phmms.items():
+    for p in lib.phmms.values():
         # the demos' own theta, a far box (clipped durations / f), a box below the range
         e = np.eye(p.theta_.shape[1])[box]
         thetas = np.concatenate([p.theta_[:3], p.theta_[:2] + 20.0 * e, p.theta_[:1] - 3.0 * e])

@@ -29,8 +29,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import logsumexp
 
+from ..ops.backend import logsumexp
 from .modifiers import MODIFIER_LEVEL, find_modifiers
 from .tokenize import Vocabulary, tokenize
 
