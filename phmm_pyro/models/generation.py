@@ -23,7 +23,8 @@ def features_over_time(p: THMMParams, duration: float, dt: float, time_axis: str
     Parameters
     ----------
     p : THMMParams
-        One tHMM's parameters (no batch dimension).
+        One tHMM's parameters (no batch dimension): tensors, or NumPy arrays (``gmr``
+        weighting only).
     time_axis : {"absolute", "phase"}
     end_state : bool
         Whether the last state's exit is part of the chain (the ``forward`` weighting).
@@ -46,9 +47,10 @@ def features_over_time(p: THMMParams, duration: float, dt: float, time_axis: str
     tau = t / duration if time_axis == "phase" else t
     N, K, D = p.means.shape
     out = list(range(1, D))
-    if weighting == "gmr" and p.means.device.type == "cpu":
+    numpy = isinstance(p.means, np.ndarray)
+    if weighting == "gmr" and (numpy or p.means.device.type == "cpu"):
         # NumPy: a few small arrays, where torch's per-op cost would dominate.
-        q = [a.detach().numpy() for a in p]
+        q = p if numpy else [a.detach().numpy() for a in p]
         share = expected_state_durations(stay_of(q[0]))
         w = ((share / share.sum())[:, None] * q[1]).reshape(-1)
         res = gmr(w, q[2].reshape(N * K, D), q[3].reshape(N * K, D, D), [0], out,

@@ -216,10 +216,16 @@ def condition_tables(means, covs, in_idx, out_idx, with_cov: bool = True) -> Con
     mu_i, mu_o = means[:, i], means[:, o]
     s_ii = covs[:, i][:, :, i]
     s_oi = covs[:, o][:, :, i]
-    chol = safe_cholesky(s_ii, "input covariance")
-    # gain_k = S_oi S_ii^-1, via the Cholesky factor (torch) or a solve (NumPy).
-    gain = (np.linalg.solve(s_ii, s_oi.swapaxes(-1, -2)) if numpy else
-            torch.cholesky_solve(s_oi.transpose(-1, -2), chol)).swapaxes(-1, -2)  # (K, O, I)
+    if numpy and s_ii.shape[-1] == 1:
+        # one input (the tHMM's time): the square root and the division LAPACK would do
+        if not (s_ii > 0).all():
+            raise ValueError("input covariance is not positive definite")
+        chol, gain = np.sqrt(s_ii), s_oi / s_ii
+    else:
+        chol = safe_cholesky(s_ii, "input covariance")
+        # gain_k = S_oi S_ii^-1, via the Cholesky factor (torch) or a solve (NumPy).
+        gain = (np.linalg.solve(s_ii, s_oi.swapaxes(-1, -2)) if numpy else
+                torch.cholesky_solve(s_oi.transpose(-1, -2), chol)).swapaxes(-1, -2)
     cond_cov = None
     if with_cov:
         s_oo = covs[:, o][:, :, o]

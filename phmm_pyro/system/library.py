@@ -23,6 +23,7 @@ from ..invariants import InvariantEncoder, PositionEncoder, mean_start_pose
 from ..language import Vocabulary
 from ..models import TimeBasedHMM, fit_thmms
 from ..ops.kinematics import step_speed
+from ..ops.thmm import THMMParams
 from ..phmm import ADAPTABLE, Parameterisation, ParametricHMM, fit_dependency
 from .errors import QueryKeyError
 from .query import check_env_values
@@ -128,9 +129,13 @@ class PrimitiveLibrary:
             raise QueryKeyError(f"unknown primitive {primitive!r}; have {list(self.phmms)}")
         phmm = self.phmms[primitive]
         par = phmm.parameters(thetas, given)
+        # On the CPU the tHMM's GMR over time reads NumPy views of the parameters.
+        cpu = phmm.device.type == "cpu"
+        arrays = THMMParams(*(a.detach().numpy() for a in par.params)) if cpu else None
         out = []
         for q in range(par.params.trans.shape[0]):
-            t, mean, _ = phmm.thmm.generate(duration=duration, params=par.params.index(q))
+            t, mean, _ = phmm.thmm.generate(duration=duration, params=arrays.index(q) if cpu
+                                            else par.params.index(q))
             pos = self.encoder.decode_values(t, mean, self.starts[primitive])
             cols = {"t": t, **dict(zip("xyz", pos.T, strict=False))}
             names = self.encoder.value_names(self.dim)
