@@ -15,7 +15,8 @@ clock and CPU time of this process (CPU time is steadier on a shared machine).
 Then a per-stage profile of single queries (CPU ms, median over the queries), each stage
 called as ``generate`` calls it: the language model's recognition, the rest of the query's
 preparation (environment check, theta, ambiguity, clamping), the PHMM's parameters, the
-tHMM's GMR over time, the decoding to task space and its columns (the library's
+tHMM's GMR over time (on NumPy views of the parameters where the code takes them, as its
+``generate`` does), the decoding to task space and its columns (the library's
 ``generate`` less the two before), the result (kinematic columns, bounds, obstacles) and
 the trajectory DataFrame (built on access; included in the result before the change). A
 loaded model's obstacles are those of the scenario it was trained on (as ``phmm-generate``
@@ -97,6 +98,15 @@ def measure(cfg) -> tuple[list[dict], dict, list]:
     return rows, stage_profile(system, queries), sample
 
 
+def gmr_over_time(thmm, params):
+    """The tHMM's GMR over time as the library's generate calls it: on NumPy views of the
+    parameters where the tHMM takes them (after issue 18's NumPy path), else the tensors."""
+    try:
+        return thmm.generate(params=type(params)(*(a.numpy()[0] for a in params)))
+    except (AttributeError, TypeError):  # the code before: tensors only
+        return thmm.generate(params=params.index(0))
+
+
 def stage_profile(system, queries) -> dict:
     """CPU ms per stage of single-query generation: medians over ``queries``; the rows in
     parentheses are differences of those medians (a stage timed with what it calls)."""
@@ -118,7 +128,7 @@ def stage_profile(system, queries) -> dict:
         phmm = lib.phmms[prim]
         par = phmm.parameters(theta[None])
         c3 = clock()
-        phmm.thmm.generate(params=par.params.index(0))
+        gmr_over_time(phmm.thmm, par.params)
         c4 = clock()
         motion = lib.generate(prim, theta)
         c5 = clock()
