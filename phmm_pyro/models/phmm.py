@@ -20,8 +20,9 @@ the demonstrations (docs/design.md section 6):
 theta -> lambda(theta) is torch end to end (design, dependency, pooled speed, layout,
 projection: :mod:`phmm_pyro.parametrisation`), on the device of the tHMM, so
 :meth:`ParametricHMM.distribution` is a ``TimeBasedHMMDistribution`` whose ``log_prob`` has
-autograd gradients with respect to theta. Queries outside the training range of theta are
-flagged.
+autograd gradients with respect to theta; a NumPy theta on a CPU model (generation) runs
+the same functions in NumPy (:mod:`phmm_pyro.models.phmm_query`). Queries outside the
+training range of theta are flagged.
 """
 
 from __future__ import annotations

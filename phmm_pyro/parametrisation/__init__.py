@@ -1,4 +1,5 @@
-"""theta -> lambda(theta), torch end to end: what f is (layouts), what the dependency model
+"""theta -> lambda(theta), torch end to end (or NumPy for a NumPy theta on the CPU,
+:mod:`.arrays`): what f is (layouts), what the dependency model
 sees of theta (design), the dependency models f(theta), and the projection onto valid
 parameters. Nothing here knows about estimators; :mod:`phmm_pyro.models.phmm` composes it."""
 
