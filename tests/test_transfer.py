@@ -14,6 +14,7 @@ from phmm_pyro.evaluation import trajectory_errors
 from phmm_pyro.invariants import InvariantEncoder
 from phmm_pyro.library import few_demo_dataset, fit_library
 from phmm_pyro.models import ConvergenceWarning, THMMParams, TimeBasedHMM
+from phmm_pyro.models.phmm_query import with_pooled_speed
 from phmm_pyro.phmm import ParametricHMM, ThetaDesign, make_layout
 
 HELD_OUT = "go behind the box left"
@@ -309,9 +310,9 @@ def test_pooled_speed_keeps_the_path_and_orders_durations(pooled):
         theta = np.stack([pooled.theta(s, {"box_size": b})[0]
                           for s in (f"{name} fast", name, f"{name} slow") for b in (1.0, 3.0)])
         p = pooled.phmms[name]
-        fp = p._pooled_speed(torch.zeros(len(theta), p.layout.size, dtype=torch.float64) +
-                             torch.tensor([0.3, 0.1, 0.0], dtype=torch.float64),
-                             torch.as_tensor(theta), None)
+        fp = with_pooled_speed(p, torch.zeros(len(theta), p.layout.size, dtype=torch.float64)
+                               + torch.tensor([0.3, 0.1, 0.0], dtype=torch.float64),
+                               torch.as_tensor(theta), None)
         assert torch.allclose(fp[:, 0] + fp[:, 1], torch.full((len(theta),), 0.4,
                                                               dtype=torch.float64))
         dur = [pooled.generate(name, t).duration for t in theta]

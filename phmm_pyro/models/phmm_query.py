@@ -16,7 +16,8 @@ from ..parametrisation import project
 from ..parametrisation.arrays import namespace, numpy_view, use_numpy
 from ..parametrisation.dependency import pooled_speed
 
-__all__ = ["F_BOUND", "Parameterisation", "bounded_change", "fitted_as", "parameterise"]
+__all__ = ["F_BOUND", "Parameterisation", "bounded_change", "fitted_as", "parameterise",
+           "with_pooled_speed"]
 
 # A predicted change of f is kept within F_BOUND ranges of the training samples on either
 # side of them: far beyond, an extrapolating dependency gives nonsense (a log speed gain of
@@ -74,16 +75,25 @@ def bounded_change(p, theta, given=None):
         # anchor removes the dependency's mean response over this primitive's demos.
         f = bounded + fit("f_offset_")
     if p.speed == "pooled":
-        if getattr(p, "speed_coef_", None) is None:
-            raise RuntimeError("speed='pooled' but no pooled speed model was fitted; fit "
-                               "the library (fit_dependency) first")
-        known = None
-        if given is not None:
-            known = np.isin(np.arange(theta.shape[1]), list(given))
-            known = known if xp is np else torch.as_tensor(known, device=theta.device)
-        f = pooled_speed(f, theta if xp is np else p._tensor(theta), fit("speed_coef_"),
-                         fit("speed_centre_"), fit("speed_intercept_")[0], known)
+        f = with_pooled_speed(p, f, theta, given)
     return f, clipped
+
+
+def with_pooled_speed(p, f, theta, given=None):
+    """f (Q, M) with the PHMM's pooled log speed gain (``speed="pooled"``,
+    :func:`~phmm_pyro.parametrisation.dependency.pooled_speed`) for theta (Q, P); torch or
+    NumPy as ``f``."""
+    if getattr(p, "speed_coef_", None) is None:
+        raise RuntimeError("speed='pooled' but no pooled speed model was fitted; fit "
+                           "the library (fit_dependency) first")
+    numpy = isinstance(f, np.ndarray)
+    fit = fitted_as(p, numpy)
+    known = None
+    if given is not None:
+        known = np.isin(np.arange(theta.shape[1]), list(given))
+        known = known if numpy else torch.as_tensor(known, device=f.device)
+    return pooled_speed(f, theta if numpy else p._tensor(theta), fit("speed_coef_"),
+                        fit("speed_centre_"), fit("speed_intercept_")[0], known)
 
 
 def fitted_as(p, numpy: bool):
