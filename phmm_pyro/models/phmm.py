@@ -20,14 +20,14 @@ the demonstrations (docs/design.md section 6):
 theta -> lambda(theta) is torch end to end (design, dependency, pooled speed, layout,
 projection: :mod:`phmm_pyro.parametrisation`), on the device of the tHMM, so
 :meth:`ParametricHMM.distribution` is a ``TimeBasedHMMDistribution`` whose ``log_prob`` has
-autograd gradients with respect to theta. Queries outside the training range of theta are
-flagged.
+autograd gradients with respect to theta; a NumPy theta on a CPU model (generation) runs
+the same functions in NumPy (:mod:`phmm_pyro.models.phmm_query`). Queries outside the
+training range of theta are flagged.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -44,46 +44,14 @@ from ..parametrisation import (
     make_layout,
     project,
 )
-from ..parametrisation.dependency import NoDependency, pooled_speed
+from ..parametrisation.dependency import NoDependency
+from .phmm_query import F_BOUND, Parameterisation, bounded_change, parameterise
 from .phmm_state import phmm_from_state, phmm_state_dict
 from .thmm import TimeBasedHMM
 
 __all__ = ["F_BOUND", "SPEED_MODELS", "Parameterisation", "ParametricHMM"]
 
-# A predicted change of f is kept within F_BOUND ranges of the training samples on either
-# side of them: far beyond, an extrapolating dependency gives nonsense (a log speed gain of
-# 1e5 at box size -4e5), well inside it, box 5 from boxes 1-3 is left alone.
-F_BOUND = 2.0
 SPEED_MODELS = ("dependency", "pooled")
-
-
-@dataclass
-class Parameterisation:
-    """tHMM parameters for queries theta, projected onto valid values.
-
-    Attributes
-    ----------
-    params : THMMParams with a leading dimension Q (one model per query), on the model's
-        device, differentiable with respect to a theta tensor that requires grad
-    extrapolated : list of list of str
-        Per query, the theta components outside their training range (empty: in range).
-    duration_clipped : ndarray (Q,) bool
-        A state's duration hit the bound.
-    covariance_floored : ndarray (Q,) bool
-        A covariance eigenvalue was raised to the floor.
-    group_weights : list of dict, optional
-        Which training primitives the dependency leaned on (``group_weights=True``).
-    f_clipped : ndarray (Q,) bool
-        The predicted change left the bound ``F_BOUND`` ranges of the dependency's training
-        samples around them (far extrapolation) and was clipped.
-    """
-
-    params: THMMParams
-    extrapolated: list
-    duration_clipped: np.ndarray
-    covariance_floored: np.ndarray
-    group_weights: list | None = field(default=None)
-    f_clipped: np.ndarray | None = field(default=None)
 
 
 class ParametricHMM:
@@ -259,70 +227,21 @@ class ParametricHMM:
         if self.dependency is None:
             raise RuntimeError("this ParametricHMM has no dependency model; call fit")
 
-    def change(self, theta: torch.Tensor, given=None):
-        """f(theta) (Q, M) as the layout decodes it: the dependency's prediction bounded,
-        anchored, offset, and (``speed="pooled"``) the pooled speed; and the (Q,) bool
-        tensor of queries whose prediction was clipped."""
-        f = self.predict_f(theta, given)
-        clipped = torch.zeros(f.shape[0], dtype=torch.bool, device=f.device)
-        if self.dependency.kind != "none":
-            low, high = self._f_bounds
-            centred = f - self.f_anchor_
-            bounded = torch.minimum(torch.maximum(centred, low), high)
-            # (Comparing before and after the bounds, not bounded + anchor with f, whose
-            # round-off flagged queries well inside them.)
-            clipped = (bounded != centred).any(-1)
-            # The primitive's own mean adaptation offset is the intercept of its dependency
-            # (kept out of the centred samples, so a shared model never learns it); the
-            # anchor removes the dependency's mean response over this primitive's demos.
-            f = bounded + self.f_offset_
-        if self.speed == "pooled":
-            f = self._pooled_speed(f, theta, given)
-        return f, clipped
-
-    def _pooled_speed(self, f, theta, given):
-        if getattr(self, "speed_coef_", None) is None:
-            raise RuntimeError("speed='pooled' but no pooled speed model was fitted; fit the "
-                               "library (fit_dependency) first")
-        known = None if given is None else torch.isin(
-            torch.arange(theta.shape[1], device=theta.device),
-            torch.as_tensor(list(given), dtype=torch.long, device=theta.device))
-        return pooled_speed(f, self._tensor(theta), self.speed_coef_, self.speed_centre_,
-                            self.speed_intercept_[0], known)
+    def change(self, theta, given=None):
+        """f(theta) (Q, M) as the layout decodes it and the (Q,) bool array of queries
+        whose prediction was clipped (:func:`~phmm_pyro.models.phmm_query.bounded_change`)."""
+        return bounded_change(self, theta, given)
 
     def parameters(self, theta, given=None, group_weights: bool = False) -> Parameterisation:
         """Valid tHMM parameters for each query theta (Q, P) (or one theta (P,)).
 
         ``theta``: array-like or a tensor (a tensor that requires grad gives parameters
-        differentiable with respect to it). ``group_weights=True`` also reports which
-        training primitives the dependency model's responsibilities lean on.
+        differentiable with respect to it; a NumPy theta on a CPU model is computed in
+        NumPy). ``group_weights=True`` also reports which training primitives the
+        dependency model's responsibilities lean on
+        (:func:`~phmm_pyro.models.phmm_query.parameterise`).
         """
-        self.check_ready()
-        theta = self._tensor(theta)
-        theta = theta[None] if theta.dim() == 1 else theta
-        P = len(self.theta_range_[0])
-        if theta.dim() != 2 or theta.shape[1] != P:
-            raise ValueError(f"expected theta with {P} components, got shape "
-                             f"{tuple(theta.shape)}")
-        f, f_clipped = self.change(theta, given)
-        if not bool(torch.isfinite(f).all()):
-            raise FloatingPointError("the dependency model returned non-finite values")
-        bar = self.thmm.params_
-        proj = project(*self.layout.decode(f, bar), bar, self.state_duration_range_,
-                       self.duration_bound, self._eig_floor, self.thmm.end_state)
-        lo, hi = self.theta_range_
-        q = theta.detach().cpu().numpy()
-        out = (q < lo - 1e-12) | (q > hi + 1e-12)
-        names = self.theta_names or [f"theta[{i}]" for i in range(P)]
-        known = range(P) if given is None else given
-        extra = [[names[i] for i in known if row[i]] for row in out]
-        gw = None
-        if group_weights and getattr(self.dependency, "groups_", None) is not None:
-            gw = self.dependency.group_weights(self.design.transform(q),
-                                               self.design.given(given))
-        flags = torch.stack([proj.duration_clipped, proj.covariance_floored, f_clipped]).cpu()
-        return Parameterisation(proj.params, extra, flags[0].numpy(), flags[1].numpy(), gw,
-                                flags[2].numpy())
+        return parameterise(self, theta, given, group_weights)
 
     @property
     def _eig_floor(self) -> torch.Tensor:
