@@ -445,3 +445,34 @@ def test_underflow_in_one_sequence_leaves_its_neighbours_exact(backend):
         torch.testing.assert_close(post.log_likelihood[b], logz, rtol=1e-12, atol=1e-9)
         torch.testing.assert_close(post.gamma[b, :n], gamma, rtol=1e-9, atol=1e-12)
         torch.testing.assert_close(post.xi[b], xi, rtol=1e-9, atol=1e-12)
+
+
+def test_numpy_logsumexp_over_eight_states_is_the_reduce_bit_for_bit():
+    """The halvings path for a last axis of 8 (the online forward variable) gives exactly
+    what NumPy's reduce gives: same maximum, same pairwise order of the sum, -inf rows."""
+    from phmm_pyro.ops.backend import FLOOR, logaddexp, logsumexp
+
+    def reduce_lse(a):
+        m = np.maximum.reduce(a, axis=-1, keepdims=True)
+        finite = np.isfinite(m)
+        m = np.where(finite, m, 0.0)
+        out = m + np.log(np.add.reduce(np.exp(np.fmax(a - m, FLOOR)), axis=-1, keepdims=True))
+        out[~finite] = -np.inf
+        return out
+
+    rng = np.random.default_rng(0)
+    for k in range(300):
+        shape = [(7, 64, 8), (64, 8), (8,), (3, 5, 8)][k % 4]
+        a = rng.standard_normal(shape) * [1e-3, 1.0, 50.0, 1e3, 1e5][k % 5]
+        a[a < -1500] = -np.inf
+        if k % 7 == 0:
+            a[..., 3:] = -np.inf
+        if k % 11 == 0:
+            a[...] = -np.inf
+        for axis in (-1, a.ndim - 1):
+            np.testing.assert_array_equal(logsumexp(a, axis, keepdims=True), reduce_lse(a))
+            np.testing.assert_array_equal(logsumexp(a, axis), reduce_lse(a)[..., 0])
+    # a strided first argument: the same values as its contiguous copy
+    x = rng.standard_normal((7, 64, 8)) * 50
+    y = rng.standard_normal((7, 64, 7)) * 50
+    np.testing.assert_array_equal(logaddexp(x[..., 1:], y), logaddexp(x[..., 1:].copy(), y))

@@ -172,8 +172,9 @@ class PositionModel:
         u = np.minimum(np.asarray(tau, dtype=np.float64), 1.0) * (self._G - 1)
         lo = u.astype(np.int64)  # u >= 0
         w = (u - lo)[:, None]
-        lin = self._lin[lo]  # (J, 2 D, P)
-        near = self._near[np.rint(u).astype(np.int64)]
+        # take, not fancy indexing: the same rows, ~1 us instead of ~8 per gather
+        lin = self._lin.take(lo, 0)  # (J, 2 D, P)
+        near = self._near.take(np.rint(u).astype(np.int64), 0)
         lin = lin.reshape(len(u), self.D, 2, -1)
         r = np.asarray(disp, dtype=np.float64)[:, None] - (lin[:, :, 0] + w[:, None] *
                                                            lin[:, :, 1])  # (J, D, P)
@@ -281,9 +282,9 @@ class DemoPaths:
         if np.ndim(weight) == 0:
             z = self.log_w + weight * self.acc
             m = np.maximum.reduceat(z, self._starts)
-            return m + np.log(np.add.reduceat(exp_floor(z - m[self.owner]), self._starts))
+            return m + np.log(np.add.reduceat(exp_floor(z - m.take(self.owner)), self._starts))
         z = self.log_w + np.asarray(weight, dtype=np.float64)[:, None] * self.acc
         m = np.maximum.reduceat(z, self._starts, axis=1)
-        return m + np.log(np.add.reduceat(exp_floor(z - m[:, self.owner]), self._starts,
+        return m + np.log(np.add.reduceat(exp_floor(z - m.take(self.owner, 1)), self._starts,
                                           axis=1))
 

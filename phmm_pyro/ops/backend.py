@@ -53,6 +53,8 @@ def logsumexp(a, axis=-1, keepdims: bool = False):
         return out if keepdims else out.squeeze(axis)
     # NumPy: the ufuncs' own reduce (no Python wrappers: this runs on every online sample),
     # and the -inf handling only where a slice has no finite term.
+    if a.shape[axis] == 8 and axis in (-1, a.ndim - 1) and a.dtype == np.float64:
+        return _logsumexp8(a, keepdims)
     m = np.maximum.reduce(a, axis=axis, keepdims=True)
     finite = np.isfinite(m)
     if finite.all():
@@ -64,9 +66,34 @@ def logsumexp(a, axis=-1, keepdims: bool = False):
     return out if keepdims else np.squeeze(out, axis)
 
 
+def _logsumexp8(a, keepdims):
+    """:func:`logsumexp` over a last axis of 8 (the online forward variable's states), bit
+    for bit: NumPy reduces a short last axis at ~3 us per row block, so the maximum and the
+    sum are taken as three halvings each; the sum's pairs are NumPy's own pairwise order
+    for 8 terms, ((0+1)+(2+3))+((4+5)+(6+7)), so the result is unchanged
+    (tests/test_ops.py checks it against the reduce)."""
+    m = np.maximum(a[..., 0::2], a[..., 1::2])
+    m = np.maximum(m[..., 0::2], m[..., 1::2])
+    m = np.maximum(m[..., :1], m[..., 1:])
+    finite = np.isfinite(m)
+    ok = finite.all()
+    if not ok:
+        m = np.where(finite, m, 0.0)
+    e = exp_floor(a - m)
+    s = e[..., 0::2] + e[..., 1::2]
+    s = s[..., 0::2] + s[..., 1::2]
+    out = m + np.log(s[..., :1] + s[..., 1:])
+    if not ok:
+        out[~finite] = -np.inf
+    return out if keepdims else np.squeeze(out, -1)
+
+
 def logaddexp(x, y):
     """``log(exp(x) + exp(y))`` elementwise without subnormal intermediates."""
     xp = namespace(x)
+    if isinstance(x, np.ndarray) and not x.flags.c_contiguous:
+        # a strided slice (the forward step's x[..., 1:]) read twice costs more than a copy
+        x = np.ascontiguousarray(x)
     m = xp.maximum(x, y)
     if xp is np:
         with np.errstate(invalid="ignore"):  # -inf - -inf: nan, floored (m stays -inf)

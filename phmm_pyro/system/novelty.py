@@ -266,6 +266,9 @@ class NoveltyMonitor:
         self._floor = 0.002 * r["path_length"][0]
         self._envelope = None if model.envelope is None else tuple(
             np.asarray(e, dtype=np.float64) for e in model.envelope)
+        # np.interp never exceeds the envelope's largest extent: past it, no check to make
+        self._env_top = -np.inf if self._envelope is None else float(
+            np.max(self._envelope[1], initial=-np.inf))
         self.reset()
 
     def reset(self) -> None:
@@ -298,7 +301,7 @@ class NoveltyMonitor:
             if v > lim[k]:
                 self._flag(self.model.range_reasons({k: v}, (k,), low=False)[0])
         env = self._envelope
-        if env is not None:
+        if env is not None and self._extent < self._env_top:
             need = float(np.interp(elapsed / self.model.factor, env[0], env[1]))
             if need > self._floor and self._extent < need:
                 self._flag(f"too little motion: {self._extent:.3g} m from the start after "
