@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from ..ops import forward_backward, posteriors_discrete_hmm, safe_cholesky
+from ..ops.backend import scratch
 from ..ops.chain import stay_to_transition
 from ..ops.packing import chunks
 from ..ops.thmm import (
@@ -104,7 +105,7 @@ class SufficientStats(NamedTuple):
 
 
 def e_step(params, packed, n_groups, end_state, max_elements=2_000_000, need_stats=True,
-           shift=None, phi_cache=None, backend: str = "numpy") -> SufficientStats:
+           shift=None, phi_cache=None, backend: str = "numpy", work=None) -> SufficientStats:
     """Posteriors of every packed sequence under its model, summed into statistics.
 
     Parameters
@@ -123,6 +124,9 @@ def e_step(params, packed, n_groups, end_state, max_elements=2_000_000, need_sta
         Keeps the data's quadratic features across iterations (``{"budget": n}``).
     backend : {"numpy", "pyro"}
         See the module docstring; both give the same statistics.
+    work : dict, optional
+        Keeps the large temporaries' buffers across iterations (see
+        :func:`~phmm_pyro.ops.backend.scratch`; ``run_em`` passes one).
     """
     _check_backend(backend)
     G = n_groups
@@ -149,9 +153,10 @@ def e_step(params, packed, n_groups, end_state, max_elements=2_000_000, need_sta
             if phi_cache is not None and phi_cache.get("budget", 0) >= phi.numel():
                 phi_cache["budget"] -= phi.numel()
                 phi_cache[i] = phi
-        comp = _bmm(phi, W[g].transpose(1, 2)).reshape(e - s, T, N, K)
+        comp = _bmm(phi, W[g].transpose(1, 2), scratch(work, "em.comp", (e - s, T, N * K), phi))
+        comp = comp.reshape(e - s, T, N, K)
         log_init, log_trans, log_factors, offset, comp = hmm_factors(
-            params.index(g), x, lens, end_state, comp_lp=comp)
+            params.index(g), x, lens, end_state, comp_lp=comp, work=work)
         if G == 1:
             log_trans = log_trans[0]  # one matrix for all: BLAS products in the recursion
         if backend == "pyro" and need_stats:
@@ -161,7 +166,7 @@ def e_step(params, packed, n_groups, end_state, max_elements=2_000_000, need_sta
                                            posteriors=False)
         else:
             post = forward_backward(log_init, log_trans, log_factors, lens,
-                                    posteriors=need_stats)
+                                    posteriors=need_stats, work=work)
         ll = post.log_likelihood + offset
         seq_ll[s:e] = ll
         ll_g.index_add_(0, g, ll)
@@ -177,13 +182,14 @@ def e_step(params, packed, n_groups, end_state, max_elements=2_000_000, need_sta
                   S[..., 1 + D:].reshape(G, N, K, D, D), seq_ll)
 
 
-def _bmm(a, b):
+def _bmm(a, b, out=None):
     """Batched matrix product; on the CPU NumPy's, which is faster than torch's for these
     shapes (thin matrices, T x (1 + D + D^2) by (1 + D + D^2) x N K: 1.0 vs 2.4 ms for
-    175 navigation demos)."""
+    175 navigation demos). ``out``: a tensor to write the product into."""
     if a.device.type != "cpu":
-        return torch.bmm(a, b)
-    return torch.from_numpy(np.matmul(a.numpy(), b.numpy()))
+        return torch.bmm(a, b, out=out)
+    return torch.from_numpy(np.matmul(a.numpy(), b.numpy(),
+                                      out=None if out is None else out.numpy()))
 
 
 def m_step(params, stats, prior, mask=None, end_state=True) -> THMMParams:
@@ -281,6 +287,9 @@ def run_em(packed, n_groups, n_states, n_components, prior, end_state=True, max_
     # The data do not change across iterations: keep their quadratic features (up to a
     # memory budget of 32M numbers, 256 MB; beyond it they are recomputed per chunk).
     phi_cache = {"budget": 32_000_000}
+    # ... and the buffers of the E-step's large temporaries (fresh memory every iteration
+    # cost a page fault per 4 kB: a third of the iteration on navigation).
+    work = {}
     it = 0
     bar = None
     if verbose:  # a progress bar on stderr (tqdm comes with Pyro)
@@ -289,7 +298,7 @@ def run_em(packed, n_groups, n_states, n_components, prior, end_state=True, max_
         bar = tqdm(total=max_iter, desc=f"EM ({n_groups} tHMMs)", unit="it", leave=False)
     for it in range(1, max_iter + 1):
         stats = e_step(params, packed, n_groups, end_state, max_elements, shift=prior.shift,
-                        phi_cache=phi_cache, backend=backend)
+                        phi_cache=phi_cache, backend=backend, work=work)
         if not torch.isfinite(stats.seq_log_lik).all():
             bad = int(torch.nonzero(~torch.isfinite(stats.seq_log_lik))[0])
             raise FloatingPointError(
@@ -313,7 +322,7 @@ def run_em(packed, n_groups, n_states, n_components, prior, end_state=True, max_
         # The last M-step was not followed by an evaluation; keep the evaluated parameters
         # consistent with the history by scoring once more (the log-likelihoods only).
         stats = e_step(params, packed, n_groups, end_state, max_elements, shift=prior.shift,
-                        phi_cache=phi_cache, backend=backend, need_stats=False)
+                        phi_cache=phi_cache, backend=backend, need_stats=False, work=work)
         log_post = stats.log_lik + log_prior(params, prior, mask, end_state)
         for g in range(n_groups):
             history[g].append(float(log_post[g]))

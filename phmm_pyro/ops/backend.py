@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["FLOOR", "exp_floor", "logaddexp", "logsumexp", "namespace"]
+__all__ = ["FLOOR", "exp_floor", "logaddexp", "logsumexp", "namespace", "scratch"]
 
 # Terms more than e^-600 below the largest are dropped: they change nothing in double
 # precision, and exp of -708..-745 gives subnormal numbers, which the CPU computes 10-100x
@@ -74,3 +74,26 @@ def logaddexp(x, y):
     else:
         d = torch.minimum(x, y) - m
     return m + xp.log1p(exp_floor(d))
+
+
+def scratch(work, key, shape, like):
+    """An uninitialised array of ``shape`` in ``like``'s namespace, dtype and device, kept in
+    the dict ``work`` under ``key`` and its shape, and handed out again on the next call
+    with the same key (``work=None``: a new array every call).
+
+    EM's E-step allocates the same large temporaries every iteration; fresh memory costs a
+    page fault per 4 kB (on navigation, a third of the iteration), reused memory none.
+    Whoever passes ``work`` must be done with a buffer before asking for its key again.
+    """
+    shape = tuple(shape)
+    if work is not None:
+        buf = work.get((key, shape, like.dtype))
+        if buf is not None:
+            return buf
+    if isinstance(like, np.ndarray):
+        buf = np.empty(shape, dtype=like.dtype)
+    else:
+        buf = torch.empty(shape, dtype=like.dtype, device=like.device)
+    if work is not None:
+        work[(key, shape, like.dtype)] = buf
+    return buf

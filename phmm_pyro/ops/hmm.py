@@ -20,7 +20,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from .backend import logaddexp, namespace
+from .backend import logaddexp, namespace, scratch
+from .packing import time_major
 
 __all__ = [
     "Posterior",
@@ -90,7 +91,7 @@ def _prepare(log_init, log_trans, log_factors, lengths):
 
 
 def forward_backward(log_init, log_trans, log_factors, lengths=None,
-                     backend: str = "auto", posteriors: bool = True) -> Posterior:
+                     backend: str = "auto", posteriors: bool = True, work=None) -> Posterior:
     """Exact smoothed posteriors by a scaled forward-backward recursion.
 
     Emission factors are rescaled per step by their maximum over states and the forward
@@ -110,13 +111,14 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
         Both give the same numbers.
     posteriors : bool
         ``False`` runs the forward pass only (``gamma`` and ``xi`` are then ``None``).
+    work : dict, optional
+        Keeps the large temporaries and ``gamma`` for the next call (EM's): see ``scratch``.
 
     Returns
     -------
     Posterior
     """
-    # One transition matrix for every sequence: each step is a BLAS matrix product instead of
-    # a batch of small ones (and A is not re-read per sequence).
+    # One matrix for all sequences: a BLAS product per step, not a batch of small ones.
     shared = log_trans.dim() == 2
     log_init, log_trans, log_factors, lengths = _prepare(log_init, log_trans, log_factors,
                                                          lengths)
@@ -138,39 +140,32 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
     A = (log_trans[:1] if shared else log_trans[order]).exp()
     pi = log_init[order].exp()
     lens = lengths[order]
-    active = torch.arange(T, device=device)[None, :] < lens[:, None]  # (B, T)
-    # Sequences still running at each step (a prefix), up to the longest.
-    n_active = [n for n in active.sum(0).tolist() if n]
-    # Row r of the packed layout is step t_idx[r] of sequence b_idx[r].
-    t_idx, b_idx = torch.nonzero(active.T, as_tuple=True)
-    rows = b_idx * T + t_idx
-    bP = L.reshape(B * T, N).index_select(0, rows)  # (R, N) log factors, then factors
+    n_active, b_idx, rows, last_row = time_major(lens, T, work)
+    bP = torch.index_select(L.reshape(B * T, N), 0, rows,  # (R, N) log factors, then factors
+                            out=None if work is None else scratch(work, "fb.b", (len(rows), N), L))
     m = bP.amax(-1)  # (R,) per-step shift of the emission factors
-    m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
+    m = m.masked_fill_(~torch.isfinite(m), 0.0)
     bP = bP.sub_(m[:, None]).exp_()
     band = _band(A)
-    first = torch.cumsum(torch.tensor([0] + n_active[:-1], device=device), 0)  # step's row
-    last_row = first[lens - 1] + torch.arange(B, device=device)  # each sequence's last
     args = (pi, bP, last_row, b_idx, A if band is None else band)
     if backend == "numpy":
-        out = _scaled_recursion(*_to_numpy(args), n_active, posteriors)
+        out = _scaled_recursion(*_to_numpy(args), n_active, posteriors, work)
         alpha, beta, c, w = (None if v is None else torch.from_numpy(v).to(device)
                              for v in out)
     else:
         with single_thread():
-            alpha, beta, c, w = _scaled_recursion(*args, n_active, posteriors)
+            alpha, beta, c, w = _scaled_recursion(*args, n_active, posteriors, work)
     # Sequences whose scaled forward mass collapsed at some step (c below _UNDERFLOW, zero or
-    # NaN): partial paths the scaled recursion dropped earlier (relative weight below
-    # ~1e-308) may then matter, so they are recomputed exactly in log space. This happens
-    # when a sequence is scored under a model it does not fit (another primitive's).
+    # NaN): paths the scaled recursion dropped earlier (weight below ~1e-308) may then matter,
+    # so they are recomputed in log space (a sequence scored under another primitive's model).
     flagged = torch.zeros(B, dtype=torch.bool, device=device)
     flagged[b_idx[~(c > _UNDERFLOW)]] = True
-    log_c = c.clamp_min(torch.finfo(dtype).tiny).log()
-    ll = torch.zeros(B, dtype=dtype, device=device).index_add_(0, b_idx, log_c + m)
+    log_c = c.clamp_min(torch.finfo(dtype).tiny).log_()
+    ll = torch.zeros(B, dtype=dtype, device=device).index_add_(0, b_idx, log_c.add_(m))
     gamma = xi = None
     if posteriors:
-        gamma = torch.zeros(B * T, N, dtype=dtype, device=device)
-        gamma[rows] = alpha * beta
+        gamma = scratch(work, "fb.gamma", (B * T, N), L).zero_()
+        gamma[rows] = torch.mul(alpha, beta, out=scratch(work, "fb.ab", alpha.shape, L))
         gamma = gamma.reshape(B, T, N)
         if band is None:  # sum_t alpha_{t-1} w_t^T * A; row (b, t - 1) is padded row - 1
             n0, a_pad = n_active[0], gamma.new_zeros(B * T, N)
@@ -261,7 +256,7 @@ def _log_space_posteriors(log_init, log_trans, L, lens, posteriors=True):
     return logz, gamma, xi
 
 
-def _scaled_recursion(pi, b, last_row, b_idx, trans, n_active, posteriors=True):
+def _scaled_recursion(pi, b, last_row, b_idx, trans, n_active, posteriors=True, work=None):
     """Scaled recursions on the packed emission factors ``b`` (R, N) (divided by their
     per-step maximum), NumPy or torch alike: the rows of step t are ``n_active[t]``
     sequences, longest first. Returns alpha, beta (R, N), c (R,) and, for a dense chain,
@@ -274,14 +269,14 @@ def _scaled_recursion(pi, b, last_row, b_idx, trans, n_active, posteriors=True):
     into each sequence's first state is zero (the matrix product of the dense chain only
     adds zeros to the same numbers). No checks run inside the loop (it is overhead-bound):
     a step whose forward mass underflows yields c ~ 0 for that sequence, whose posteriors
-    the caller recomputes in log space.
+    the caller recomputes in log space. ``work``: see :func:`forward_backward`.
     """
     xp = namespace(b)
     R, N = b.shape
     B = len(last_row)
     off = np.concatenate([[0], np.cumsum(n_active)]).tolist()  # first row of each step
     bf = b.reshape(R * N)
-    alpha, c = _zeros(b, (R * N,)), _zeros(b, (R,)) + 1
+    alpha, c = scratch(work, "fb.alpha", (R * N,), b), scratch(work, "fb.c", (R,), b)  # all set
     tmp, wbuf, ones = _zeros(b, (B * N,)), _zeros(b, (B * N,)), _zeros(b, (N,)) + 1
     mul, add = xp.multiply, xp.add
     tiny = np.finfo(np.float64).tiny
@@ -336,11 +331,12 @@ def _scaled_recursion(pi, b, last_row, b_idx, trans, n_active, posteriors=True):
         # in them cannot reach a neighbour through the shift.
         lost = _zeros(b, (B,)) > 0
         lost[b_idx[~(c > _UNDERFLOW)]] = True
-        b_over_c = b / c[:, None]
+        b_over_c = xp.divide(b, c[:, None], out=scratch(work, "fb.bc", (R, N), b))
         if bool(lost.any()):
             b_over_c[lost[b_idx]] = 0.0
         bc = b_over_c.reshape(R * N)
-        beta = _zeros(b, (R, N))
+        beta = scratch(work, "fb.beta", (R, N), b)
+        beta[...] = 0.0
         beta[last_row] = 1.0
         beta = beta.reshape(R * N)
         w = None if isinstance(trans, tuple) else _zeros(b, (R * N,))
@@ -354,8 +350,7 @@ def _scaled_recursion(pi, b, last_row, b_idx, trans, n_active, posteriors=True):
 
 
 def _zeros(like, shape):
-    """Zeros in ``like``'s namespace, dtype and device (NumPy: calloc, so untouched pages
-    are never written)."""
+    """Zeros in ``like``'s namespace, dtype and device (NumPy: calloc, pages written lazily)."""
     if isinstance(like, np.ndarray):
         return np.zeros(shape, dtype=like.dtype)
     return torch.zeros(shape, dtype=like.dtype, device=like.device)

@@ -9,7 +9,7 @@ import torch
 
 from .thmm import DTYPE
 
-__all__ = ["Packed", "chunks", "pack"]
+__all__ = ["Packed", "chunks", "pack", "time_major"]
 
 
 class Packed(NamedTuple):
@@ -51,3 +51,27 @@ def chunks(lengths: torch.Tensor, max_elements: int):
         yield start, min(len(lens), start + n)
         start += n
 
+
+
+def time_major(lens: torch.Tensor, T: int, work=None):
+    """The time-major layout of sequences of lengths ``lens`` (B,) (longest first), padded
+    to ``T`` steps: the rows of step t are the ``n_active[t]`` sequences still running.
+
+    Returns ``n_active`` (a list, up to the longest), ``b_idx`` and ``rows`` (R,): row r is
+    step t of sequence ``b_idx[r]``, row ``rows[r] = b_idx[r] * T + t`` of the padded
+    (B * T) ones, and ``last_row`` (B,), each sequence's last row. With ``work`` (a dict)
+    the layout is kept under the lengths and reused (EM's lengths never change); callers
+    must not modify it.
+    """
+    key = ("time_major", T, lens.cpu().numpy().tobytes())
+    if work is not None and key in work:
+        return work[key]
+    B, device = len(lens), lens.device
+    active = torch.arange(T, device=device)[None, :] < lens[:, None]  # (B, T)
+    n_active = [n for n in active.sum(0).tolist() if n]
+    t_idx, b_idx = torch.nonzero(active.T, as_tuple=True)
+    first = torch.cumsum(torch.tensor([0] + n_active[:-1], device=device), 0)  # step's row
+    out = (n_active, b_idx, b_idx * T + t_idx, first[lens - 1] + torch.arange(B, device=device))
+    if work is not None:
+        work[key] = out
+    return out

@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import torch
 
+from .backend import scratch
 from .gaussian import gaussian_weights, quadratic_features
 
 __all__ = ["DTYPE", "THMMParams", "component_log_prob", "emission_weights", "hmm_factors",
@@ -96,7 +97,7 @@ def component_log_prob(params: THMMParams, x: torch.Tensor, shift=None) -> torch
 
 
 def hmm_factors(params: THMMParams, x, lengths, end_state: bool = True, comp_lp=None,
-                terminal: bool = True):
+                terminal: bool = True, work=None):
     """Inputs of the textbook HMM recursion for a batch of tHMMs and sequences.
 
     Parameters
@@ -109,6 +110,8 @@ def hmm_factors(params: THMMParams, x, lengths, end_state: bool = True, comp_lp=
     terminal : bool
         ``False`` leaves out the exit factor of the final step (the sequence is a prefix
         that may go on): used for filtering.
+    work : dict, optional
+        ``log_factors`` goes into a reused buffer (see :func:`~phmm_pyro.ops.backend.scratch`).
 
     Returns
     -------
@@ -124,7 +127,8 @@ def hmm_factors(params: THMMParams, x, lengths, end_state: bool = True, comp_lp=
     steps = torch.arange(T, device=x.device)
     active = steps[None, :] < lengths[:, None]
     # A fresh tensor (zero past each end): the end-state factors are added in place.
-    log_factors = torch.where(active[..., None], log_factors, 0.0)
+    out = None if work is None else scratch(work, "thmm.factors", log_factors.shape, x)
+    log_factors = torch.where(active[..., None], log_factors, log_factors.new_zeros(()), out=out)
     trans = params.trans
     log_init = torch.full((B, N), -math.inf, dtype=x.dtype, device=x.device)
     log_init[:, 0] = 0.0
