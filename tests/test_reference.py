@@ -74,7 +74,7 @@ def test_reference_survives_the_encoder_state_and_the_config():
 
     from phmm_pyro.cli import compose_config
 
-    for over, want in (([], "task"), (["features.reference=demo"], "demo")):
+    for over, want in (([], "demo"), (["features.reference=task"], "task")):
         cfg = compose_config("train", over)
         assert instantiate(cfg.features).reference == want
 
