@@ -45,3 +45,23 @@ def two_feature_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("two_features") / "demos.csv"
     return save_demonstrations(with_mass(make_navigation_dataset(seed=3, n_per_primitive=6)),
                                path)
+
+
+def small_thmms(primitives, seed=5, n_per_primitive=9):
+    """A small navigation set of ``primitives``, its heading sequences and 4-state phase
+    tHMMs fitted to them: ``(data, seqs, thmms)`` (the device and NumPy-path tests' model)."""
+    import warnings
+
+    from phmm_pyro.data import make_navigation_dataset
+    from phmm_pyro.invariants import InvariantEncoder
+    from phmm_pyro.models import ConvergenceWarning, fit_thmms
+
+    data = make_navigation_dataset(seed=seed, n_per_primitive=n_per_primitive,
+                                   primitives=primitives)
+    enc = InvariantEncoder("heading")
+    seqs = {p: [np.column_stack([d.t, enc.encode(d.t, d.xy).values])
+                for d in data.by_primitive(p)] for p in primitives}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        thmms = fit_thmms(seqs, n_states=4, time_axis="phase", max_iter=15, device="cpu")
+    return data, seqs, thmms

@@ -18,10 +18,9 @@ import pytest
 import torch
 from torch.overrides import TorchFunctionMode
 
-from phmm_pyro.data import make_navigation_dataset
 from phmm_pyro.distributions import TimeBasedHMMDistribution
 from phmm_pyro.library import fit_library
-from phmm_pyro.models import ConvergenceWarning, fit_thmms
+from phmm_pyro.models import ConvergenceWarning
 
 PARAMETRISATIONS = ("state", "relative", "effects")
 DEPENDENCIES = ("none", "linear", "gmm", "gmm_groups")
@@ -32,16 +31,9 @@ PRIMS = ("turn left", "go behind the box left", "go to the right of the box")
 
 @pytest.fixture(scope="module")
 def setting():
-    data = make_navigation_dataset(seed=5, n_per_primitive=9, primitives=PRIMS)
-    from phmm_pyro.invariants import InvariantEncoder
+    from conftest import small_thmms
 
-    enc = InvariantEncoder("heading")
-    seqs = {p: [np.column_stack([d.t, enc.encode(d.t, d.xy).values])
-                for d in data.by_primitive(p)] for p in PRIMS}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        thmms = fit_thmms(seqs, n_states=4, time_axis="phase", max_iter=15, device="cpu")
-    return data, seqs, thmms
+    return small_thmms(PRIMS)
 
 
 def _fit(setting, parametrisation, dependency, sharing):

@@ -10,10 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from phmm_pyro.data import make_navigation_dataset
-from phmm_pyro.invariants import InvariantEncoder
 from phmm_pyro.library import fit_library
-from phmm_pyro.models import ConvergenceWarning, fit_thmms
+from phmm_pyro.models import ConvergenceWarning
 from phmm_pyro.parametrisation.arrays import use_numpy
 
 PRIMS = ("turn left", "go behind the box left", "go to the right of the box")
@@ -23,13 +21,9 @@ PRESETS = list(itertools.product(("state", "relative", "effects"),
 
 @pytest.fixture(scope="module")
 def setting():
-    data = make_navigation_dataset(seed=5, n_per_primitive=9, primitives=PRIMS)
-    enc = InvariantEncoder("heading")
-    seqs = {p: [np.column_stack([d.t, enc.encode(d.t, d.xy).values])
-                for d in data.by_primitive(p)] for p in PRIMS}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        thmms = fit_thmms(seqs, n_states=4, time_axis="phase", max_iter=15, device="cpu")
+    from conftest import small_thmms
+
+    data, _, thmms = small_thmms(PRIMS)
     return data, thmms
 
 
