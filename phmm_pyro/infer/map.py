@@ -68,6 +68,12 @@ def _grid_start(phmm, sequence, theta_words, env_fixed, low, high, n_grid):
     return pts[k], float(ll[k])
 
 
+# What L-BFGS-B sees where the log-likelihood or its slope is not finite: a huge value
+# before any good point, else a wall of this curvature around the last good point.
+_REJECT = 1e300
+_WALL = 1e8
+
+
 def env_map(phmm, sequence, theta_words, env_fixed, low, high, init,
             max_iter: int = 100, n_grid: int = 9) -> tuple[np.ndarray, float]:
     """The env values (U,) in the box [low, high] that maximise
@@ -85,9 +91,20 @@ def env_map(phmm, sequence, theta_words, env_fixed, low, high, init,
         raise ValueError(f"env_map needs a finite box with high > low, got [{low}, {high}]")
     f = env_log_likelihood_and_grad(phmm, sequence, theta_words, env_fixed)
 
+    last = []  # the last point with a finite value and slope, and its negative value
+
     def negative(e):
-        ll, g = f(e)
-        return -ll, -g
+        # Where the motion has zero likelihood (ll = -inf, its gradient NaN), or the slope is
+        # not finite, a steep quadratic wall around the last good point sends L-BFGS-B's
+        # line search back towards it instead of on to NaN.
+        ll, g = f(e) if np.isfinite(e).all() else (np.nan, None)
+        if np.isfinite(ll) and np.isfinite(g).all():
+            last[:] = [np.array(e, dtype=np.float64), -float(ll)]
+            return -ll, -g
+        if not last or not np.isfinite(e).all():
+            return _REJECT, np.zeros_like(e)
+        d = e - last[0]
+        return last[1] + _WALL * float(d @ d), 2.0 * _WALL * d
 
     start = np.clip(np.ravel(np.asarray(init, dtype=np.float64)), low, high)
     f0 = negative(start)[0]
@@ -95,6 +112,9 @@ def env_map(phmm, sequence, theta_words, env_fixed, low, high, init,
         g_start, g_ll = _grid_start(phmm, sequence, theta_words, env_fixed, low, high, n_grid)
         if np.isfinite(g_ll) and -g_ll < f0:
             start, f0 = g_start, negative(g_start)[0]
+    if f0 >= _REJECT:  # zero likelihood at the start and on the whole grid: nothing to climb
+        ll0, _ = f(start)
+        return start, float(ll0)
     res = minimize(negative, start, jac=True, method="L-BFGS-B",
                    bounds=list(zip(low, high, strict=True)),
                    options={"maxiter": int(max_iter), "ftol": 1e-12, "gtol": 1e-8})
