@@ -15,7 +15,9 @@ from collections.abc import Mapping
 
 import numpy as np
 
-__all__ = ["AppModel", "DrawSession", "error_line", "parse_env"]
+__all__ = ["AXES", "AppModel", "DrawSession", "error_line", "parse_env"]
+
+AXES = ("x", "y", "z")  # the position columns of the demonstration format, in order
 
 
 def error_line(exc: BaseException) -> str | None:
@@ -69,8 +71,16 @@ class AppModel:
     """
 
     def __init__(self, system, source: str = ""):
+        from phmm_pyro.errors import ConfigError
+
+        dim = int(system.library.dim)
+        if dim not in (2, 3):  # the file format's positions: x, y and optionally z
+            raise ConfigError(f"{source or 'the model'}: the page draws models of x, y or "
+                              f"x, y, z positions; this one has {dim} coordinates")
         self.system = system
         self.source = str(source)
+        #: the position columns of the model, the order of every sample and path
+        self.axes = AXES[:dim]
 
     # The page's set-up ------------------------------------------------------------------------
     def info(self) -> dict:
@@ -86,28 +96,54 @@ class AppModel:
                         "min": lo - lim * span, "max": hi + lim * span,
                         "default": 0.5 * (lo + hi)})
         examples = {p: sorted(set(s))[0] for p, s in sys_.training_sentences.items() if s}
+        planes = self.planes()
         return {"source": self.source, "primitives": list(sys_.primitives), "env": env,
-                "dim": int(sys_.library.dim), "examples": examples,
-                "extent": self._extent(), "policy": {
+                "dim": len(self.axes), "axes": list(self.axes), "examples": examples,
+                "extent": planes[0]["extent"], "planes": planes, "policy": {
                     "extrapolation_limit": lim, "strict": bool(sys_.policy.strict)}}
 
-    def _extent(self) -> list:
-        """(x_min, y_min, x_max, y_max) over the stored demonstrations and the obstacles of
-        the training range's corners, padded by 10 %: a scene every query fits in."""
-        pts = [xy[:, :2] for p in self.system.primitives  # in the user's units
-               for _, xy in self.system.demo_paths(p)]
-        boxes = []
+    def planes(self) -> list:
+        """The views the page offers, the default first: each a pair of ``axes`` drawn
+        (equal aspect), the ``depth`` axis off the view (``None`` for a 2-D model), the
+        view's ``extent`` (u_min, v_min, u_max, v_max) and, for a 3-D model, the drawing
+        plane's ``depth`` range and default (where the demonstrations start, on average).
+
+        A 2-D model has one view, x-y. A 3-D model has x-y, x-z and y-z, the one whose two
+        axes the demonstrations spread over most first: a drawn stroke lies in the view's
+        plane at the chosen depth, and generated paths are drawn in the view with the
+        depth as colour."""
+        D = len(self.axes)
+        pts = [np.asarray(pos, dtype=np.float64)[:, :D] for p in self.system.primitives
+               for _, pos in self.system.demo_paths(p)]  # in the user's units
+        boxes = []  # the scene's obstacles: rectangles in x-y
         for lo_hi in ({n: v[i] for n, v in self.system.env_ranges.items()} for i in (0, 1)):
             try:
                 boxes += [np.array([[b[0], b[1]], [b[2], b[3]]])
                           for b in self.system.scene_obstacles(lo_hi)]
             except (KeyError, TypeError, ValueError):  # no scene for that corner: none drawn
                 pass
-        allp = np.concatenate(pts + boxes) if pts or boxes else np.array([[-1.0, -1.0],
-                                                                          [1.0, 1.0]])
-        lo, hi = allp.min(0), allp.max(0)
+        cols = [[p[:, i] for p in pts] + ([b[:, i] for b in boxes] if i < 2 else [])
+                for i in range(D)]
+        lo = np.array([min((c.min() for c in col), default=-1.0) for col in cols])
+        hi = np.array([max((c.max() for c in col), default=1.0) for col in cols])
         pad = 0.1 * max(float((hi - lo).max()), 1e-3)
-        return [float(lo[0] - pad), float(lo[1] - pad), float(hi[0] + pad), float(hi[1] + pad)]
+        start = np.mean([p[0] for p in pts], 0) if pts else 0.5 * (lo + hi)
+        spread = np.concatenate(pts).std(0) if pts else np.ones(D)
+        pairs = [(0, 1)] if D == 2 else [(0, 1), (0, 2), (1, 2)]
+        pairs.sort(key=lambda ab: -float(spread[ab[0]] * spread[ab[1]]))  # stable on ties
+        out = []
+        for a, b in pairs:
+            d = ({0, 1, 2} - {a, b}).pop() if D == 3 else None
+            view = {"name": f"{self.axes[a]}-{self.axes[b]}",
+                    "axes": [self.axes[a], self.axes[b]],
+                    "extent": [float(lo[a] - pad), float(lo[b] - pad), float(hi[a] + pad),
+                               float(hi[b] + pad)],
+                    "depth": None if d is None else self.axes[d]}
+            if d is not None:
+                view.update(depth_min=float(lo[d] - pad), depth_max=float(hi[d] + pad),
+                            depth_default=float(start[d]))
+            out.append(view)
+        return out
 
     # Sentence -> motion -----------------------------------------------------------------------
     def result(self, sentence, env_texts: Mapping):
@@ -138,7 +174,7 @@ class AppModel:
             "warnings": [f"warning: {w}" for w in res.warnings],
             "trajectory": {c: _finite_list(traj[c]) for c in traj.columns},
             "obstacles": [list(map(float, b)) for b in sys_.scene_obstacles(env)],
-            "demos": [{"x": _finite_list(p[:, 0]), "y": _finite_list(p[:, 1])}
+            "demos": [{a: _finite_list(p[:, i]) for i, a in enumerate(self.axes)}
                       for p in sys_.nearest_demos(res.primitive, res.theta)],
         }
         out["server_ms"] = 1e3 * (time.perf_counter() - t0)
@@ -156,14 +192,15 @@ class AppModel:
         return [list(map(float, b)) for b in self.system.scene_obstacles(parse_env(env_texts))]
 
     # Motion -> sentence -----------------------------------------------------------------------
-    def describe(self, t, xy, env_texts: Mapping | None = None) -> dict:
-        """``system.describe`` of a drawn motion: primitive, probabilities, the estimated
-        environment (the features not given) and a sentence."""
+    def describe(self, t, pos, env_texts: Mapping | None = None) -> dict:
+        """``system.describe`` of a drawn motion (``pos``: (T, dim), the model's axes):
+        primitive, probabilities, the estimated environment (the features not given) and
+        a sentence."""
         import pandas as pd
 
-        xy = np.asarray(xy, dtype=np.float64)
-        frame = pd.DataFrame({"t": np.asarray(t, dtype=np.float64), "x": xy[:, 0],
-                              "y": xy[:, 1]})
+        pos = np.asarray(pos, dtype=np.float64).reshape(len(t), -1)
+        frame = pd.DataFrame({"t": np.asarray(t, dtype=np.float64),
+                              **{a: pos[:, i] for i, a in enumerate(self.axes)}})
         d = self.system.describe(frame, env=parse_env(env_texts or {}))
         return {"primitive": d.primitive, "sentence": d.sentence,
                 "env": {k: float(v) for k, v in d.env.items()},
@@ -171,8 +208,9 @@ class AppModel:
 
     def read_trajectory(self, text: str, name: str = "upload.csv", demo_id=None):
         """A trajectory CSV uploaded through the page, checked as ``phmm-recognize`` checks
-        its ``trajectory=`` file (one trajectory, columns t, x, y; every sample validated
-        by a recognizer, which raises the command's own errors). Returns (t, xy)."""
+        its ``trajectory=`` file (one trajectory, columns t, x, y and, for a 3-D model, z;
+        every sample validated by a recognizer, which raises the command's own errors).
+        Returns (t, positions (T, dim))."""
         import pandas as pd
 
         from phmm_pyro.cli.common import UserError
@@ -184,16 +222,16 @@ class AppModel:
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
             raise UserError(f"{name}: not a readable CSV file: {e}") from None
         traj = one_trajectory(table, name, demo_id)
-        missing = [c for c in ("t", "x", "y") if c not in traj.columns]
+        missing = [c for c in ("t", *self.axes) if c not in traj.columns]
         if missing:
-            raise UserError(f"{name}: missing column(s) {missing}")
+            dims = f" (a {len(self.axes)}-D model)" if len(self.axes) == 3 else ""
+            raise UserError(f"{name}: missing column(s) {missing}{dims}")
         rec = OnlineRecognizer(self.system, env=self._any_env())
-        t, xs, ys = (traj[c].tolist() for c in ("t", "x", "y"))
-        for tk, xk, yk in zip(t, xs, ys, strict=True):
-            rec.update(tk, xk, yk)
+        t, *coords = (traj[c].tolist() for c in ("t", *self.axes))
+        for tk, *ck in zip(t, *coords, strict=True):
+            rec.update(tk, *ck)
         return (np.asarray(t, dtype=np.float64),
-                np.column_stack([np.asarray(xs, dtype=np.float64),
-                                 np.asarray(ys, dtype=np.float64)]))
+                np.column_stack([np.asarray(c, dtype=np.float64) for c in coords]))
 
     def _any_env(self) -> dict:
         """The middle of the training range (for checks that need some environment)."""
@@ -226,20 +264,22 @@ class DrawSession:
         self.remainder_every = float(remainder_every)
         self._last_remainder = -math.inf
         self.t: list[float] = []
-        self.xy: list[tuple[float, float]] = []
+        self.pos: list[tuple[float, ...]] = []  # (x, y[, z]): the model's axes
         self.first_flag: int | None = None
 
     @property
     def named(self) -> str | None:
         return self.recognizer.named
 
-    def sample(self, t, x, y) -> dict:
-        """Take one sample (raises the recognizer's own error for a bad one, not taken)."""
+    def sample(self, t, x, y, z=None) -> dict:
+        """Take one sample (``z``: a 3-D model's; raises the recognizer's own error for a
+        bad one, not taken)."""
         t0 = time.perf_counter()
-        e = self.recognizer.update(t, x, y)
+        e = self.recognizer.update(t, x, y, z)
         i = len(self.t)
         self.t.append(float(t))
-        self.xy.append((float(x), float(y)))
+        self.pos.append((float(x), float(y), float(z)) if len(self.model.axes) == 3
+                        else (float(x), float(y)))
         if e.disagreement and self.first_flag is None:
             self.first_flag = i
         return {"type": "estimate", "i": i, "t": float(e.t), "best": e.best,
@@ -258,12 +298,14 @@ class DrawSession:
             return None
         self._last_remainder = now
         r = self.recognizer.predict_remainder()
-        return {"type": "remainder", "i": len(self.t) - 1, "x": _finite_list(r["x"]),
-                "y": _finite_list(r["y"]), "server_ms": 1e3 * (time.perf_counter() - now)}
+        out = {"type": "remainder", "i": len(self.t) - 1}
+        out.update({a: _finite_list(r[a]) for a in self.model.axes})
+        out["server_ms"] = 1e3 * (time.perf_counter() - now)
+        return out
 
     def describe(self) -> dict:
         """``describe`` of the whole drawn motion (the typed environment is not given, so
         it is estimated, as ``phmm-describe`` does for features left unset)."""
-        out = self.model.describe(self.t, np.array(self.xy))
+        out = self.model.describe(self.t, np.array(self.pos))
         out["type"] = "described"
         return out

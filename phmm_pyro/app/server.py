@@ -9,7 +9,9 @@ Routes
 ``POST /api/generate.csv``  the same query -> the CSV ``phmm-generate`` writes
 ``POST /api/obstacles``     ``{"env"}`` -> the scene's obstacles
 ``POST /api/trajectory``    ``{"name", "text"}`` (an uploaded CSV) -> its checked samples
-``WS /ws/draw``             ``start`` / ``sample`` / ``end`` messages -> estimates,
+                            (``t``, ``x``, ``y`` and, for a 3-D model, ``z``)
+``WS /ws/draw``             ``start`` / ``sample`` (``t, x, y``, and ``z`` for a 3-D model) /
+                            ``end`` messages -> estimates,
                             remainders and the description (see ``static/app.js``)
 
 A user error answers ``{"error": "error: ..."}`` (HTTP 400, or an ``error`` message on the
@@ -123,7 +125,8 @@ def create_app(model: AppModel):
                                             q.get("demo_id"))
         except Exception as e:  # noqa: BLE001
             return failure(e)
-        return JSONResponse({"t": t.tolist(), "x": xy[:, 0].tolist(), "y": xy[:, 1].tolist()})
+        return JSONResponse({"t": t.tolist(),
+                             **{a: xy[:, i].tolist() for i, a in enumerate(model.axes)}})
 
     async def draw(ws):
         await ws.accept()
@@ -171,7 +174,8 @@ def create_app(model: AppModel):
                             await send({"type": "error", "on": "sample",
                                         "message": "error: no stroke started"})
                             continue
-                        out = session.sample(msg.get("t"), msg.get("x"), msg.get("y"))
+                        out = session.sample(msg.get("t"), msg.get("x"), msg.get("y"),
+                                             msg.get("z"))
                         out["seq"] = msg.get("seq")
                         await send(out)
                         # after the estimate is out: the next sample is ~16 ms away

@@ -7,14 +7,33 @@
     info: null, mode: "generate", generated: null, queryId: 0, lastError: null,
     obstacles: [], samples: [], estimates: [], remainder: null, described: null,
     strokeId: 0, firstFlag: null, rtts: [], started: null,
+    plane: 0, depths: [],  // the view (index into info.planes) and each view's drawing depth
   };
   const COLORS = ["#2563eb", "#16a34a", "#dc2626", "#9333ea", "#ea580c", "#0891b2",
                   "#ca8a04", "#db2777", "#4b5563", "#65a30d"];
   let view = { scale: 1, ox: 0, oy: 0, w: 1, h: 1 };
 
-  // ---- scene geometry: metres <-> canvas CSS pixels (equal aspect, y up) ----
+  // ---- the view: which two of the model's axes the scene shows (3-D: the third is the
+  // depth, drawn as colour; a drawn stroke lies in the plane at the chosen depth) ----
+  const axes = () => (state.info ? state.info.axes : ["x", "y"]);
+  const plane = () => (state.info ? state.info.planes[state.plane] :
+    { name: "x-y", axes: ["x", "y"], extent: [-1, -1, 1, 1], depth: null });
+  const col = (name) => axes().indexOf(name);  // a sample's coordinate index
+  function inPlane(rows) {  // samples [t, ...coords] -> the view's [us, vs]
+    const [a, b] = plane().axes.map(col);
+    return [rows.map((r) => r[1 + a]), rows.map((r) => r[1 + b])];
+  }
+  function depthValue() { return Number($("num-depth").value); }
+  function pointAt(u, v) {  // the model's coordinates of a point of the drawing plane
+    const p = plane(), c = axes().map(() => 0);
+    c[col(p.axes[0])] = u; c[col(p.axes[1])] = v;
+    if (p.depth) c[col(p.depth)] = depthValue();
+    return c;
+  }
+
+  // ---- scene geometry: metres <-> canvas CSS pixels (equal aspect, v up) ----
   function layout() {
-    const c = $("scene"), ext = state.info ? state.info.extent : [-1, -1, 1, 1];
+    const c = $("scene"), ext = plane().extent;
     const w = c.clientWidth || 600;
     const xr = ext[2] - ext[0], yr = ext[3] - ext[1];
     const h = Math.min(Math.max(w * yr / xr, 200), window.innerHeight * 0.72);
@@ -56,21 +75,24 @@
     g.clearRect(0, 0, view.w, view.h);
     drawGrid(g);
     g.fillStyle = "#9ca3af";
-    for (const b of state.obstacles) {
+    const [pa, pb] = plane().axes, depth = plane().depth;
+    if (pa === "x" && pb === "y") for (const b of state.obstacles) {  // rectangles in x-y
       const [x0, y1] = toScreen(b[0], b[1]), [x1, y0] = toScreen(b[2], b[3]);
       g.fillRect(x0, y0, x1 - x0, y1 - y0);
     }
     const res = state.generated;
     if (res && state.mode === "generate") {
-      for (const d of res.demos) polyline(g, d.x, d.y, "rgba(37,99,235,0.18)", 1.5);
+      for (const d of res.demos) polyline(g, d[pa], d[pb], "rgba(37,99,235,0.18)", 1.5);
       const tr = res.trajectory;
-      if (tr.z) drawByZ(g, tr); else polyline(g, tr.x, tr.y, "#2563eb", 2.5);
+      if (depth && tr[depth]) drawByDepth(g, tr[pa], tr[pb], tr[depth], depth);
+      else polyline(g, tr[pa], tr[pb], "#2563eb", 2.5);
       if (animation.on) drawMarker(g);
     }
     if (state.mode === "draw") {
-      const xs = state.samples.map((s) => s[1]), ys = state.samples.map((s) => s[2]);
-      polyline(g, xs, ys, "#111827", 2.5);
-      if (state.remainder) polyline(g, state.remainder.x, state.remainder.y, "#16a34a", 2, [6, 4]);
+      const [us, vs] = inPlane(state.samples);
+      polyline(g, us, vs, "#111827", 2.5);
+      const r = state.remainder;
+      if (r && r[pa]) polyline(g, r[pa], r[pb], "#16a34a", 2, [6, 4]);
     }
   }
   function drawGrid(g) {
@@ -82,15 +104,18 @@
     for (let y = Math.ceil(wy0 / step) * step; y <= wy1; y += step) {
       const [, py] = toScreen(0, y); g.beginPath(); g.moveTo(0, py); g.lineTo(view.w, py); g.stroke(); }
     g.fillStyle = "#9ca3af"; g.font = "11px system-ui";
-    g.fillText(`grid ${step} m`, 6, view.h - 6);
+    const [pa, pb] = plane().axes;
+    g.fillText(`grid ${step} m; ${pa} to the right, ${pb} up`, 6, view.h - 6);
   }
-  function drawByZ(g, tr) {  // 3-D models: x-y drawn, z as colour (blue low, red high)
-    const z = tr.z, lo = Math.min(...z), hi = Math.max(...z), span = hi - lo || 1;
-    for (let i = 1; i < tr.x.length; i++) {
-      const u = (z[i] - lo) / span;
-      polyline(g, [tr.x[i - 1], tr.x[i]], [tr.y[i - 1], tr.y[i]],
+  function drawByDepth(g, us, vs, ds, name) {  // 3-D: the depth as colour (blue low, red high)
+    const lo = Math.min(...ds), hi = Math.max(...ds), span = hi - lo || 1;
+    for (let i = 1; i < us.length; i++) {
+      const u = (ds[i] - lo) / span;
+      polyline(g, [us[i - 1], us[i]], [vs[i - 1], vs[i]],
                `rgb(${Math.round(255 * u)},60,${Math.round(255 * (1 - u))})`, 2.5);
     }
+    g.fillStyle = "#6b7280"; g.font = "11px system-ui";
+    g.fillText(`colour: ${name} from ${lo.toFixed(3)} m (blue) to ${hi.toFixed(3)} m (red)`, 6, 14);
   }
   function drawSpeed() {
     const c = $("speed"), g = c.getContext("2d"), w = c.clientWidth || 600, h = 140;
@@ -103,7 +128,8 @@
     if (drawn) {
       const s = state.samples;
       t = s.slice(1).map((p) => p[0]);
-      v = s.slice(1).map((p, i) => Math.hypot(p[1] - s[i][1], p[2] - s[i][2]) / (p[0] - s[i][0]));
+      v = s.slice(1).map((p, i) => Math.hypot(...p.slice(1).map((c, j) => c - s[i][j + 1])) /
+                                   (p[0] - s[i][0]));
     } else if (res) { t = res.trajectory.t; v = res.trajectory.speed || []; }
     if (!t || t.length < 2) { g.fillText("speed over time", 6, 14); return; }
     const tm = t[t.length - 1] || 1, vm = Math.max(...v, 1e-9);
@@ -119,11 +145,11 @@
   const animation = { on: false, start: 0 };
   function drawMarker(g) {
     const tr = state.generated.trajectory, t = tr.t, T = t[t.length - 1] || 1;
+    const [us, vs] = plane().axes.map((a) => tr[a]);
     const now = ((performance.now() - animation.start) / 1000) % T;
     let k = 0; while (k < t.length - 2 && t[k + 1] < now) k++;
     const u = Math.min(Math.max((now - t[k]) / ((t[k + 1] - t[k]) || 1), 0), 1);
-    const [px, py] = toScreen(tr.x[k] + u * (tr.x[k + 1] - tr.x[k]),
-                              tr.y[k] + u * (tr.y[k + 1] - tr.y[k]));
+    const [px, py] = toScreen(us[k] + u * (us[k + 1] - us[k]), vs[k] + u * (vs[k + 1] - vs[k]));
     g.fillStyle = "#dc2626"; g.beginPath(); g.arc(px, py, 6, 0, 2 * Math.PI); g.fill();
   }
   function tick() { if (animation.on) { draw(); requestAnimationFrame(tick); } }
@@ -319,34 +345,42 @@
     state.strokeId += 1; $("scene").dataset.strokeId = String(state.strokeId);
     send({ type: "start", sentence: $("sentence").value, env: envTexts() });
   }
-  function addSample(t, x, y) {
+  function addSample(t, coords) {  // coords: the model's axes (x, y[, z])
     if (!(t > stroke.lastT)) return;  // the recogniser needs strictly increasing time
-    stroke.lastT = t; state.samples.push([t, x, y]);
+    stroke.lastT = t; state.samples.push([t, ...coords]);
     const seq = ++stroke.seq; sent.set(seq, performance.now());
-    send({ type: "sample", seq, t, x, y });
+    const msg = { type: "sample", seq, t };
+    axes().forEach((a, i) => { msg[a] = coords[i]; });
+    send(msg);
   }
   function endStroke() {
     send({ type: "end" }); $("replay").disabled = $("download-drawn").disabled = !state.samples.length;
     stroke.done = true;
   }
   let pointer = null;
-  function pointerXY(e) {
+  function pointerXY(e) {  // the model's coordinates under the pointer, in the drawing plane
     const r = $("scene").getBoundingClientRect();
-    return toWorld(e.clientX - r.left, e.clientY - r.top);
+    return pointAt(...toWorld(e.clientX - r.left, e.clientY - r.top));
   }
   function onDown(e) {
     if (state.mode !== "draw" || replaying) return;
     e.preventDefault();
+    const p = plane();
+    if (p.depth && !Number.isFinite(depthValue())) {  // checked here: every sample needs it
+      showError(`error: the drawing plane's ${p.depth} is not a number ` +
+                `(${JSON.stringify($("num-depth").value)})`);
+      return;
+    }
     try { $("scene").setPointerCapture(e.pointerId); } catch (err) { /* synthetic pointer */ }
     pointer = { id: e.pointerId, t0: e.timeStamp };
     beginStroke();
-    const [x, y] = pointerXY(e); addSample(0, x, y); draw();
+    addSample(0, pointerXY(e)); draw();
   }
   function onMove(e) {
     if (!pointer || e.pointerId !== pointer.id) return;
     const evs = e.getCoalescedEvents ? e.getCoalescedEvents() : [];
     for (const c of evs.length ? evs : [e]) {
-      const [x, y] = pointerXY(c); addSample((c.timeStamp - pointer.t0) / 1000, x, y);
+      addSample((c.timeStamp - pointer.t0) / 1000, pointerXY(c));
     }
     requestDraw();
   }
@@ -360,10 +394,10 @@
     replaying = true; await wsReady;
     const copy = samples.slice(); beginStroke();
     const start = performance.now();
-    for (const [t, x, y] of copy) {
+    for (const [t, ...coords] of copy) {
       const wait = start + 1000 * (t - copy[0][0]) - performance.now();
       if (wait > 0) await new Promise((ok) => setTimeout(ok, wait));
-      addSample(t - copy[0][0], x, y); requestDraw();
+      addSample(t - copy[0][0], coords); requestDraw();
     }
     endStroke(); replaying = false; drawSpeed();
   }
@@ -372,10 +406,11 @@
     const res = await post("/api/trajectory", { name: file.name, text });
     if (res.error) { showError(res.error); return; }
     showError(null);
-    const samples = res.t.map((t, i) => [t, res.x[i], res.y[i]]);
+    const samples = res.t.map((t, i) => [t, ...axes().map((a) => res[a][i])]);
     replay(samples);
   }
-  const csvOf = (rows) => "t,x,y\n" + rows.map((r) => r.join(",")).join("\n") + "\n";
+  const csvOf = (rows) => ["t", ...axes()].join(",") + "\n" +
+    rows.map((r) => r.join(",")).join("\n") + "\n";
 
   // ---- mode switch and start-up ----
   function setMode(mode) {
@@ -383,10 +418,52 @@
     $("generate-tools").hidden = $("generate-readout").hidden = mode !== "generate";
     $("draw-tools").hidden = $("draw-readout").hidden = mode !== "draw";
     $("warnings").hidden = mode !== "generate"; showError(null);
-    $("hint").textContent = mode === "draw" ?
-      "Draw a motion on the scene with the mouse, a pen or a finger; it is recognised as you go." :
-      "The generated path (blue) with the nearest demonstrations (faint); grey: obstacles.";
+    showHint();
     if (mode === "generate") generate(); else { draw(); drawSpeed(); }
+  }
+  function showHint() {
+    const p = plane(), where = p.depth ? ` in the ${p.name} plane at ${p.depth} = ` +
+      `${$("num-depth").value} m` : "";
+    $("depth-row").hidden = !p.depth || state.mode !== "draw";
+    $("hint").textContent = state.mode === "draw" ?
+      `Draw a motion on the scene${where} with the mouse, a pen or a finger; it is recognised as you go.` :
+      (p.depth ? `The generated path in the ${p.name} view, ${p.depth} as colour, with the ` +
+        "nearest demonstrations (faint)." :
+        "The generated path (blue) with the nearest demonstrations (faint); grey: obstacles.");
+  }
+  function buildViews() {  // 3-D models: the view and the drawing plane's depth
+    const planes = state.info.planes, sel = $("plane");
+    $("view-controls").hidden = planes.length < 2;
+    sel.innerHTML = planes.map((p, i) => `<option value="${i}">${escapeHtml(p.name)}` +
+      `${p.depth ? ` (${escapeHtml(p.depth)} as depth)` : ""}</option>`).join("");
+    state.depths = planes.map((p) => p.depth_default);
+    const slider = $("slider-depth"), num = $("num-depth");
+    sel.addEventListener("change", () => setPlane(Number(sel.value)));
+    slider.addEventListener("input", () => { num.value = slider.value; depthChanged(); });
+    num.addEventListener("input", () => {
+      const v = Number(num.value);
+      if (num.value.trim() !== "" && Number.isFinite(v)) slider.value = v;
+      depthChanged();
+    });
+    setPlane(0, false);
+  }
+  function depthChanged() {
+    const v = depthValue();
+    if (Number.isFinite(v)) state.depths[state.plane] = v;
+    showHint();
+  }
+  function setPlane(i, redraw = true) {
+    state.plane = i; $("plane").value = String(i);
+    const p = plane(), slider = $("slider-depth"), num = $("num-depth");
+    $("scene").dataset.plane = p.name;
+    if (p.depth) {
+      $("depth-name").textContent = p.depth;
+      slider.min = p.depth_min; slider.max = p.depth_max;
+      slider.step = (p.depth_max - p.depth_min) / 400;
+      slider.value = num.value = String(state.depths[i]);
+    }
+    showHint();
+    if (redraw) { layout(); drawSpeed(); }
   }
   async function start() {
     let info;
@@ -400,7 +477,7 @@
       $("examples").appendChild(b);
     }
     if (!$("sentence").value) $("sentence").value = Object.values(info.examples)[0] || "";
-    buildEnv(); layout(); connect();
+    buildEnv(); buildViews(); layout(); connect();
     $("sentence").addEventListener("input", changed);
     for (const r of document.querySelectorAll("input[name=mode]"))
       r.addEventListener("change", () => setMode(r.value));
@@ -423,7 +500,7 @@
     await generate();  // the stream's socket opens meanwhile; generation does not need it
     $("status").textContent = "ready"; $("status").dataset.state = "ready";
   }
-  window.phmmApp = { state, toScreen, toWorld, toClient, generate, replay, setMode,
+  window.phmmApp = { state, toScreen, toWorld, toClient, generate, replay, setMode, setPlane,
                      wsReady: () => wsReady };
   start();
 })();
