@@ -210,7 +210,7 @@ def offline(system, samples, sentence, env):
     from phmm_pyro.online import OnlineRecognizer
 
     rec = OnlineRecognizer(system, env=env, sentence=sentence)
-    return [rec.update(t, x, y) for t, x, y in samples]
+    return [rec.update(t, *coords) for t, *coords in samples]  # (t, x, y[, z]) rows
 
 
 def first_settled(best: list) -> int:
@@ -301,3 +301,121 @@ def test_uploaded_trajectory_is_recognised_as_offline(page, system, held_out, tm
     assert [e["best"] for e in state["estimates"]] == [r.best for r in ref]
     assert state["estimates"][-1]["best"] == held_out.primitive
     assert page.inner_text("#message") == ""
+
+
+# ---- other models: 3-D and two environment features (each its own server; slow) ----------
+def serve_page(browser, model_file, cache):
+    """``phmm-app`` on ``model_file`` and a page on it, ready; returns (process, page,
+    page errors)."""
+    proc, url, _ = start_app(f"model_path={model_file}", cache=cache)
+    pg = browser.new_page()
+    errors = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.goto(url)
+    pg.wait_for_selector("#status[data-state=ready]", timeout=60_000)
+    return proc, pg, errors
+
+
+@pytest.mark.slow
+def test_three_d_model_drawn_in_a_plane_is_recognised_as_offline(browser, tmp_path, shots):
+    """A 3-D model (reach3d, direction3d): the view shows two axes with the third as colour;
+    a stroke drawn in the x-z plane at the chosen y streams t, x, y, z, recognised live as
+    an OnlineRecognizer in this process recognises the same samples."""
+    from test_app import _reach_demo
+
+    from phmm_pyro.cli.common import load_system
+
+    model_file = train_small(tmp_path, ["data=reach3d", "features=direction3d",
+                                        "data.n_per_primitive=4"])
+    system = load_system(model_file)[0]
+    proc, page, errors = serve_page(browser, model_file, tmp_path / "cache")
+    try:
+        info = page.evaluate("phmmApp.state.info")
+        assert page.is_visible("#view-controls")
+        options = page.eval_on_selector_all("#plane option", "os => os.map(o => o.textContent)")
+        assert [o.split()[0] for o in options] == [v["name"] for v in info["planes"]]
+        # generate: the path in the default view, with z in the trajectory for the colour
+        before = query_id(page)
+        page.fill("#sentence", "reach over the obstacle")
+        page.fill("#num-height", "0.15")
+        wait_query(page, before)
+        shown = page.evaluate("phmmApp.state.generated")
+        ref = system.generate("reach over the obstacle", {"height": 0.15})
+        np.testing.assert_allclose(shown["trajectory"]["z"], ref.trajectory["z"], rtol=1e-12)
+        page.screenshot(path=str(shots / "generate_3d.png"))
+        # draw in the x-z plane at y = 0.01
+        page.select_option("#plane", str([v["name"] for v in info["planes"]].index("x-z")))
+        assert page.get_attribute("#scene", "data-plane") == "x-z"
+        page.check("#mode-draw")
+        assert page.is_visible("#depth-row") and page.inner_text("#depth-name") == "y"
+        page.fill("#num-depth", "0.01")
+        page.fill("#sentence", "reach over the obstacle")
+        page.wait_for_timeout(200)
+        demo = _reach_demo()
+        replay_as_pointer(page, demo.t, demo.xy[:, [0, 2]])
+        state = page.evaluate("phmmApp.state")
+        samples = state["samples"]
+        assert len(samples) >= 0.9 * len(demo.t) and all(len(s) == 4 for s in samples)
+        assert {s[2] for s in samples} == {0.01}  # every sample lies in the drawing plane
+        ref = offline(system, samples, "reach over the obstacle", {"height": 0.15})
+        live = state["estimates"]
+        assert [e["best"] for e in live] == [r.best for r in ref]
+        for e, r in zip(live, ref, strict=True):
+            assert e["probabilities"] == pytest.approx(r.probabilities, rel=1e-9, abs=1e-12)
+        assert live[-1]["best"] == demo.primitive
+        assert state["remainder"] is not None and len(state["remainder"]["z"]) >= 1
+        assert state["described"]["primitive"] in system.primitives
+        # a drawing plane that is not a number: one line on the page, no stroke
+        page.fill("#num-depth", "abc")
+        strokes = state["strokeId"]
+        cx, cy = page.evaluate("phmmApp.toClient(0.1, 0.1)")
+        page.mouse.move(cx, cy)
+        page.mouse.down()
+        page.mouse.up()
+        assert page.inner_text("#message") == 'error: the drawing plane\'s y is not a number ("abc")'
+        assert page.evaluate("phmmApp.state.strokeId") == strokes
+        page.screenshot(path=str(shots / "draw_3d.png"))
+    finally:
+        page.close()
+        stop(proc)
+    assert not errors, errors
+
+
+@pytest.mark.slow
+def test_every_environment_feature_is_set_on_the_page(browser, two_feature_file, tmp_path):
+    """A two-feature own-data model (box_size, mass): each feature has its slider and field,
+    and the generated motion is the library's for the values set on both."""
+    from test_app import _train
+
+    from phmm_pyro.cli.common import load_system
+
+    model_file = _train(tmp_path, ["data=file", f"data.path={two_feature_file}"])
+    system = load_system(model_file)[0]
+    proc, page, errors = serve_page(browser, model_file, tmp_path / "cache")
+    try:
+        names = page.eval_on_selector_all("#env .feature input[type=range]",
+                                          "ss => ss.map(s => s.id)")
+        assert names == [f"slider-{n}" for n in system.env_names]
+        assert not page.is_visible("#view-controls")  # a planar model: one view
+        before = query_id(page)
+        page.fill("#sentence", "turn left slow")
+        page.fill("#num-box_size", "2.5")
+        page.fill("#num-mass", "1.4")
+        wait_query(page, before)
+        slider = page.locator("#slider-mass")  # and the slider, as a person moves it
+        before = query_id(page)
+        slider.focus()
+        page.keyboard.press("ArrowLeft")
+        wait_query(page, before)
+        mass = float(page.input_value("#num-mass"))
+        assert mass < 1.4
+        shown = page.evaluate("phmmApp.state.generated")
+        assert shown["env"] == {"box_size": 2.5, "mass": mass}
+        ref = system.generate("turn left slow", {"box_size": 2.5, "mass": mass})
+        for c in ref.trajectory.columns:
+            np.testing.assert_allclose(shown["trajectory"][c], ref.trajectory[c], rtol=1e-12,
+                                       atol=1e-12)
+    finally:
+        page.close()
+        stop(proc)
+    assert not errors, errors
