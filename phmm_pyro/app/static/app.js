@@ -108,7 +108,10 @@
     g.fillText(`grid ${step} m; ${pa} to the right, ${pb} up`, 6, view.h - 6);
   }
   function drawByDepth(g, us, vs, ds, name) {  // 3-D: the depth as colour (blue low, red high)
-    const lo = Math.min(...ds), hi = Math.max(...ds), span = hi - lo || 1;
+    // over the view's depth range (the demonstrations'), so a colour means one depth in
+    // every query and a path at constant depth has one colour
+    const p = plane(), lo = Math.min(p.depth_min, ...ds), hi = Math.max(p.depth_max, ...ds);
+    const span = hi - lo || 1;
     for (let i = 1; i < us.length; i++) {
       const u = (ds[i] - lo) / span;
       polyline(g, [us[i - 1], us[i]], [vs[i - 1], vs[i]],
