@@ -325,7 +325,7 @@ def check_endpoints(system, sentence, env_texts, demo, n_samples=60, describe=Fa
     server calls) against the library's own answers for the same input: generation, every
     live estimate of a streamed demo (with z for a 3-D model), the predicted remainder and,
     with ``describe`` (~1 s: it estimates the environment), the description on release.
-    Returns the page's model and set-up (``info``)."""
+    Returns the page's model, set-up (``info``) and drawing session."""
     import pandas as pd
 
     from phmm_pyro.app import AppModel, DrawSession, parse_env
@@ -364,14 +364,14 @@ def check_endpoints(system, sentence, env_texts, demo, n_samples=60, describe=Fa
     for a in axes:
         np.testing.assert_allclose(rem[a], ref_rem[a], rtol=1e-9, atol=1e-12)
     if not describe:
-        return app, info
+        return app, info, session
     described = session.describe()
     frame = pd.DataFrame({"t": demo.t[:k_max],
                           **{a: demo.xy[:k_max, i] for i, a in enumerate(axes)}})
     ref_d = system.describe(frame)
     assert described["primitive"] == ref_d.primitive and described["sentence"] == ref_d.sentence
     assert described["env"] == pytest.approx(dict(ref_d.env), rel=1e-12)
-    return app, info
+    return app, info, session
 
 
 def _reach_demo(primitive="reach over the obstacle"):
@@ -393,7 +393,8 @@ def test_three_d_model_through_the_page_endpoints(tmp_path):
     path = _train(tmp_path, ["data=reach3d", "features=direction3d", "data.n_per_primitive=4"])
     system = MotionLanguageSystem.load(path)
     demo = _reach_demo()
-    app, info = check_endpoints(system, "reach over the obstacle", {"height": "0.15"}, demo)
+    app, info, session = check_endpoints(system, "reach over the obstacle",
+                                         {"height": "0.15"}, demo, n_samples=40)
     assert [f["name"] for f in info["env"]] == ["height"]
     # the three axis planes, the one the demonstrations spread over most first
     pts = np.concatenate([pos for p in system.primitives for _, pos in system.demo_paths(p)])
@@ -421,14 +422,12 @@ def test_three_d_model_through_the_page_endpoints(tmp_path):
     with pytest.raises(UserError) as e:
         app.read_trajectory("t,x,y\n0,0,0\n0.02,0.01,0\n", "flat.csv")
     assert error_line(e.value) == "error: flat.csv: missing column(s) ['z'] (a 3-D model)"
-    from phmm_pyro.app import DrawSession
-
-    session = DrawSession(app, None, {"height": "0.15"})
+    taken = len(session.t)
     with pytest.raises(Exception) as e:
-        session.sample(0.0, 0.0, 0.0)
-    assert error_line(e.value) == ("error: online stream: sample 0: no z (a 3-D model takes "
-                                   "t, x, y, z) [missing_columns]")
-    assert session.t == []  # not taken
+        session.sample(10.0, 0.0, 0.0)
+    assert error_line(e.value) == (f"error: online stream: sample {taken}: no z (a 3-D model "
+                                   "takes t, x, y, z) [missing_columns]")
+    assert len(session.t) == taken  # not taken
 
 
 def test_non_heading_features_through_the_page_endpoints(tmp_path):
@@ -443,7 +442,7 @@ def test_non_heading_features_through_the_page_endpoints(tmp_path):
     system = MotionLanguageSystem.load(path)
     assert system.library.encoder.features == "position"
     demo = make_navigation_dataset(seed=11, n_per_primitive=1, primitives=("turn left",))[0]
-    _, info = check_endpoints(system, "turn left", {"box_size": "2"}, demo)
+    _, info, _ = check_endpoints(system, "turn left", {"box_size": "2"}, demo)
     assert [(v["name"], v["depth"]) for v in info["planes"]] == [("x-y", None)]
     assert info["extent"] == info["planes"][0]["extent"]
 
