@@ -74,6 +74,13 @@ class FilterBank:
         The emission is a density of t (``-log T_j`` per sample) instead of tau.
 
     The state is ``log_alpha`` (P, J, N), the log forward variable of each (p, j).
+
+    The P J chains are filtered as one left-to-right chain of P J N states whose blocks do
+    not communicate (no move from one block's last state to the next block's first: its log
+    probability is ``-inf``): :func:`~phmm_pyro.ops.hmm.filter_step` then runs on contiguous
+    1-d arrays instead of broadcasting (P, 1, N) transitions over (P, J, N) strided views,
+    the same arithmetic per state (a first state's advance term is ``-inf``, which leaves
+    its stay term unchanged).
     """
 
     def __init__(self, params: THMMParams, dt0, end_state: bool, inv_duration,
@@ -132,6 +139,14 @@ class FilterBank:
         self.log_exit = log_move[:, -1].copy()
         self.log_stay = log_stay[:, None, :]  # (P, 1, N)
         self.log_move = log_move[:, None, :-1]  # (P, 1, N - 1)
+        # The one chain of P J N states (class notes): stays, and the advances into each
+        # state (none into a block's first state).
+        P, J, N, _ = self.shape
+        self._stay_flat = np.ascontiguousarray(
+            np.broadcast_to(self.log_stay, (P, J, N))).reshape(-1)
+        into = np.full((P, J, N), -np.inf)
+        into[..., 1:] = self.log_move
+        self._move_flat = into.reshape(-1)[1:]
 
     def emissions(self, t, values):
         """Emission log-likelihoods (P, J, N) of one sample at ``t`` s since the start.
@@ -157,10 +172,11 @@ class FilterBank:
     def step(self, log_factor):
         """Advance the filter by one sample's log-factors (P, J, N)."""
         if self.log_alpha is None:
-            self.log_alpha = filter_start(log_factor)
+            flat = filter_start(log_factor).reshape(-1)
         else:
-            self.log_alpha = filter_step(self.log_alpha, self.log_stay, self.log_move,
-                                         log_factor)
+            flat = filter_step(self.log_alpha.reshape(-1), self._stay_flat, self._move_flat,
+                               log_factor.reshape(-1))
+        self.log_alpha = flat.reshape(log_factor.shape)
         return self.log_alpha
 
     def ended(self):

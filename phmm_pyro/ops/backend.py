@@ -23,6 +23,9 @@ __all__ = ["FLOOR", "exp_floor", "logaddexp", "logsumexp", "namespace", "scratch
 # instead of 0.33 ms per update).
 FLOOR = -600.0
 _FLOOR_T = torch.tensor(FLOOR, dtype=torch.float64)
+# log1p(e^-40) = 4.2e-18 < ulp(1) / 2: a correction this small leaves any |m| >= 1 unchanged
+_NEGLIGIBLE = -40.0
+_SPARSE_MIN = 64  # fewer elements: the mask and the gather cost more than they save
 
 
 def namespace(x):
@@ -89,7 +92,14 @@ def _logsumexp8(a, keepdims):
 
 
 def logaddexp(x, y):
-    """``log(exp(x) + exp(y))`` elementwise without subnormal intermediates."""
+    """``log(exp(x) + exp(y))`` elementwise without subnormal intermediates.
+
+    NumPy: ``m + log1p(exp(d))`` (``m = max(x, y)``, ``d = min(x, y) - m``) is evaluated only
+    where it can differ from ``m``: a correction below ``log1p(e^-40)`` (4e-18) rounds away
+    when added to any ``|m| >= 1``, so there ``m`` is the result bit for bit. On the online
+    forward step most pairs are hundreds of nats apart (a fifth within 40), and the
+    transcendental functions were the step's cost.
+    """
     xp = namespace(x)
     if isinstance(x, np.ndarray) and not x.flags.c_contiguous:
         # a strided slice (the forward step's x[..., 1:]) read twice costs more than a copy
@@ -98,8 +108,15 @@ def logaddexp(x, y):
     if xp is np:
         with np.errstate(invalid="ignore"):  # -inf - -inf: nan, floored (m stays -inf)
             d = np.minimum(x, y) - m
-    else:
-        d = torch.minimum(x, y) - m
+        if np.ndim(m) == 0 or m.size < _SPARSE_MIN:
+            return m + np.log1p(exp_floor(d))
+        near = d > _NEGLIGIBLE
+        near |= np.abs(m) < 1.0  # a small m keeps bits that a tiny correction changes
+        idx = np.flatnonzero(near)
+        flat = m.reshape(-1)  # m is a new contiguous array: a view, written in place
+        flat[idx] += np.log1p(exp_floor(d.reshape(-1).take(idx)))
+        return m
+    d = torch.minimum(x, y) - m
     return m + xp.log1p(exp_floor(d))
 
 
