@@ -88,21 +88,21 @@ class PositionModel:
                 raise ValueError("position model: bad start mean or covariance")
             self.start_mean, self.start_cov = sm, sc
         self._G = mean.shape[1]
-        # Grid-major tables, one row gather each per hypothesis and sample: (G, 2 D, P) the
+        # Primitive-major tables, one gather along the grid each per sample: (2 D, P, G) the
         # mean at g and its increment to g + 1 (linear interpolation), per coordinate, and
-        # (G, D (D + 1) / 2 + 1, P) the precision entries and log-normaliser at g (nearest
-        # grid point).
-        m = mean.transpose(1, 0, 2)  # (G, P, D)
-        dm = np.concatenate([np.diff(m, axis=0), np.zeros_like(m[:1])], 0)
+        # (D (D + 1) / 2 + 1, P, G) the precision entries and log-normaliser at g (nearest
+        # grid point); every slice of a gather is a contiguous (P, J) array.
+        m = mean.transpose(2, 0, 1)  # (D, P, G)
+        dm = np.concatenate([np.diff(m, axis=-1), np.zeros_like(m[..., :1])], -1)
         self._lin = np.ascontiguousarray(np.stack(
-            [a for d in range(D) for a in (m[..., d], dm[..., d])], 1))
+            [a for d in range(D) for a in (m[d], dm[d])], 0))
         # log N(r | 0, S) = W . [1, r, vec(r r^T)]: the quadratic terms (r_i r_j, i <= j,
         # the symmetric pair folded) and the constant.
         W = _weights(np.zeros(D), cov)  # (P, G, 1 + D + D^2)
         self._pairs = _pairs(D)
         quad = [W[..., 1 + D + i * D + j] + W[..., 1 + D + j * D + i] if i != j else
                 W[..., 1 + D + i * D + i] for i, j in self._pairs]
-        self._near = np.ascontiguousarray(np.stack(quad + [W[..., 0]], 1).transpose(2, 1, 0))
+        self._near = np.ascontiguousarray(np.stack(quad + [W[..., 0]], 0))
         self._start_w = None if self.start_mean is None else \
             _weights(self.start_mean, self.start_cov)  # (P, 7)
 
@@ -171,18 +171,15 @@ class PositionModel:
             raise ValueError(f"expected {self.D} displacement coordinates, got {len(disp)}")
         u = np.minimum(np.asarray(tau, dtype=np.float64), 1.0) * (self._G - 1)
         lo = u.astype(np.int64)  # u >= 0
-        w = (u - lo)[:, None]
-        # take, not fancy indexing: the same rows, ~1 us instead of ~8 per gather
-        lin = self._lin.take(lo, 0)  # (J, 2 D, P)
-        near = self._near.take(np.rint(u).astype(np.int64), 0)
-        lin = lin.reshape(len(u), self.D, 2, -1)
-        r = np.asarray(disp, dtype=np.float64)[:, None] - (lin[:, :, 0] + w[:, None] *
-                                                           lin[:, :, 1])  # (J, D, P)
-        r = [r[:, i] for i in range(self.D)]
-        out = near[:, -1]
+        w = u - lo  # (J,), broadcast over the primitives
+        # take, not fancy indexing: the same entries, ~1 us instead of ~8 per gather
+        lin = self._lin.take(lo, -1)  # (2 D, P, J)
+        near = self._near.take(np.rint(u).astype(np.int64), -1)
+        r = [disp[i] - (lin[2 * i] + w * lin[2 * i + 1]) for i in range(self.D)]
+        out = near[-1]
         for k, (i, j) in enumerate(self._pairs):
-            out = out + near[:, k] * r[i] * r[j]
-        return out.T
+            out = out + near[k] * r[i] * r[j]
+        return out
 
 
 class DemoPaths:
@@ -210,9 +207,13 @@ class DemoPaths:
         # Points are equally spaced in time over each demo's duration.
         step = self.durations / np.maximum(n - 1, 1)
         self._inv_step = 1.0 / np.where(step > 0, step, 1.0)
-        # Flat tables: one 1-d gather per coordinate and sample.
-        self._tables = [np.ascontiguousarray(self.disp[..., i]).ravel()
-                        for i in range(self.disp.shape[-1])]
+        # One flat table, one gather per sample: (2 dim, n_demos L), each coordinate's
+        # point and its increment to the next point (interpolation; 0 after the last).
+        dim = self.disp.shape[-1]
+        nxt = np.concatenate([self.disp[:, 1:], self.disp[:, -1:]], 1)
+        self._table = np.ascontiguousarray(np.stack(
+            [a for i in range(dim) for a in (self.disp[..., i], nxt[..., i] - self.disp[..., i])],
+            0).reshape(2 * dim, -1))
         self._base = np.arange(len(self.owner)) * self._L
         self._top = n - 1.0
         dim = self.disp.shape[-1]
@@ -262,12 +263,10 @@ class DemoPaths:
         u = np.minimum(t * self._inv_step, self._top)
         lo = np.minimum(u.astype(np.int64), self._L - 2)
         f = u - lo
-        i = self._base + lo
-        i1 = i + 1
+        rows = self._table.take(self._base + lo, -1)  # (2 dim, n_demos)
         sq = None
-        for c, tab in zip(disp, self._tables, strict=True):
-            c0 = tab.take(i)
-            e = c - (c0 + f * (tab.take(i1) - c0))
+        for k, c in enumerate(disp):
+            e = c - (rows[2 * k] + f * rows[2 * k + 1])
             sq = e * e if sq is None else sq + e * e
         ll = self._h * sq + self._c
         if weight is not None:
