@@ -245,13 +245,15 @@ class OnlineRecognizer:
                 self.bank.set_rate(dt / self._dt0)
                 self._dt_last = dt
                 self._weight = self.bank.rate[:, None, None]
+                self._weight_full = np.ascontiguousarray(  # (P, J, N): no broadcast per sample
+                    np.broadcast_to(self._weight, self.bank.shape[:3]))
             weight = self._weight
         trel = t - self._t0
-        lb = self.bank.emissions(trel, values)  # (P, J, N)
+        lb = self.bank.emissions(trel, values)  # (P, J, N), a new array
         if self.position_model is not None:
             self._position_update(trel, coords, weight)
         if weight is not None:  # evidence per second, not per sample
-            lb = lb * weight
+            lb = np.multiply(lb, self._weight_full, out=lb)
         self.bank.step(lb)
         self._t_prev = t
         self._n += 1

@@ -71,24 +71,27 @@ def logsumexp(a, axis=-1, keepdims: bool = False):
 
 def _logsumexp8(a, keepdims):
     """:func:`logsumexp` over a last axis of 8 (the online forward variable's states), bit
-    for bit: NumPy reduces a short last axis at ~3 us per row block, so the maximum and the
-    sum are taken as three halvings each; the sum's pairs are NumPy's own pairwise order
-    for 8 terms, ((0+1)+(2+3))+((4+5)+(6+7)), so the result is unchanged
+    for bit: NumPy reduces a short last axis at ~3 us per row block, so the rows are
+    transposed into 8 contiguous slabs and the maximum and the sum are taken as three
+    halvings each, elementwise over the slabs; the sum's pairs are NumPy's own pairwise
+    order for 8 terms, ((0+1)+(2+3))+((4+5)+(6+7)), so the result is unchanged
     (tests/test_ops.py checks it against the reduce)."""
-    m = np.maximum(a[..., 0::2], a[..., 1::2])
-    m = np.maximum(m[..., 0::2], m[..., 1::2])
-    m = np.maximum(m[..., :1], m[..., 1:])
+    s = np.ascontiguousarray(a.reshape(-1, 8).T)  # (8, rows)
+    m = np.maximum(s[0::2], s[1::2])
+    m = np.maximum(m[0::2], m[1::2])
+    m = np.maximum(m[0], m[1])
     finite = np.isfinite(m)
     ok = finite.all()
     if not ok:
         m = np.where(finite, m, 0.0)
-    e = exp_floor(a - m)
-    s = e[..., 0::2] + e[..., 1::2]
-    s = s[..., 0::2] + s[..., 1::2]
-    out = m + np.log(s[..., :1] + s[..., 1:])
+    e = exp_floor(s - m)
+    q = e[0::2] + e[1::2]
+    q = q[0::2] + q[1::2]
+    out = m + np.log(q[0] + q[1])
     if not ok:
         out[~finite] = -np.inf
-    return out if keepdims else np.squeeze(out, -1)
+    out = out.reshape(a.shape[:-1])
+    return out[..., None] if keepdims else out
 
 
 def logaddexp(x, y):
