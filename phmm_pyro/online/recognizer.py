@@ -288,7 +288,8 @@ class OnlineRecognizer:
 
     def _estimate(self, t, trel):
         alpha = self.bank.log_alpha
-        L = logsumexp(alpha, -1)  # (P, J); the first state is always reachable
+        # (P, J); the first state is always reachable
+        L = logsumexp(alpha, -1, negligible=True)
         prior = self.log_duration_prior_
         base = prior + L
         pos = self._position(self.position_weight)

@@ -12,6 +12,8 @@ docs/design.md, "One core").
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
@@ -25,7 +27,9 @@ FLOOR = -600.0
 _FLOOR_T = torch.tensor(FLOOR, dtype=torch.float64)
 # log1p(e^-40) = 4.2e-18 < ulp(1) / 2: a correction this small leaves any |m| >= 1 unchanged
 _NEGLIGIBLE = -40.0
-_SPARSE_MIN = 64  # fewer elements: the mask and the gather cost more than they save
+_SPARSE_MIN = 64
+# 7 terms below e^-42 total less than 4e-18 of the largest: below the last bit of their sum
+_NEGLIGIBLE8 = -40.0 - math.log(8.0)  # fewer elements: the mask and the gather cost more than they save
 
 
 def namespace(x):
@@ -41,11 +45,17 @@ def exp_floor(d):
     return np.exp(np.fmax(d, FLOOR))
 
 
-def logsumexp(a, axis=-1, keepdims: bool = False):
+def logsumexp(a, axis=-1, keepdims: bool = False, negligible: bool = False):
     """``log sum exp`` along ``axis``; a slice that is all ``-inf`` gives ``-inf``.
 
     Terms more than e^-600 below the slice's maximum are floored (see :func:`exp_floor`),
     which changes nothing in double precision.
+
+    ``negligible`` (NumPy, a last axis of 8): the terms more than ``40 + log(8)`` nats below
+    the maximum are left out instead of exponentiated. Their total is below 4e-18 times the
+    largest term, so the result moves by at most its last bit (tests/test_online_fast.py);
+    on the online forward variable most terms are that far below and the exponentials were
+    most of the cost.
     """
     if isinstance(a, torch.Tensor):
         m = torch.amax(a, dim=axis, keepdim=True)
@@ -57,7 +67,7 @@ def logsumexp(a, axis=-1, keepdims: bool = False):
     # NumPy: the ufuncs' own reduce (no Python wrappers: this runs on every online sample),
     # and the -inf handling only where a slice has no finite term.
     if a.shape[axis] == 8 and axis in (-1, a.ndim - 1) and a.dtype == np.float64:
-        return _logsumexp8(a, keepdims)
+        return _logsumexp8(a, keepdims, negligible)
     m = np.maximum.reduce(a, axis=axis, keepdims=True)
     finite = np.isfinite(m)
     if finite.all():
@@ -69,7 +79,7 @@ def logsumexp(a, axis=-1, keepdims: bool = False):
     return out if keepdims else np.squeeze(out, axis)
 
 
-def _logsumexp8(a, keepdims):
+def _logsumexp8(a, keepdims, negligible=False):
     """:func:`logsumexp` over a last axis of 8 (the online forward variable's states), bit
     for bit: NumPy reduces a short last axis at ~3 us per row block, so the rows are
     transposed into 8 contiguous slabs and the maximum and the sum are taken as three
@@ -84,7 +94,11 @@ def _logsumexp8(a, keepdims):
     ok = finite.all()
     if not ok:
         m = np.where(finite, m, 0.0)
-    e = exp_floor(s - m)
+    d = s - m
+    if negligible and ok:  # the maximum's own term (1) is always kept: no log(0)
+        e = np.exp(d, out=np.zeros_like(d), where=d > _NEGLIGIBLE8)
+    else:
+        e = exp_floor(d)
     q = e[0::2] + e[1::2]
     q = q[0::2] + q[1::2]
     out = m + np.log(q[0] + q[1])
