@@ -325,7 +325,7 @@ class OnlineRecognizer:
         Me = out[-1] if ended_ok else np.full(len(self.primitives), -np.inf)
         post = exp_floor(M - M.max())
         post /= post.sum()
-        b = int(np.argmax(post))
+        b = int(post.argmax())
         wj = exp_floor(joint[b] - M_hyp[b])  # posterior over duration hypotheses
         if self.time_axis == "phase":
             duration = float(wj @ self.durations_)
@@ -406,6 +406,13 @@ def check_sample(n, t_prev, t, x, y, z=None, dim=2):
         raise DemonstrationFormatError(
             "missing_columns", f"sample {n}: no z (a 3-D model takes t, x, y, z)",
             source=STREAM)
+    if dim == 2 and z is None and t_prev is not None:  # the usual sample: no dict, no loop
+        try:
+            tf, xf, yf = float(t), float(x), float(y)
+        except (TypeError, ValueError):
+            tf = math.nan  # the loop below names the bad value
+        if math.isfinite(tf) and math.isfinite(xf) and math.isfinite(yf) and tf > t_prev:
+            return tf, (xf, yf)
     vals = {"t": t, "x": x, "y": y} if z is None else {"t": t, "x": x, "y": y, "z": z}
     for k, v in vals.items():
         try:

@@ -52,6 +52,9 @@ class DisagreementRule:
     def tempered(self, log_likelihood, dt0: float) -> np.ndarray:
         """Tempered posteriors (..., P) from log-likelihoods (..., P) of the primitives."""
         z = np.asarray(log_likelihood, dtype=np.float64) * (dt0 / self.correlation_time)
+        if z.ndim == 1:  # one set of primitives (the per-sample call): the same reductions
+            z = exp_floor(z - z.max())
+            return z / z.sum()
         z = exp_floor(z - z.max(-1, keepdims=True))
         return z / z.sum(-1, keepdims=True)
 
