@@ -245,13 +245,15 @@ class OnlineRecognizer:
                 self.bank.set_rate(dt / self._dt0)
                 self._dt_last = dt
                 self._weight = self.bank.rate[:, None, None]
+                self._weight_full = np.ascontiguousarray(  # (P, J, N): no broadcast per sample
+                    np.broadcast_to(self._weight, self.bank.shape[:3]))
             weight = self._weight
         trel = t - self._t0
-        lb = self.bank.emissions(trel, values)  # (P, J, N)
+        lb = self.bank.emissions(trel, values)  # (P, J, N), a new array
         if self.position_model is not None:
             self._position_update(trel, coords, weight)
         if weight is not None:  # evidence per second, not per sample
-            lb = lb * weight
+            lb = np.multiply(lb, self._weight_full, out=lb)
         self.bank.step(lb)
         self._t_prev = t
         self._n += 1
@@ -286,7 +288,8 @@ class OnlineRecognizer:
 
     def _estimate(self, t, trel):
         alpha = self.bank.log_alpha
-        L = logsumexp(alpha, -1)  # (P, J); the first state is always reachable
+        # (P, J); the first state is always reachable
+        L = logsumexp(alpha, -1, negligible=True)
         prior = self.log_duration_prior_
         base = prior + L
         pos = self._position(self.position_weight)
@@ -322,7 +325,7 @@ class OnlineRecognizer:
         Me = out[-1] if ended_ok else np.full(len(self.primitives), -np.inf)
         post = exp_floor(M - M.max())
         post /= post.sum()
-        b = int(np.argmax(post))
+        b = int(post.argmax())
         wj = exp_floor(joint[b] - M_hyp[b])  # posterior over duration hypotheses
         if self.time_axis == "phase":
             duration = float(wj @ self.durations_)
@@ -403,6 +406,13 @@ def check_sample(n, t_prev, t, x, y, z=None, dim=2):
         raise DemonstrationFormatError(
             "missing_columns", f"sample {n}: no z (a 3-D model takes t, x, y, z)",
             source=STREAM)
+    if dim == 2 and z is None and t_prev is not None:  # the usual sample: no dict, no loop
+        try:
+            tf, xf, yf = float(t), float(x), float(y)
+        except (TypeError, ValueError):
+            tf = math.nan  # the loop below names the bad value
+        if math.isfinite(tf) and math.isfinite(xf) and math.isfinite(yf) and tf > t_prev:
+            return tf, (xf, yf)
     vals = {"t": t, "x": x, "y": y} if z is None else {"t": t, "x": x, "y": y, "z": z}
     for k, v in vals.items():
         try:
