@@ -2,22 +2,28 @@
 continuous features.
 
     python benchmarks/env_posterior.py out=env_posterior.csv [n_train=25] [n_test=9]
-        [cases=box,box_mass] [max_per_primitive=6] [folds=3] [nuts=0]
+        [cases=box,box_mass] [scenario=default] [seeds=[0]] [max_per_primitive=6]
+        [folds=3] [nuts=0]
 
-For each case, trains the default system (``model=generalized``: effects, GMM with one
-component per primitive, shared, anchored, pooled speed) on the navigation data (seed 0,
-``n_train`` demos per primitive) with the environment posterior calibrated on held-out
-folds (``env_calibration``, timed on its own), then describes ``n_test`` demos per
-primitive generated with another seed (1: never used in fitting or calibration) with
-``uncertainty=True`` (the environment unknown): the 90 % interval of each feature covers the
-true value or not. Cases: ``box`` (box_size) and ``box_mass`` (box_size and a mass that
-slows a demo down, time stretched by 0.7 + 0.3 * mass, drawn from {0.5, 1, 1.5, 2}: the
-user-style two-feature data of the tests). Per case and feature: coverage, mean interval
-width beside the training spread (std and range), the mean absolute error of the MAP and of
-the posterior mean, the calibrated temperature, training and calibration seconds and the
+For each case and seed s, trains the default system (``phmm-train``'s ``model=generalized``,
+:func:`default_model.default_settings`: per-demo reference) on the navigation data of
+``scenario`` (``default``, or ``perturbed``: phmm_experiment.py's ``PERTURBED``, other
+geometry, rate, speed, adverb factors, jitter and noise) with seed 2s, ``n_train`` demos per
+primitive, the environment posterior calibrated on held-out folds (``env_calibration``, one
+temperature per feature, timed on its own), then describes ``n_test`` demos per primitive
+generated with seed 2s + 1 (never used in fitting or calibration) with ``uncertainty=True``
+(the environment unknown): the 90 % interval of each feature covers the true value or not.
+Cases: ``box`` (box_size) and ``box_mass`` (box_size and a mass that slows a demo down,
+:func:`phmm_pyro.scenarios.navigation.with_mass`: the two-feature data of the tests). Per
+case, seed and feature: coverage, mean interval width beside the training spread (std and
+range), the mean absolute error of the MAP and of the posterior mean, the feature's
+calibrated temperature and held-out-fold coverage, training and calibration seconds and the
 median seconds per ``describe``; also on the box-sensitive primitives (the four detours)
-alone. ``nuts=N``: also NUTS at the same temperature on the first N test demos (coverage
-and seconds per describe), for the comparison of methods.
+alone. With two features, method ``scalar`` is the same posterior at one temperature for
+both (the largest: what one scalar calibrated to cover every feature gives), for the
+comparison. A second table (``*_summary.csv``) has mean +- std over the seeds. ``nuts=N``: also
+NUTS (at the largest of the temperatures: one tempered likelihood) on the first N test
+demos (coverage and seconds per describe), for the comparison of methods.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from __future__ import annotations
 import platform
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -32,69 +39,77 @@ import torch
 from omegaconf import OmegaConf
 
 DEFAULTS = {"out": None, "n_train": 25, "n_test": 9, "cases": "box,box_mass",
-            "max_per_primitive": 6, "folds": 3, "nuts": 0, "seed": 0}
-SETTINGS = dict(dependency="gmm_groups", sharing="shared",
-                phmm_kwargs=dict(parametrisation="effects", anchor=True, speed="pooled"))
+            "scenario": "default", "seeds": [0], "max_per_primitive": 6, "folds": 3,
+            "nuts": 0}
+SCENARIOS = ("default", "perturbed")
 
 
-def with_mass(dataset, seed=0, masses=(0.5, 1.0, 1.5, 2.0)):
-    """The navigation demos plus ``mass`` (as tests/conftest.py's ``with_mass``)."""
-    from phmm_pyro.data import Demonstration, DemonstrationSet
+def scenario_config(name):
+    from phmm_pyro.data.navigation import ScenarioConfig
 
-    rng = np.random.default_rng(seed)
-    out = []
-    for d in dataset:
-        m = float(rng.choice(masses))
-        out.append(Demonstration(d.demo_id, d.sentence, d.primitive, d.t * (0.7 + 0.3 * m),
-                                 d.pos, {**d.env, "mass": m}))
-    return DemonstrationSet(out)
+    if name == "default":
+        return ScenarioConfig()
+    if name == "perturbed":
+        from phmm_experiment import PERTURBED
+
+        return PERTURBED
+    raise SystemExit(f"error: unknown scenario {name!r} ({', '.join(SCENARIOS)})")
 
 
-def case_data(case, n_train, n_test):
+def case_data(case, n_train, n_test, scenario="default", seed=0):
     from phmm_pyro.data import make_navigation_dataset
+    from phmm_pyro.scenarios.navigation import with_mass
 
-    train = make_navigation_dataset(seed=0, n_per_primitive=n_train)
-    test = make_navigation_dataset(seed=1, n_per_primitive=n_test)
+    cfg = scenario_config(scenario)
+    train = make_navigation_dataset(seed=2 * seed, n_per_primitive=n_train, cfg=cfg)
+    test = make_navigation_dataset(seed=2 * seed + 1, n_per_primitive=n_test, cfg=cfg)
     if case == "box_mass":
-        train, test = with_mass(train, seed=0), with_mass(test, seed=1)
+        train, test = with_mass(train, seed=2 * seed), with_mass(test, seed=2 * seed + 1)
     elif case != "box":
         raise SystemExit(f"error: unknown case {case!r} (box, box_mass)")
     return train, test
 
 
-def run_case(case, cfg):
+def run_case(case, cfg, seed):
+    from default_model import default_settings
+
     from phmm_pyro import MotionLanguageSystem
     from phmm_pyro.data.navigation import DETOUR_PRIMITIVES
     from phmm_pyro.models import ConvergenceWarning
     from phmm_pyro.system.uncertainty import with_env_calibration
 
-    train, test = case_data(case, int(cfg.n_train), int(cfg.n_test))
+    train, test = case_data(case, int(cfg.n_train), int(cfg.n_test), str(cfg.scenario), seed)
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        system = MotionLanguageSystem.fit(train, **SETTINGS)
+        system = MotionLanguageSystem.fit(train, **default_settings())
     fit_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    with_env_calibration(system, train, {"folds": int(cfg.folds), "seed": int(cfg.seed),
+    with_env_calibration(system, train, {"folds": int(cfg.folds), "seed": int(seed),
                                          "max_per_primitive": int(cfg.max_per_primitive)})
     cal_s = time.perf_counter() - t0
     cal = system.env_posterior
-    print(f"# {case}: fit {fit_s:.1f} s, calibration {cal_s:.1f} s: {cal}", flush=True)
+    print(f"# {cfg.scenario} {case} seed {seed}: fit {fit_s:.1f} s, calibration {cal_s:.1f} "
+          f"s: {cal}", flush=True)
     names = list(train.env_names)
     records = []
     for i, d in enumerate(test):
-        for method in ("laplace", "nuts") if i < int(cfg.nuts) else ("laplace",):
+        methods = ["laplace"] + (["scalar"] if len(names) > 1 else []) + (
+            ["nuts"] if i < int(cfg.nuts) else [])
+        for method in methods:
             t1 = time.perf_counter()
             if method == "laplace":
                 r = system.describe((d.t, d.pos), uncertainty=True)
                 post = r.env_posterior
+            elif method == "scalar":  # one temperature for all: the largest, at the same MAP
+                post = _scalar(system, r, d, names, cal)
             else:
                 r = system.describe((d.t, d.pos))
                 post = _nuts(system, r, d, names, cal)
             sec = time.perf_counter() - t1
             for n in names:
                 v, true = post[n], float(d.env[n])
-                records.append({"case": case, "method": method, "feature": n,
+                records.append({"case": case, "seed": seed, "method": method, "feature": n,
                                 "primitive": d.primitive, "recognised": r.primitive,
                                 "true": true, **{k: v[k] for k in ("map", "mean", "low",
                                                                    "high")},
@@ -108,21 +123,40 @@ def run_case(case, cfg):
             if h.empty:
                 continue
             rows.append({
-                "case": case, "method": method, "feature": feature, "demos": subset,
+                "scenario": cfg.scenario, "case": case, "seed": seed, "method": method,
+                "feature": feature, "demos": subset,
                 "n": len(h), "coverage": h.covered.mean(), "mean_width": h.width.mean(),
                 "train_std": spread.std(), "train_range": spread.max() - spread.min(),
                 "map_mae": (h["map"] - h.true).abs().mean(),
                 "mean_mae": (h["mean"] - h.true).abs().mean(),
                 "recognised": (h.primitive == h.recognised).mean(),
-                "temperature": cal.temperature, "cal_coverage": cal.coverage[feature],
+                "temperature": (cal.temperature[feature] if method == "laplace"
+                                else max(cal.temperature.values())),
+                "cal_coverage": cal.coverage[feature],
                 "fit_s": fit_s, "calibration_s": cal_s,
                 "describe_s_median": h.seconds.median()})
     return rows
 
 
+def _scalar(system, r, d, names, cal):
+    """The Laplace posterior at one temperature for every feature, the largest of the
+    calibrated ones (what one scalar calibrated for every feature gives: the smallest tau
+    covering every feature), at ``r``'s MAP: the comparison with per-feature taus."""
+    from phmm_pyro.describe import env_uncertainty
+    from phmm_pyro.system.uncertainty import env_box
+
+    lib = system.library
+    z = lib.encoder.encode(d.t, d.pos)
+    seq = np.column_stack([d.t, z.values])
+    unknown = {n: np.array(env_box(system.env_ranges, n)) for n in names}
+    return env_uncertainty(lib.phmms[r.primitive], seq, r.theta[: len(lib.vocabulary)],
+                           lib.env_names, {}, unknown, r.env, calibration=cal,
+                           temperature=max(cal.temperature.values()))
+
+
 def _nuts(system, r, d, names, cal):
-    """NUTS at the calibrated temperature on the recognised primitive (the Laplace path's
-    MAP as the start), 100 draws after 100 warm-up steps."""
+    """NUTS at the calibrated temperature (the largest of the features') on the recognised
+    primitive (the Laplace path's MAP as the start), 100 draws after 100 warm-up steps."""
     from phmm_pyro.describe import env_uncertainty
     from phmm_pyro.system.uncertainty import env_box
 
@@ -135,21 +169,48 @@ def _nuts(system, r, d, names, cal):
                            method="nuts")
 
 
+SUMMARY = ["coverage", "mean_width", "map_mae", "mean_mae", "temperature", "cal_coverage",
+           "calibration_s", "fit_s", "describe_s_median"]
+
+
+def summarise(table):
+    """Mean and std over the seeds per (scenario, case, method, feature, demos)."""
+    keys = ["scenario", "case", "method", "feature", "demos"]
+    g = table.groupby(keys, sort=False)
+    out = g[SUMMARY].agg(["mean", "std"])
+    out.columns = [f"{a}_{b}" for a, b in out.columns]
+    out.insert(0, "seeds", g.size())
+    out.insert(1, "n", g["n"].sum())
+    for c in ("train_std", "train_range"):
+        out[c] = g[c].mean()
+    return out.reset_index()
+
+
 def main():
     cfg = OmegaConf.merge(OmegaConf.create(DEFAULTS), OmegaConf.from_cli())
+    if str(cfg.scenario) not in SCENARIOS:
+        raise SystemExit(f"error: unknown scenario {cfg.scenario!r} ({', '.join(SCENARIOS)})")
     torch.set_num_threads(1)
     import os
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    seeds = list(cfg.seeds) if OmegaConf.is_list(cfg.seeds) else [int(cfg.seeds)]
     rows = []
-    for case in str(cfg.cases).split(","):
-        rows += run_case(case.strip(), cfg)
+    for seed in seeds:
+        for case in str(cfg.cases).split(","):
+            rows += run_case(case.strip(), cfg, int(seed))
     table = pd.DataFrame(rows)
-    print(f"# {platform.node()}, torch {torch.__version__}, one thread, load {load:.1f}")
-    with pd.option_context("display.width", 250, "display.max_columns", 30):
+    summary = summarise(table)
+    load2 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"# {platform.node()}, torch {torch.__version__}, one thread, load {load:.1f} at "
+          f"start, {load2:.1f} at end")
+    with pd.option_context("display.width", 250, "display.max_columns", 40):
         print(table.round(3).to_string(index=False))
+        print(summary.round(3).to_string(index=False))
     if cfg.out:
         table.to_csv(cfg.out, index=False)
+        out = Path(str(cfg.out))
+        summary.to_csv(out.with_name(out.stem + "_summary.csv"), index=False)
 
 
 if __name__ == "__main__":

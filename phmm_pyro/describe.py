@@ -57,7 +57,8 @@ class Description:
         mean and central 90 % interval (:func:`env_uncertainty`).
     env_posterior : dict or None
         With ``uncertainty=True``: estimated feature -> ``{"map", "mean", "low", "high"}``,
-        and ``"_method"`` (``laplace`` or ``nuts``), ``"_temperature"``, ``"_level"``.
+        and ``"_method"`` (``laplace`` or ``nuts``), ``"_temperature"`` (feature -> the
+        likelihood temperature used), ``"_level"``.
     novel : bool
         The motion is unlike everything taught (:mod:`phmm_pyro.system.novelty`);
         ``novelty`` says why, one reason per check that fired.
@@ -143,7 +144,7 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
                     env: Mapping[str, float] | None = None,
                     unknown: Mapping[str, Sequence[float]] | None = None,
                     training_sentences: Mapping[str, Sequence[str]] | None = None,
-                    uncertainty: bool = False, temperature: float | None = None,
+                    uncertainty: bool = False, temperature=None,
                     num_samples: int = 100, seed: int = 0, refine: bool = True,
                     calibration=None, method: str | None = None,
                     novelty=None) -> Description:
@@ -164,11 +165,13 @@ def describe_motion(lib, language_model, bigram: BigramModel, t, xy,
         90 % interval per feature, by the tempered Laplace approximation or NUTS
         (``method``; ``num_samples`` draws after as many warm-up steps):
         :func:`env_uncertainty`. ``QueryError`` when no feature is unknown.
-    temperature : float, optional
-        Likelihood temperature of that posterior; default ``calibration``'s (an
-        :class:`~phmm_pyro.infer.env_posterior.EnvCalibration`, calibrated on held-out
-        folds at training time). 1 is the tHMM's own likelihood, whose intervals are far
-        too narrow (it treats the samples as independent given the states).
+    temperature : float or mapping feature -> float, optional
+        Likelihood temperature of that posterior, one for every feature or one per feature;
+        default ``calibration``'s (an
+        :class:`~phmm_pyro.infer.env_posterior.EnvCalibration`, one per feature, calibrated
+        on held-out folds at training time). 1 is the tHMM's own likelihood, whose intervals
+        are far too narrow (it treats the samples as independent given the states). NUTS
+        tempers with one number: the largest of them.
     """
     env, unknown = dict(env or {}), dict(unknown or {})
     if uncertainty and not unknown:
@@ -318,14 +321,16 @@ def refine_env(phmm, sequence, theta_words, env_names, env, unknown, start) -> t
 
 
 def env_uncertainty(phmm, sequence, theta_words, env_names, env, unknown, start,
-                    temperature: float | None = None, level: float | None = None,
+                    temperature=None, level: float | None = None,
                     num_samples: int = 100, seed: int = 0, calibration=None,
                     method: str | None = None, is_map: bool = True) -> dict:
     """Posterior of the unknown environment features of one motion under a PHMM, with a
-    uniform prior over each feature's range in ``unknown``, at ``temperature`` (default
-    ``calibration``'s): :func:`phmm_pyro.system.uncertainty.posterior_summary` (the tempered
-    Laplace approximation at the MAP ``start``, or NUTS with ``method="nuts"``). Returns
-    feature -> ``{"map", "mean", "low", "high"}`` and ``"_method"``, ``"_temperature"``,
+    uniform prior over each feature's range in ``unknown``, at ``temperature`` (one number
+    or feature -> number; default ``calibration``'s, per feature):
+    :func:`phmm_pyro.system.uncertainty.posterior_summary` (the tempered Laplace
+    approximation at the MAP ``start``, or NUTS with ``method="nuts"`` at the largest of the
+    temperatures). Returns feature -> ``{"map", "mean", "low", "high"}`` and ``"_method"``,
+    ``"_temperature"`` (feature -> temperature),
     ``"_level"``."""
     from .system.uncertainty import posterior_summary
 

@@ -23,18 +23,11 @@ def rng():
 
 
 def with_mass(dataset, masses=(0.5, 1.0, 1.5, 2.0), seed=0):
-    """A user-style dataset with two environment features: the navigation demos plus
-    ``mass`` (drawn independently of the adverb and the box), which slows a demo down (time
-    stretched by 0.7 + 0.3 * mass)."""
-    from phmm_pyro.data import Demonstration, DemonstrationSet
+    """The navigation demos plus ``mass``: :func:`phmm_pyro.scenarios.navigation.with_mass`
+    (its one home; this name stays for the tests that import it from here)."""
+    from phmm_pyro.scenarios.navigation import with_mass as add_mass
 
-    rng = np.random.default_rng(seed)
-    out = []
-    for d in dataset:
-        m = float(rng.choice(masses))
-        out.append(Demonstration(d.demo_id, d.sentence, d.primitive, d.t * (0.7 + 0.3 * m),
-                                 d.pos, {**d.env, "mass": m}))
-    return DemonstrationSet(out)
+    return add_mass(dataset, masses, seed)
 
 
 @pytest.fixture(scope="session")

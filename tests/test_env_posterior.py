@@ -123,10 +123,32 @@ def test_calibration_is_stored_and_round_trips(fitted):
     system, _, path = fitted
     cal = system.env_posterior
     assert cal is not None and cal.features == ["box_size"] and cal.method == "laplace"
-    assert np.isfinite(cal.temperature) and cal.temperature > 0
+    assert list(cal.temperature) == ["box_size"]
+    assert np.isfinite(cal.temperature["box_size"]) and cal.temperature["box_size"] > 0
     assert cal.n_demos == 12 and cal.folds == 3
     back = MotionLanguageSystem.load(path)
     assert back.env_posterior == cal
+    assert back.env_posterior.temperature == cal.temperature
+
+
+def test_an_older_file_with_one_temperature_loads_it_for_every_feature(fitted, tmp_path):
+    """Files written before per-feature calibration store one number: it loads as that
+    temperature for every calibrated feature, and describe uses it."""
+    from phmm_pyro import MotionLanguageSystem
+
+    system, train, path = fitted
+    tau = system.env_posterior.temperature["box_size"]
+
+    def edit(meta):
+        meta["env_posterior"]["temperature"] = 2.5 * tau
+
+    old = MotionLanguageSystem.load(_rewrite_meta(path, tmp_path / "old.safetensors", edit))
+    assert old.env_posterior.temperature == {"box_size": 2.5 * tau}
+    d = train.by_primitive(PRIMS[0])[1]
+    r = old.describe((d.t, d.pos), uncertainty=True)
+    ref = system.describe((d.t, d.pos), uncertainty=True, temperature=2.5 * tau)
+    assert r.env_posterior == ref.env_posterior
+    assert r.env_posterior["_temperature"] == {"box_size": 2.5 * tau}
 
 
 def _rewrite_meta(src, dst, edit):
@@ -150,7 +172,9 @@ def _rewrite_meta(src, dst, edit):
 
 @pytest.mark.parametrize("value, match", [
     (-1.0, "temperature"), (float("nan"), "temperature"), ("hot", "temperature"),
-    (0.0, "temperature")])
+    (0.0, "temperature"), ({"box_size": -2.0}, "temperature"),
+    ({"box_size": True}, "temperature"), ({"mass": 3.0}, "features"),
+    ({"box_size": 3.0, "mass": 3.0}, "features")])
 def test_a_bad_stored_temperature_is_refused(fitted, tmp_path, value, match):
     from phmm_pyro import MotionLanguageSystem
     from phmm_pyro.errors import ModelFileError
@@ -191,7 +215,7 @@ def test_describe_uncertainty_gives_map_mean_interval_and_method(fitted):
     assert plain.env_posterior is None
     post = r.env_posterior["box_size"]
     assert r.env_posterior["_method"] == "laplace"
-    assert r.env_posterior["_temperature"] == system.env_posterior.temperature
+    assert r.env_posterior["_temperature"] == system.env_posterior.temperature  # per feature
     lo, hi = system.env_ranges["box_size"]
     pad = 0.25 * (hi - lo)
     assert lo - pad <= post["low"] <= post["mean"] <= post["high"] <= hi + pad
@@ -200,7 +224,7 @@ def test_describe_uncertainty_gives_map_mean_interval_and_method(fitted):
     assert r.env_interval["box_size"] == (post["mean"], post["low"], post["high"])
     # a larger temperature widens the interval around the same MAP
     wide = system.describe((d.t, d.pos), uncertainty=True,
-                           temperature=4 * system.env_posterior.temperature)
+                           temperature=4 * system.env_posterior.temperature["box_size"])
     w = wide.env_posterior["box_size"]
     assert w["high"] - w["low"] > post["high"] - post["low"]
     assert w["map"] == pytest.approx(post["map"], abs=1e-9)
@@ -223,9 +247,10 @@ def test_phmm_describe_prints_the_posterior(fitted, tmp_path, caplog):
         res = describe(cfg)
     text = caplog.text
     v = res.env_posterior["box_size"]
-    assert "posterior:   laplace" in text and "temperature" in text
+    tau = system.env_posterior.temperature["box_size"]
+    assert "posterior:   laplace" in text and "temperature per feature" in text
     assert f"box_size: MAP {v['map']:.4g}, mean {v['mean']:.4g}, 90% interval " \
-           f"[{v['low']:.4g}, {v['high']:.4g}]" in text
+           f"[{v['low']:.4g}, {v['high']:.4g}], temperature {tau:.3g}" in text
     caplog.clear()
     cfg.uncertainty = False
     with caplog.at_level(logging.INFO, logger="phmm_pyro.cli.describe"):

@@ -6,7 +6,8 @@
 FILE.csv has columns t, x, y (and z for 3-D models): e.g. the output of ``phmm-generate``, or
 one demo of a dataset. Environment features left unset are estimated by maximum likelihood;
 ``uncertainty=true`` also prints their posterior (MAP, mean, 90 % interval, the method), at
-the likelihood temperature ``phmm-train`` calibrated and stored in the model file.
+the per-feature likelihood temperatures ``phmm-train`` calibrated and stored in the model
+file.
 A motion unlike everything taught prints ``warning: novel motion: REASON`` (one line per
 reason); ``strict=true`` refuses it instead (one ``error:`` line, exit 2).
 """
@@ -105,17 +106,19 @@ def _flag(value, name) -> bool:
 
 
 def posterior_lines(posterior) -> list[str]:
-    """The lines ``phmm-describe uncertainty=true`` prints: per unknown feature its MAP,
-    posterior mean and central interval, with the method and temperature."""
+    """The lines ``phmm-describe uncertainty=true`` prints: the method, then per unknown
+    feature its MAP, posterior mean, central interval and likelihood temperature."""
     if not posterior:
         return []
     level = f"{posterior['_level']:.0%}"
-    out = [f"posterior:   {posterior['_method']} (likelihood temperature "
-           f"{posterior['_temperature']:.3g}, {level} intervals)"]
+    tau = posterior["_temperature"]
+    out = [f"posterior:   {posterior['_method']} ({level} intervals, likelihood temperature "
+           f"per feature)"]
     for name, v in posterior.items():
         if not name.startswith("_"):
             out.append(f"  {name}: MAP {v['map']:.4g}, mean {v['mean']:.4g}, {level} "
-                       f"interval [{v['low']:.4g}, {v['high']:.4g}]")
+                       f"interval [{v['low']:.4g}, {v['high']:.4g}], temperature "
+                       f"{tau[name]:.3g}")
     return out
 
 

@@ -134,7 +134,8 @@ def _log_env_calibration(calibration) -> None:
         return
     cov = ", ".join(f"{k} {v:.0%}" for k, v in calibration.coverage.items())
     wid = ", ".join(f"{k} {v:.3g}" for k, v in calibration.mean_width.items())
-    log.info(f"      environment posterior: temperature {calibration.temperature:.3g} "
+    tau = ", ".join(f"{k} {v:.3g}" for k, v in calibration.temperature.items())
+    log.info(f"      environment posterior: temperature {tau} "
              f"({calibration.method}), calibrated on {calibration.n_demos} held-out demos of "
              f"{calibration.folds} folds in {calibration.seconds:.1f} s: 90 % intervals cover "
              f"{cov} (mean width {wid})")

@@ -3,15 +3,17 @@ Laplace approximation, truncated to the prior box, and its calibration.
 
 The tHMM treats the samples of a motion as independent given the states, so its likelihood
 in env is far more peaked than the spread of env across demonstrations warrants (untempered
-90 % intervals of the box size covered 3 of 9 held-out demos). The posterior used here is
-the power posterior ``p(env | x) ~ p(x | env)^(1/tau) U(env; low, high)``, approximated at
-its MAP (:func:`~phmm_pyro.infer.map.env_map` or :func:`newton_map`) by a normal with covariance
-``tau * (-H)^-1`` (``H`` the Hessian of the log-likelihood there, by differences of its
-values in one batched pass),
-each feature's marginal truncated to its prior range. The temperature ``tau`` is chosen on
-demonstrations held out of the fit (:func:`choose_temperature`; the library-level refit is
-:func:`phmm_pyro.system.uncertainty.calibrate_env_posterior`) and stored with the model as
-an :class:`EnvCalibration`.
+90 % intervals of the box size covered 3 of 9 held-out demos). The posterior used here is a
+normal at the MAP (:func:`~phmm_pyro.infer.map.env_map` or :func:`newton_map`) with
+covariance ``T^(1/2) (-H)^-1 T^(1/2)``: ``H`` the Hessian of the log-likelihood there (by
+differences of its values in one batched pass), ``T = diag(tau_k)`` one likelihood
+temperature per feature (each marginal variance scaled by its own tau_k, the correlation
+kept; one feature, or equal taus, is the power posterior
+``p(x | env)^(1/tau) U(env; low, high)``'s Laplace approximation), each feature's marginal
+truncated to its prior range. Feature k's interval depends on tau_k alone, so the taus are
+chosen feature by feature on demonstrations held out of the fit (:func:`choose_temperature`;
+the library-level refit is :func:`phmm_pyro.system.uncertainty.calibrate_env_posterior`) and
+stored with the model as an :class:`EnvCalibration`.
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ from scipy.special import ndtr, ndtri
 
 from .map import grid_points, score_env
 
-__all__ = ["METHODS", "EnvCalibration", "EnvLaplace", "choose_temperature", "coverage",
-           "env_laplace", "laplace_marginals", "newton_map", "truncated_normal",
+__all__ = ["METHODS", "EnvCalibration", "EnvLaplace", "check_temperature", "choose_temperature",
+           "coverage", "env_laplace", "laplace_marginals", "newton_map", "truncated_normal",
            "value_hessian"]
 
 METHODS = ("laplace", "nuts")
@@ -159,24 +161,38 @@ def env_laplace(phmm, sequence, theta_words, env_fixed, low, high, at=None,
     return EnvLaplace(m, float(ll), H, low, high)
 
 
-def laplace_marginals(lap: EnvLaplace, temperature: float = 1.0, level: float = LEVEL):
+def check_temperature(temperature, n: int) -> np.ndarray:
+    """The temperatures (n,) of ``temperature``: one number for every feature or one per
+    feature, each finite and > 0 (``ValueError`` naming the value otherwise)."""
+    t = np.asarray(temperature, dtype=np.float64)
+    if t.ndim == 0:
+        t = np.full(n, float(t))
+    if t.shape != (n,) or not (np.isfinite(t).all() and (t > 0).all()):
+        raise ValueError(f"temperature must be finite and > 0, one number or one per feature "
+                         f"({n}), got {temperature!r}")
+    return t
+
+
+def laplace_marginals(lap: EnvLaplace, temperature=1.0, level: float = LEVEL):
     """Per feature ``(map, mean, low, high)``: the central ``level`` interval and mean of
-    the marginal of ``N(map, temperature * (-H)^-1)`` truncated to the feature's prior range.
+    the marginal of ``N(map, T^(1/2) (-H)^-1 T^(1/2))`` truncated to the feature's prior
+    range, ``T = diag(temperature)`` (one number: the same for every feature; or one per
+    feature, :func:`check_temperature`): feature k's marginal variance is tau_k times the
+    untempered one, whatever the other taus.
 
     Directions in which the log-likelihood is not concave (a MAP on the edge of the box,
     a flat likelihood) get the curvature that spreads the posterior over the range (the
     eigenvalues of ``-H``, in units of the features' ranges, are floored at 1: a standard
-    deviation of at most one range, times ``sqrt(temperature)``): no NaN, and every value
+    deviation of at most one range, times ``sqrt(tau_k)``): no NaN, and every value
     inside the box."""
-    if not temperature > 0 or not np.isfinite(temperature):
-        raise ValueError(f"temperature must be finite and > 0, got {temperature!r}")
+    tau = check_temperature(temperature, len(lap.map))
     width = lap.high - lap.low
     # precision in units of each feature's range, floored, then back
     scaled = -lap.hessian * np.outer(width, width)
     w, v = np.linalg.eigh(scaled)
     w = np.maximum(w, 1.0)
-    cov = temperature * (v / w) @ v.T * np.outer(width, width)
-    sd = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
+    cov = (v / w) @ v.T * np.outer(width, width)
+    sd = np.sqrt(tau * np.clip(np.diag(cov), 1e-300, None))
     return [(float(lap.map[i]), *truncated_normal(lap.map[i], sd[i], lap.low[i],
                                                   lap.high[i], level))
             for i in range(len(lap.map))]
@@ -205,9 +221,10 @@ def truncated_normal(mu, sd, low, high, level: float = LEVEL) -> tuple[float, fl
     return mean, float(lo), float(hi)
 
 
-def coverage(pieces, truths, temperature: float, level: float = LEVEL):
+def coverage(pieces, truths, temperature, level: float = LEVEL):
     """``(covered (N, U) bool, width (N, U))`` of the tempered Laplace intervals of motions
-    ``pieces`` (EnvLaplace) with true env ``truths`` (N, U)."""
+    ``pieces`` (EnvLaplace) with true env ``truths`` (N, U), at ``temperature`` (one number
+    or one per feature)."""
     truths = np.asarray(truths, dtype=np.float64).reshape(len(pieces), -1)
     cov, wid = np.zeros(truths.shape, bool), np.zeros(truths.shape)
     for n, lap in enumerate(pieces):
@@ -221,31 +238,62 @@ TEMPERATURES = tuple(float(t) for t in np.logspace(0, 4, 49))
 
 
 def choose_temperature(pieces, truths, level: float = LEVEL, temperatures=TEMPERATURES):
-    """The smallest temperature whose ``level`` intervals cover the truth of at least
-    ``level`` of the held-out motions, feature by feature (the least covered feature
-    decides); the largest given if none does. Returns ``(temperature, coverage (U,), mean
-    width (U,))`` at it."""
+    """Per feature, the smallest temperature of ``temperatures`` whose ``level`` intervals
+    cover that feature's truth on at least ``level`` of the held-out motions (the largest
+    given if none does). Feature k's interval depends on tau_k alone
+    (:func:`laplace_marginals`), so the search is one per feature and exact. Returns
+    ``(temperature (U,), coverage (U,), mean width (U,))``, the last two at it."""
     if not len(pieces):
         raise ValueError("no held-out motion to calibrate the temperature on")
-    for tau in temperatures:
-        cov, wid = coverage(pieces, truths, tau, level)
-        if cov.mean(0).min() >= level:
+    temps = np.asarray(temperatures, dtype=np.float64)
+    U = len(pieces[0].map)
+    tau = np.full(U, temps[-1])
+    todo = np.ones(U, bool)
+    for t in temps:
+        cov, _ = coverage(pieces, truths, t, level)
+        hit = todo & (cov.mean(0) >= level)
+        tau[hit], todo = t, todo & ~hit
+        if not todo.any():
             break
-    return float(tau), cov.mean(0), wid.mean(0)
+    cov, wid = coverage(pieces, truths, tau, level)
+    return tau, cov.mean(0), wid.mean(0)
+
+
+def _temperature_entry(t, features) -> dict:
+    """The stored temperature as feature -> tau: a mapping (this version's files), or one
+    number (files before per-feature calibration: the same tau for every feature)."""
+    def number(v):
+        return not isinstance(v, bool) and isinstance(v, int | float) and np.isfinite(v) \
+            and v > 0
+
+    if isinstance(t, dict):
+        if set(t) != set(features):
+            raise ValueError(f"env_posterior: temperature is for features {sorted(t)}, the "
+                             f"calibration for {list(features)}")
+        bad = {k: v for k, v in t.items() if not number(v)}
+        if bad:
+            raise ValueError(f"env_posterior: temperature must be a finite number > 0 per "
+                             f"feature, got {bad}")
+        return {f: float(t[f]) for f in features}
+    if not number(t):
+        raise ValueError(f"env_posterior: temperature must be a finite number > 0, got {t!r}")
+    return {f: float(t) for f in features}
 
 
 @dataclass(frozen=True)
 class EnvCalibration:
     """A model's calibrated environment posterior, as stored in the model file.
 
-    ``temperature``: the likelihood temperature tau (finite, > 0); ``method``: how
-    ``describe(uncertainty=True)`` computes the posterior (``laplace``); ``level`` the
-    interval's; ``features`` the continuous environment features it was calibrated for
-    (jointly); ``folds``, ``n_demos``: the held-out folds and how many held-out motions;
-    ``coverage`` and ``mean_width``: per feature, on those motions at ``temperature``;
-    ``seconds``: the calibration's cost at training time."""
+    ``temperature``: feature -> its likelihood temperature tau_k (finite, > 0; one number
+    given is the same for every feature, as files written before per-feature calibration
+    store it); ``method``: how ``describe(uncertainty=True)`` computes the posterior
+    (``laplace``); ``level`` the interval's; ``features`` the continuous environment
+    features it was calibrated for (all unknown together); ``folds``, ``n_demos``: the
+    held-out folds and how many held-out motions; ``coverage`` and ``mean_width``: per
+    feature, on those motions at its temperature; ``seconds``: the calibration's cost at
+    training time."""
 
-    temperature: float
+    temperature: dict
     method: str = "laplace"
     level: float = LEVEL
     features: list = field(default_factory=list)
@@ -255,26 +303,42 @@ class EnvCalibration:
     mean_width: dict = field(default_factory=dict)
     seconds: float = 0.0
 
+    def __post_init__(self):
+        object.__setattr__(self, "temperature",
+                           _temperature_entry(self.temperature, list(self.features)))
+
+    def temperatures(self, names) -> np.ndarray:
+        """The temperatures (len(names),) of the features ``names`` (``ValueError`` for a
+        feature it was not calibrated for)."""
+        missing = [n for n in names if n not in self.temperature]
+        if missing:
+            raise ValueError(f"env_posterior: no temperature calibrated for {missing} (only "
+                             f"for {list(self.temperature)})")
+        return np.array([self.temperature[n] for n in names], dtype=np.float64)
+
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d) -> EnvCalibration:
-        """From :meth:`to_dict`, checked: ``ValueError`` naming the entry otherwise."""
+        """From :meth:`to_dict` (or an older file's, with one temperature), checked:
+        ``ValueError`` naming the entry otherwise."""
         if not isinstance(d, dict):
             raise ValueError(f"env_posterior: expected a mapping, got {type(d).__name__}")
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"env_posterior: unknown entries {sorted(unknown)}")
-        t = d.get("temperature")
-        if isinstance(t, bool) or not isinstance(t, int | float) or not np.isfinite(t) \
-                or t <= 0:
-            raise ValueError(f"env_posterior: temperature must be a finite number > 0, "
-                             f"got {t!r}")
+        if "temperature" not in d:
+            raise ValueError("env_posterior: no temperature")
+        features = d.get("features", [])
+        if not isinstance(features, list) or not features \
+                or not all(isinstance(f, str) for f in features):
+            raise ValueError(f"env_posterior: features must be a non-empty list of names, got "
+                             f"{features!r}")
         if d.get("method", "laplace") not in METHODS:
             raise ValueError(f"env_posterior: method {d.get('method')!r} is not one of "
                              f"{list(METHODS)}")
         lev = d.get("level", LEVEL)
         if isinstance(lev, bool) or not isinstance(lev, int | float) or not 0 < lev < 1:
             raise ValueError(f"env_posterior: level must be in (0, 1), got {lev!r}")
-        return cls(**{**d, "temperature": float(t), "level": float(lev)})
+        return cls(**{**d, "level": float(lev)})

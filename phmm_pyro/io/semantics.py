@@ -156,14 +156,14 @@ def check_semantics(system) -> None:
 
 
 def check_env_posterior(calibration, env_names) -> None:
-    """A stored environment-posterior calibration: a finite temperature > 0, for features
-    of the model (None: the file has none)."""
+    """A stored environment-posterior calibration: a finite temperature > 0 per feature,
+    for features of the model (None: the file has none)."""
     if calibration is None:
         return
     t = getattr(calibration, "temperature", None)
-    if not _number(t) or t <= 0:
+    if not isinstance(t, dict) or not all(_number(v) and v > 0 for v in t.values()):
         raise ModelFileError(f"environment posterior: temperature {t!r} is not a finite "
-                             "number > 0")
+                             "number > 0 per feature")
     extra = [f for f in calibration.features if f not in env_names]
     if extra:
         raise ModelFileError(f"environment posterior: calibrated for features {extra} the "

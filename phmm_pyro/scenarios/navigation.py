@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
+import numpy as np
+
 from ..data.navigation import (
     ADVERBS,
     PRIMITIVES,
@@ -20,12 +22,30 @@ from ..data.navigation import (
 from ..evaluation import summarise, trajectory_errors
 from .base import Scenario
 
-__all__ = ["EVALUATION_BOX_SIZES", "SEEN_BOX_SIZES", "NavigationScenario", "evaluate_baseline",
-           "evaluate_navigation", "evaluate_queries"]
+__all__ = ["EVALUATION_BOX_SIZES", "MASSES", "SEEN_BOX_SIZES", "NavigationScenario",
+           "evaluate_baseline", "evaluate_navigation", "evaluate_queries", "with_mass"]
 
 SEEN_BOX_SIZES = (1.0, 2.0, 3.0)
 """The box sizes of the demonstrations: queries at other sizes are ``extrapolated``."""
 EVALUATION_BOX_SIZES = (0.8, 1.0, 2.0, 3.0, 4.0, 5.0)
+MASSES = (0.5, 1.0, 1.5, 2.0)
+"""The masses :func:`with_mass` draws from."""
+
+
+def with_mass(dataset, masses=MASSES, seed: int = 0):
+    """A user-style dataset with two environment features: the demos plus ``mass`` (drawn
+    uniformly from ``masses``, independently of the adverb and the box, seeded), which
+    slows a demo down (its time stretched by 0.7 + 0.3 * mass). The two-feature data of the
+    tests and of benchmarks/env_posterior.py."""
+    from ..data import Demonstration, DemonstrationSet
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for d in dataset:
+        m = float(rng.choice(masses))
+        out.append(Demonstration(d.demo_id, d.sentence, d.primitive, d.t * (0.7 + 0.3 * m),
+                                 d.pos, {**d.env, "mass": m}))
+    return DemonstrationSet(out)
 
 
 class NavigationScenario(Scenario):

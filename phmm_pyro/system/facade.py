@@ -362,7 +362,8 @@ class MotionLanguageSystem:
     # Motion -> sentence -----------------------------------------------------------------------
     def describe(self, trajectory, env: Mapping[str, float] | None = None,
                  unknown: Mapping[str, Sequence[float]] | None = None,
-                 uncertainty: bool = False, temperature: float | None = None,
+                 uncertainty: bool = False,
+                 temperature: float | Mapping[str, float] | None = None,
                  num_samples: int = 100, seed: int = 0, strict: bool = False) -> Description:
         """Primitive, estimated theta and a sentence for an observed trajectory.
 
@@ -371,8 +372,9 @@ class MotionLanguageSystem:
         Environment features not in ``env`` are estimated by maximum likelihood over
         ``unknown[name]`` (default: 25 values over the training range widened by 25 %).
         ``uncertainty=True``: their posterior (``Description.env_posterior``: MAP, mean and
-        90 % interval per feature, and the method) at the calibrated temperature
-        :attr:`env_posterior` (or ``temperature``): :func:`phmm_pyro.describe.describe_motion`.
+        90 % interval per feature, and the method) at each feature's calibrated temperature
+        :attr:`env_posterior` (or ``temperature``: one number, or feature -> number):
+        :func:`phmm_pyro.describe.describe_motion`.
         ``strict=True`` refuses a novel motion (:mod:`phmm_pyro.system.novelty`).
         """
         if isinstance(trajectory, pd.DataFrame):

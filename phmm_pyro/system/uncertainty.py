@@ -8,9 +8,15 @@ posterior depends on the demo through: the tHMMs lambda_bar, fitted on many demo
 kept), and each held-out demo's env posterior is approximated by a Laplace approximation
 (:func:`~phmm_pyro.infer.env_posterior.env_laplace`) under the refitted PHMM, with every
 environment feature unknown (the joint posterior) and the words describe would choose
-(:func:`describe_words`). The
-temperature is the smallest whose 90 % intervals cover the truth of 90 % of the held-out
-demos for every feature (:func:`~phmm_pyro.infer.env_posterior.choose_temperature`).
+(:func:`describe_words`). Each
+feature's temperature is the smallest whose 90 % intervals cover that feature's truth on
+90 % of the held-out demos (:func:`~phmm_pyro.infer.env_posterior.choose_temperature`: a
+feature's interval depends on its own temperature only).
+
+NUTS samples a tempered likelihood ``p(x | env)^(1/tau)``: one scalar for all features, so
+it cannot take per-feature temperatures; given several, it runs at the largest
+(:func:`nuts_temperature`: every feature's interval at least as wide as its calibrated
+one), and says so in ``"_temperature"``.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from ..errors import QueryError
 from ..infer.env_posterior import (
     LEVEL,
     EnvCalibration,
+    check_temperature,
     choose_temperature,
     env_laplace,
     laplace_marginals,
@@ -32,8 +39,9 @@ from ..infer.env_posterior import (
 from ..infer.map import grid_points, score_env
 from ..phmm import fit_dependency
 
-__all__ = ["PAD", "calibrate_env_posterior", "describe_words", "env_box", "fold_phmms",
-           "posterior_summary", "with_env_calibration"]
+__all__ = ["PAD", "calibrate_env_posterior", "calibration_from_pieces", "describe_words",
+           "env_box", "fold_phmms", "held_out_pieces", "nuts_temperature", "posterior_summary",
+           "with_env_calibration"]
 
 PAD = 0.25
 """The prior box of an unknown feature: its training range widened by this fraction on
@@ -81,18 +89,12 @@ def describe_words(phmm, sequence, candidates, env_fixed, low, high, n_grid: int
     return candidates[int(np.argmax(best))]
 
 
-def calibrate_env_posterior(system, dataset, folds: int = 3, max_per_primitive: int = 12,
-                            seed: int = 0, level: float = LEVEL) -> EnvCalibration | None:
-    """The likelihood temperature of the env posterior, calibrated on held-out folds
-    (module docstring); None when the model has no environment feature.
-
-    ``max_per_primitive``: held-out demos scored per primitive (spread over the folds; the
-    cost is one MAP and one Hessian each)."""
+def held_out_pieces(system, dataset, folds: int = 3, max_per_primitive: int = 12,
+                    seed: int = 0) -> tuple[list, np.ndarray, int]:
+    """The Laplace pieces of the held-out demos' env posteriors (module docstring):
+    ``(pieces, truths (N, U), number of folds)``; every feature of the library unknown."""
     lib = system.library
     names = list(lib.env_names)
-    if not names:
-        return None
-    t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     low = np.array([env_box(system.env_ranges, n)[0] for n in names])
     high = np.array([env_box(system.env_ranges, n)[1] for n in names])
@@ -125,11 +127,38 @@ def calibrate_env_posterior(system, dataset, folds: int = 3, max_per_primitive: 
                 lap = env_laplace(refit[name], seq, words, nan_env, low, high)
                 pieces.append(lap)
                 truths.append([float(d.env[e]) for e in names])
+    return pieces, np.array(truths, dtype=np.float64).reshape(len(pieces), len(names)), int(k)
+
+
+def calibrate_env_posterior(system, dataset, folds: int = 3, max_per_primitive: int = 12,
+                            seed: int = 0, level: float = LEVEL) -> EnvCalibration | None:
+    """The likelihood temperature of each feature of the env posterior, calibrated on
+    held-out folds (module docstring); None when the model has no environment feature.
+
+    ``max_per_primitive``: held-out demos scored per primitive (spread over the folds; the
+    cost is one MAP and one Hessian each)."""
+    names = list(system.library.env_names)
+    if not names:
+        return None
+    t0 = time.perf_counter()
+    pieces, truths, k = held_out_pieces(system, dataset, folds, max_per_primitive, seed)
+    return calibration_from_pieces(names, pieces, truths, k, level,
+                                   time.perf_counter() - t0)
+
+
+def calibration_from_pieces(names, pieces, truths, folds: int, level: float = LEVEL,
+                            seconds: float = 0.0) -> EnvCalibration:
+    """The :class:`EnvCalibration` of features ``names`` from held-out ``pieces`` and their
+    ``truths``: per feature the temperature of
+    :func:`~phmm_pyro.infer.env_posterior.choose_temperature`, its coverage and mean width."""
+    t0 = time.perf_counter()
     tau, cov, wid = choose_temperature(pieces, truths, level)
-    return EnvCalibration(tau, "laplace", level, names, int(k), len(pieces),
-                          dict(zip(names, map(float, cov), strict=True)),
-                          dict(zip(names, map(float, wid), strict=True)),
-                          time.perf_counter() - t0)
+
+    def per(values):
+        return dict(zip(names, map(float, values), strict=True))
+
+    return EnvCalibration(per(tau), "laplace", level, list(names), int(folds), len(pieces),
+                          per(cov), per(wid), seconds + time.perf_counter() - t0)
 
 
 def with_env_calibration(system, dataset, calibrate=True):
@@ -144,29 +173,54 @@ def with_env_calibration(system, dataset, calibrate=True):
     return system
 
 
+def nuts_temperature(temperatures) -> float:
+    """The one temperature NUTS's tempered likelihood runs at for per-feature
+    ``temperatures``: the largest (no feature's interval narrower than calibrated)."""
+    return float(np.max(temperatures))
+
+
+def _temperatures(names, calibration, temperature) -> np.ndarray:
+    """Per unknown feature: ``temperature`` (one number, or feature -> number) or the
+    calibration's."""
+    if temperature is None:
+        if calibration is None:
+            raise QueryError("uncertainty=True needs a calibrated environment posterior, "
+                             "and this model has none (trained with env_calibration=false "
+                             "or by an older version): retrain, or pass temperature=")
+        try:
+            return calibration.temperatures(names)
+        except ValueError as e:
+            raise QueryError(str(e)) from None
+    if isinstance(temperature, Mapping):
+        missing = [n for n in names if n not in temperature]
+        if missing:
+            raise QueryError(f"temperature: no value for the unknown feature(s) {missing}")
+        temperature = [temperature[n] for n in names]
+    try:
+        return check_temperature(temperature, len(names))
+    except ValueError as e:
+        raise QueryError(str(e)) from None
+
+
 def posterior_summary(phmm, sequence, theta_words, env_names, env, unknown, start,
                       calibration, is_map: bool = True, method: str | None = None,
-                      level: float | None = None, temperature: float | None = None,
+                      level: float | None = None, temperature=None,
                       num_samples: int = 100, seed: int = 0) -> dict:
     """The env posterior of one motion: feature -> ``{"map", "mean", "low", "high"}`` plus
-    ``"_method"``, ``"_temperature"`` and ``"_level"``.
+    ``"_method"``, ``"_temperature"`` (feature -> the temperature used) and ``"_level"``.
 
     ``start``: the MAP (feature -> value; ``is_map=False``: not one, the MAP is then
     :func:`~phmm_pyro.infer.map.env_map`'s from the box's middle). Laplace (the calibrated
-    method) or NUTS (``method="nuts"``, ``num_samples`` draws after as many warm-up steps),
-    at the stored temperature unless ``temperature`` is given."""
+    method) or NUTS (``method="nuts"``, ``num_samples`` draws after as many warm-up steps,
+    at :func:`nuts_temperature`), at the stored per-feature temperatures unless
+    ``temperature`` (one number, or feature -> number) is given."""
     from ..infer.mcmc import env_posterior_nuts
 
     names = [n for n in env_names if n not in env]
     if not names:
         raise QueryError("uncertainty=True: every environment feature is given, none is "
                          "unknown (leave one out of env to get its posterior)")
-    if temperature is None:
-        if calibration is None:
-            raise QueryError("uncertainty=True needs a calibrated environment posterior, "
-                             "and this model has none (trained with env_calibration=false "
-                             "or by an older version): retrain, or pass temperature=")
-        temperature = calibration.temperature
+    tau = _temperatures(names, calibration, temperature)
     method = method or (calibration.method if calibration is not None else "laplace")
     level = level or (calibration.level if calibration is not None else LEVEL)
     fixed = np.array([float(env[n]) if n in env else np.nan for n in env_names])
@@ -174,19 +228,22 @@ def posterior_summary(phmm, sequence, theta_words, env_names, env, unknown, star
     high = np.array([float(np.max(unknown[n])) for n in names])
     lap = env_laplace(phmm, sequence, theta_words, fixed, low, high,
                       [float(start[n]) for n in names] if is_map else None)
-    rows = laplace_marginals(lap, temperature, level)
     if method == "nuts":
+        tau = np.full(len(names), nuts_temperature(tau))
         s = env_posterior_nuts(phmm, sequence, theta_words, low, high,
                                num_samples=num_samples, warmup_steps=num_samples, seed=seed,
                                init=np.clip(lap.map, low + 1e-6 * (high - low),
                                             high - 1e-6 * (high - low)),
-                               temperature=temperature, env_fixed=fixed)
+                               temperature=float(tau[0]), env_fixed=fixed)
         a = (1 - level) / 2
         rows = [(float(lap.map[i]), float(s[:, i].mean()), float(np.quantile(s[:, i], a)),
                  float(np.quantile(s[:, i], 1 - a))) for i in range(len(names))]
-    elif method != "laplace":
+    elif method == "laplace":
+        rows = laplace_marginals(lap, tau, level)
+    else:
         raise QueryError(f"method={method!r}: expected 'laplace' or 'nuts'")
     out = {n: dict(zip(("map", "mean", "low", "high"), r, strict=True))
            for n, r in zip(names, rows, strict=True)}
-    out["_method"], out["_temperature"], out["_level"] = method, float(temperature), level
+    out["_method"], out["_level"] = method, level
+    out["_temperature"] = dict(zip(names, map(float, tau), strict=True))
     return out
