@@ -8,18 +8,20 @@ continuous features.
 For each case and seed s, trains the default system (``phmm-train``'s ``model=generalized``,
 :func:`default_model.default_settings`: per-demo reference) on the navigation data of
 ``scenario`` (``default``, or ``perturbed``: phmm_experiment.py's ``PERTURBED``, other
-geometry, rate, speed, adverb factors, jitter and noise) with seed 2s, ``n_train`` demos per
+geometry, rate, speed, adverb factors, jitter and noise; or ``reach3d``, the 3-D reaches,
+whose feature is the obstacle height) with seed 2s, ``n_train`` demos per
 primitive, the environment posterior calibrated on held-out folds (``env_calibration``, one
 temperature per feature, timed on its own), then describes ``n_test`` demos per primitive
 generated with seed 2s + 1 (never used in fitting or calibration) with ``uncertainty=True``
 (the environment unknown): the 90 % interval of each feature covers the true value or not.
-Cases: ``box`` (box_size) and ``box_mass`` (box_size and a mass that slows a demo down,
+Cases: ``box`` (the scenario's one feature: box_size, or height) and ``box_mass`` (it and a
+mass that slows a demo down,
 :func:`phmm_pyro.scenarios.navigation.with_mass`: the two-feature data of the tests). Per
 case, seed and feature: coverage, mean interval width beside the training spread (std and
 range), the mean absolute error of the MAP and of the posterior mean, the feature's
 calibrated temperature and held-out-fold coverage, training and calibration seconds and the
-median seconds per ``describe``; also on the box-sensitive primitives (the four detours)
-alone. With two features, method ``scalar`` is the same posterior at one temperature for
+median seconds per ``describe``; also on the primitives whose path depends on that feature
+alone (``sensitive``: the four detours; reach over the obstacle). With two features, method ``scalar`` is the same posterior at one temperature for
 both (the largest: what one scalar calibrated to cover every feature gives), for the
 comparison. A second table (``*_summary.csv``) has mean +- std over the seeds. ``nuts=N``: also
 NUTS (at the largest of the temperatures: one tempered likelihood) on the first N test
@@ -41,7 +43,16 @@ from omegaconf import OmegaConf
 DEFAULTS = {"out": None, "n_train": 25, "n_test": 9, "cases": "box,box_mass",
             "scenario": "default", "seeds": [0], "max_per_primitive": 6, "folds": 3,
             "nuts": 0}
-SCENARIOS = ("default", "perturbed")
+SCENARIOS = ("default", "perturbed", "reach3d")
+
+
+def sensitive_primitives(scenario):
+    """The primitives whose path depends on the scenario's own feature (box or height)."""
+    if scenario == "reach3d":
+        return ("reach over the obstacle",)
+    from phmm_pyro.data.navigation import DETOUR_PRIMITIVES
+
+    return tuple(DETOUR_PRIMITIVES)
 
 
 def scenario_config(name):
@@ -60,9 +71,15 @@ def case_data(case, n_train, n_test, scenario="default", seed=0):
     from phmm_pyro.data import make_navigation_dataset
     from phmm_pyro.scenarios.navigation import with_mass
 
-    cfg = scenario_config(scenario)
-    train = make_navigation_dataset(seed=2 * seed, n_per_primitive=n_train, cfg=cfg)
-    test = make_navigation_dataset(seed=2 * seed + 1, n_per_primitive=n_test, cfg=cfg)
+    if scenario == "reach3d":
+        from phmm_pyro.scenarios.reach3d import make_reach_dataset
+
+        train = make_reach_dataset(seed=2 * seed, n_per_primitive=n_train)
+        test = make_reach_dataset(seed=2 * seed + 1, n_per_primitive=n_test)
+    else:
+        cfg = scenario_config(scenario)
+        train = make_navigation_dataset(seed=2 * seed, n_per_primitive=n_train, cfg=cfg)
+        test = make_navigation_dataset(seed=2 * seed + 1, n_per_primitive=n_test, cfg=cfg)
     if case == "box_mass":
         train, test = with_mass(train, seed=2 * seed), with_mass(test, seed=2 * seed + 1)
     elif case != "box":
@@ -74,7 +91,6 @@ def run_case(case, cfg, seed):
     from default_model import default_settings
 
     from phmm_pyro import MotionLanguageSystem
-    from phmm_pyro.data.navigation import DETOUR_PRIMITIVES
     from phmm_pyro.models import ConvergenceWarning
     from phmm_pyro.system.uncertainty import with_env_calibration
 
@@ -82,7 +98,7 @@ def run_case(case, cfg, seed):
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        system = MotionLanguageSystem.fit(train, **default_settings())
+        system = MotionLanguageSystem.fit(train, **default_settings(dim=train[0].dim))
     fit_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     with_env_calibration(system, train, {"folds": int(cfg.folds), "seed": int(seed),
@@ -119,7 +135,8 @@ def run_case(case, cfg, seed):
     rows = []
     for (method, feature), g in df.groupby(["method", "feature"], sort=False):
         spread = np.array([dd.env[feature] for dd in train])
-        for subset, h in (("all", g), ("detours", g[g.primitive.isin(DETOUR_PRIMITIVES)])):
+        sensitive = g[g.primitive.isin(sensitive_primitives(str(cfg.scenario)))]
+        for subset, h in (("all", g), ("sensitive", sensitive)):
             if h.empty:
                 continue
             rows.append({
@@ -196,9 +213,11 @@ def main():
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     seeds = list(cfg.seeds) if OmegaConf.is_list(cfg.seeds) else [int(cfg.seeds)]
     rows = []
-    for seed in seeds:
-        for case in str(cfg.cases).split(","):
+    for case in str(cfg.cases).split(","):  # every seed of a case, then the next case
+        for seed in seeds:
             rows += run_case(case.strip(), cfg, int(seed))
+            if cfg.out:  # what is done so far, rewritten after each (case, seed)
+                _write(pd.DataFrame(rows), str(cfg.out))
     table = pd.DataFrame(rows)
     summary = summarise(table)
     load2 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
@@ -208,9 +227,13 @@ def main():
         print(table.round(3).to_string(index=False))
         print(summary.round(3).to_string(index=False))
     if cfg.out:
-        table.to_csv(cfg.out, index=False)
-        out = Path(str(cfg.out))
-        summary.to_csv(out.with_name(out.stem + "_summary.csv"), index=False)
+        _write(table, str(cfg.out))
+
+
+def _write(table, path):
+    out = Path(path)
+    table.to_csv(out, index=False)
+    summarise(table).to_csv(out.with_name(out.stem + "_summary.csv"), index=False)
 
 
 if __name__ == "__main__":
