@@ -2,7 +2,7 @@
 continuous features.
 
     python benchmarks/env_posterior.py out=env_posterior.csv [n_train=25] [n_test=9]
-        [cases=box,box_mass] [scenario=default] [seeds=[0]] [max_per_primitive=6]
+        [cases=box,box_mass] [scenario=default] [seeds=[0]] [max_per_primitive=12]
         [folds=3] [nuts=0]
 
 For each case and seed s, trains the default system (``phmm-train``'s ``model=generalized``,
@@ -11,7 +11,8 @@ For each case and seed s, trains the default system (``phmm-train``'s ``model=ge
 geometry, rate, speed, adverb factors, jitter and noise; or ``reach3d``, the 3-D reaches,
 whose feature is the obstacle height) with seed 2s, ``n_train`` demos per
 primitive, the environment posterior calibrated on held-out folds (``env_calibration``, one
-temperature per feature, timed on its own), then describes ``n_test`` demos per primitive
+temperature per feature, timed on its own; ``folds`` and ``max_per_primitive`` default to
+``phmm-train``'s), then describes ``n_test`` demos per primitive
 generated with seed 2s + 1 (never used in fitting or calibration) with ``uncertainty=True``
 (the environment unknown): the 90 % interval of each feature covers the true value or not.
 Cases: ``box`` (the scenario's one feature: box_size, or height) and ``box_mass`` (it and a
@@ -41,7 +42,7 @@ import torch
 from omegaconf import OmegaConf
 
 DEFAULTS = {"out": None, "n_train": 25, "n_test": 9, "cases": "box,box_mass",
-            "scenario": "default", "seeds": [0], "max_per_primitive": 6, "folds": 3,
+            "scenario": "default", "seeds": [0], "max_per_primitive": 12, "folds": 3,
             "nuts": 0}
 SCENARIOS = ("default", "perturbed", "reach3d")
 
