@@ -2,8 +2,8 @@
 calibrated on the demos given (coverage of central intervals of the grid posterior).
 
 What ``phmm-train`` stores and ``describe(uncertainty=True)`` uses is calibrated differently:
-on demos held out of the dependency fit, for every feature jointly, for the Laplace
-approximation (:func:`phmm_pyro.system.uncertainty.calibrate_env_posterior`,
+on demos held out of the dependency fit, every feature unknown, one temperature per feature,
+for the Laplace approximation (:func:`phmm_pyro.system.uncertainty.calibrate_env_posterior`,
 :mod:`phmm_pyro.infer.env_posterior`); this grid version stays for the NUTS tests."""
 
 from __future__ import annotations
