@@ -45,8 +45,8 @@ evaluate: auto
 cv_folds: 5             # stratified k-fold by demonstration within each primitive
 verbose: false          # true: EM progress bars
 # calibrate the environment posterior of describe uncertainty=true on held-out folds (a
-# likelihood temperature stored in the model file); false: skip (describe then refuses
-# uncertainty=true); or {folds: 3, max_per_primitive: 6, seed: 0}
+# likelihood temperature per feature, stored in the model file); false: skip (describe refuses
+# uncertainty=true); or {folds: 3, max_per_primitive: 12, seed: 0}
 env_calibration: true
 paper_figures: false    # experiment=paper turns it on
 hydra:
