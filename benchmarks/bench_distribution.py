@@ -5,8 +5,9 @@
 
 Times, for a single model and for a batch of 100 (the PHMM's many-theta case), the
 construction with ``validate_args=False`` and ``True`` (the parameter constraints: the
-positive-definite check of the covariances dominates) and ``log_prob`` of one 100-step
-sequence (which always checks the value for NaN / infinities). Median over ``repeats``
+positive-definite check of the covariances dominates), ``log_prob`` of one 100-step
+sequence (which always checks the value for NaN / infinities) and ``log_prob`` with its
+gradient with respect to the means (``log_prob_grad_ms``: the autograd path). Median over ``repeats``
 calls, in ms, CPU time of this process (steadier than wall clock on a shared machine).
 With ``baseline`` the same rows come from another checkout's library (e.g. the code before
 the change) in a subprocess, in the same run. Prints the table and writes it to ``out``.
@@ -65,6 +66,13 @@ def measure(repeats: int) -> list[dict]:
             row[f"construct_validate_{v}_ms"] = cpu_ms(
                 lambda v=v, p=p: Dist(p, duration=T, validate_args=v), repeats)
         row["log_prob_ms"] = cpu_ms(lambda d=d, x=x: d.log_prob(x), max(repeats // 5, 3))
+
+        def with_gradient(p=p, x=x):
+            means = p.means.clone().requires_grad_(True)
+            lp = Dist(p._replace(means=means), duration=T, validate_args=False).log_prob(x)
+            torch.autograd.grad(lp.sum(), means)
+
+        row["log_prob_grad_ms"] = cpu_ms(with_gradient, max(repeats // 5, 3))
         rows.append(row)
     return rows
 

@@ -122,19 +122,10 @@ def test_online_equals_offline_filter_and_textbook_likelihood(case):
 
 
 @pytest.mark.parametrize("case", list(CASES), ids=lambda c: f"{c[0]}-{c[1]}")
-def test_online_equals_offline_score(case, request):
-    """The ended likelihood equals ``TimeBasedHMM.score`` of the causal features, to 1e-8."""
-    if case == ("navigation", "curvature"):
-        # Measured: on this demo the online value equals the textbook recursion above
-        # (-5065.785), and so does that recursion run on the offline model's own
-        # emissions (component_log_prob), but TimeBasedHMM.score (and
-        # distribution().log_prob) give -5813.655, and -inf on the 10- to 40-sample
-        # prefixes where the recursion gives about -1400: the offline recursion
-        # underflows when one sample's emissions spread over thousands of nats (a
-        # curvature spike), the online log-space one does not (reported; ops/ and
-        # distributions/ are not this change's to edit).
-        request.applymarker(pytest.mark.xfail(strict=True, reason="offline score departs "
-                                              "from the textbook recursion on curvature"))
+def test_online_equals_offline_score(case):
+    """The ended likelihood equals ``TimeBasedHMM.score`` of the causal features, to 1e-8
+    (on curvature too, whose spikes spread one sample's emissions over thousands of nats:
+    tests/test_underflow.py)."""
     system, d, T, rec, e, feats, _ = _exact_stream(case)
     seq = np.column_stack([d.t, feats])
     for p in rec.primitives:

@@ -1,19 +1,23 @@
 """The tHMM as a ``pyro.distributions`` hidden Markov model over whole observation sequences.
 
-A subclass of :class:`pyro.distributions.hmm.HiddenMarkovModel` whose likelihood is computed
-by :class:`pyro.distributions.DiscreteHMM` (a parallel scan over time) in the textbook
-convention, with the Gaussian-mixture emissions and the end-state factors as per-state
-log-factors (see :mod:`phmm_pyro.ops.thmm` for why the exit never enters the matrix).
+A subclass of :class:`pyro.distributions.hmm.HiddenMarkovModel` whose likelihood is the
+textbook recursion's, :func:`~phmm_pyro.ops.partition.log_partition` (exact whatever the
+range of the emissions, differentiable), with the Gaussian-mixture emissions and the
+end-state factors as per-state log-factors (see :mod:`phmm_pyro.ops.thmm` for why the exit
+never enters the matrix). Pyro's ``DiscreteHMM`` is not used for it: its parallel scan
+underflows on a curvature spike (``-inf``, or hundreds of nats too low; see
+:mod:`phmm_pyro.ops.partition`).
 """
 
 from __future__ import annotations
 
 import torch
-from pyro.distributions import Categorical, DiscreteHMM, Unit, constraints
+from pyro.distributions import Categorical, constraints
 from pyro.distributions.hmm import HiddenMarkovModel
 
 from ..ops.chain import stay_of
 from ..ops.hmm import filter_start, filter_step
+from ..ops.partition import log_partition
 from ..ops.thmm import THMMParams, hmm_factors, left_to_right_mask
 from .paths import backward_messages, emissions_for_paths, path_moments, state_marginals
 
@@ -49,18 +53,6 @@ class _TransitionRows(constraints.Constraint):
 _WEIGHTS = constraints.independent(constraints.simplex, 1)
 _MEANS = constraints.independent(constraints.real, 3)
 _COVS = constraints.independent(constraints.positive_definite, 2)
-
-
-def _discrete_hmm(log_init, log_trans, log_factors):
-    """Pyro's ``DiscreteHMM`` of the textbook factors (B sequences). Pyro applies one
-    transition before the first observation: the initial distribution goes in every row of
-    the time-0 matrix (docs/design.md section 5)."""
-    B, T, N = log_factors.shape
-    trans = log_trans[:, None].expand(B, T, N, N).clone()
-    trans[:, 0] = log_init[:, None, :].expand(B, N, N)
-    return DiscreteHMM(torch.zeros(B, N, dtype=log_factors.dtype,
-                                   device=log_factors.device), trans,
-                       Unit(log_factor=log_factors))
 
 
 class TimeBasedHMMDistribution(HiddenMarkovModel):
@@ -195,7 +187,7 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
         log_init, log_trans, log_factors, offset, _ = hmm_factors(
             p, x, lengths, self.end_state if end_state is None else end_state,
             terminal=terminal)
-        return batch, p, log_init, log_trans, log_factors, offset
+        return batch, p, log_init, log_trans, log_factors, offset, lengths
 
     # Distribution API ----------------------------------------------------------------------
     def _validate_sample(self, value):
@@ -222,11 +214,8 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
         """``log p(o_{1:T})``, shape ``broadcast(value.shape[:-2], batch_shape)``."""
         if self._validate_args:
             self._validate_sample(value)
-        batch, _, log_init, log_trans, log_factors, offset = self._flat(value)
-        B, T, _ = log_factors.shape
-        hmm = _discrete_hmm(log_init, log_trans, log_factors)
-        lp = hmm.log_prob(log_factors.new_empty(B, T, 0)) + offset
-        return lp.reshape(batch)
+        batch, _, log_init, log_trans, log_factors, offset, lengths = self._flat(value)
+        return (log_partition(log_init, log_trans, log_factors, lengths) + offset).reshape(batch)
 
     def filter(self, value, every_step: bool = False):
         """Posterior over the state after a prefix ``value`` (..., T, D) of a sequence.
@@ -243,8 +232,8 @@ class TimeBasedHMMDistribution(HiddenMarkovModel):
         if self.lengths is not None:
             raise ValueError("filter takes whole prefixes; build the distribution without "
                              "lengths")
-        batch, p, _, _, log_factors, _ = self._flat(value, terminal=False, any_length=True,
-                                                    end_state=False)
+        batch, p, _, _, log_factors, _, _ = self._flat(value, terminal=False,
+                                                       any_length=True, end_state=False)
         N = self.n_states
         band = left_to_right_mask(N, p.trans.device)
         if bool((p.trans.masked_fill(band, 0.0) != 0).any()):

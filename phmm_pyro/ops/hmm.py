@@ -14,13 +14,13 @@ Shapes: B sequences, T steps, N states. ``log_init`` (N,) or (B, N); ``log_trans
 from __future__ import annotations
 
 import contextlib
-import math
 from typing import NamedTuple
 
 import numpy as np
 import torch
 
 from .backend import logaddexp, namespace, scratch
+from .hmm_log import log_space_posteriors
 from .packing import time_major
 
 __all__ = [
@@ -100,7 +100,11 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
     ``PackedSequence``): the rows of step t are the sequences still running, so each step
     reads and writes one contiguous block and no work is spent on padding. A left-to-right
     chain (every transition a stay or an advance by one, as in every tHMM) takes O(N) per
-    step instead of a matrix product (see :func:`_scaled_recursion`).
+    step instead of a matrix product (see :func:`_scaled_recursion`). One scale per step
+    loses paths more than ~1e-308 below the step's total, which may matter later: where
+    the scales do not certify the result (``_SAFE_GAP``), the sequence is recomputed in log
+    space (:func:`~phmm_pyro.ops.hmm_log.log_space_posteriors`), so the result is exact
+    whatever the factors' range.
 
     Parameters
     ----------
@@ -147,21 +151,16 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
     m = m.masked_fill_(~torch.isfinite(m), 0.0)
     bP = bP.sub_(m[:, None]).exp_()
     band = _band(A)
-    args = (pi, bP, last_row, b_idx, A if band is None else band)
+    args = (pi, bP, last_row, b_idx, A if band is None else band, _certified_gap(A, lens))
     if backend == "numpy":
         out = _scaled_recursion(*_to_numpy(args), n_active, posteriors, work)
-        alpha, beta, c, w = (None if v is None else torch.from_numpy(v).to(device)
-                             for v in out)
+        alpha, beta, c, w, lost = (None if v is None else torch.from_numpy(v).to(device)
+                                   for v in out)
     else:
         with single_thread():
-            alpha, beta, c, w = _scaled_recursion(*args, n_active, posteriors, work)
-    # Sequences whose scaled forward mass collapsed at some step (c below _UNDERFLOW, zero or
-    # NaN): paths the scaled recursion dropped earlier (weight below ~1e-308) may then matter,
-    # so they are recomputed in log space (a sequence scored under another primitive's model).
-    flagged = torch.zeros(B, dtype=torch.bool, device=device)
-    flagged[b_idx[~(c > _UNDERFLOW)]] = True
-    log_c = c.clamp_min(torch.finfo(dtype).tiny).log_()
-    ll = torch.zeros(B, dtype=dtype, device=device).index_add_(0, b_idx, log_c.add_(m))
+            alpha, beta, c, w, lost = _scaled_recursion(*args, n_active, posteriors, work)
+    # c >= tiny (floored in the recursion): log c is finite, or NaN from a NaN factor.
+    ll = torch.zeros(B, dtype=dtype, device=device).index_add_(0, b_idx, c.log().add_(m))
     gamma = xi = None
     if posteriors:
         gamma = scratch(work, "fb.gamma", (B * T, N), L).zero_()
@@ -174,10 +173,10 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
                 0, b_idx[n0:], a_pad[rows[n0:] - 1][:, :, None] * w[n0:, None, :]) * A
         else:
             xi = _band_xi(gamma, lens, *band)
-    if bool(flagged.any()):
-        rows = torch.nonzero(flagged)[:, 0]
-        ll_fb, g, x = _log_space_posteriors(log_init[order][rows], log_trans[order][rows],
-                                            L[rows], lens[rows], posteriors)
+    if bool(lost.any()):
+        rows = torch.nonzero(lost)[:, 0]
+        ll_fb, g, x = log_space_posteriors(log_init[order][rows], log_trans[order][rows],
+                                           L[rows], lens[rows], posteriors)
         ll[rows] = ll_fb
         if posteriors:
             gamma[rows], xi[rows] = g, x
@@ -187,6 +186,24 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
             raise FloatingPointError("forward-backward: non-finite posteriors")
         gamma, xi = gamma[inverse], xi[inverse]
     return Posterior(ll[inverse], gamma, xi)
+
+
+# The scaled recursion is exact (to rounding) where -sum_t log c_t, over a sequence, stays
+# below this many nats. It keeps one scale per step, so a state's forward value below
+# ~1e-308 (e^-708) of the step's total is lost (or loses digits, subnormal); that path may
+# still dominate later, as on a curvature spike that makes the likeliest state unreachable.
+# A lost path's later factors are each at most 1 (emissions are divided by their maximum,
+# rows stochastic), the kept paths' product is prod_{s>t} c_s, so the loss relative to the
+# result is at most ~N T e^-708 e^gap: below e^-90 with gap < 600 (N T < e^15). A per-step
+# threshold misses a collapse spread over many steps (e.g. 1e-20 a step for 40 steps).
+_SAFE_GAP = 600.0
+
+
+def _certified_gap(A, lens):
+    """``-_SAFE_GAP`` (B,), less the log of the largest transition row sum (per step) where
+    a row sums to more than one (then a lost path's factors are bounded by it, not 1)."""
+    excess = torch.log(A.sum(-1).amax(-1)).clamp_min(0.0)  # (1 or B,)
+    return -_SAFE_GAP + excess * lens
 
 
 def _to_numpy(args):
@@ -223,44 +240,12 @@ def _band_xi(gamma, lens, stay, move):
     return xi
 
 
-# A step whose scaled forward mass falls below this flags its sequence for the exact
-# log-space recursion (see forward_backward).
-_UNDERFLOW = 1e-100
-
-
-def _log_space_posteriors(log_init, log_trans, L, lens, posteriors=True):
-    """Textbook log-space forward-backward (slower, exact): the fallback for the rare
-    sequences the scaled recursion flags. Returns log Z (B,), gamma (B, T, N) and summed
-    xi (B, N, N) (both ``None`` without ``posteriors``)."""
-    B, T, N = L.shape
-    steps = torch.arange(T, device=L.device)
-    active = steps[None, :] < lens[:, None]
-    la = torch.full_like(L, -math.inf)
-    la[:, 0] = log_init + L[:, 0]
-    for t in range(1, T):
-        nxt = torch.logsumexp(la[:, t - 1, :, None] + log_trans, 1) + L[:, t]
-        la[:, t] = torch.where(active[:, t, None], nxt, la[:, t - 1])
-    logz = torch.logsumexp(la[torch.arange(B), lens - 1], -1)
-    if not posteriors:
-        return logz, None, None
-    lb = torch.zeros_like(L)
-    for t in range(T - 2, -1, -1):
-        prev = torch.logsumexp(log_trans + (L[:, t + 1] + lb[:, t + 1])[:, None, :], -1)
-        lb[:, t] = torch.where(active[:, t + 1, None], prev, lb[:, t + 1])
-    possible = torch.isfinite(logz)
-    logz_safe = torch.where(possible, logz, torch.zeros_like(logz))
-    gamma = torch.exp(la + lb - logz_safe[:, None, None]) * (active & possible[:, None])[..., None]
-    lxi = (la[:, :-1, :, None] + log_trans[:, None] + (L[:, 1:] + lb[:, 1:])[:, :, None, :]
-           - logz_safe[:, None, None, None])
-    xi = (torch.exp(lxi) * (active[:, 1:] & possible[:, None])[..., None, None]).sum(1)
-    return logz, gamma, xi
-
-
-def _scaled_recursion(pi, b, last_row, b_idx, trans, n_active, posteriors=True, work=None):
+def _scaled_recursion(pi, b, last_row, b_idx, trans, floor_gap, n_active, posteriors=True,
+                      work=None):
     """Scaled recursions on the packed emission factors ``b`` (R, N) (divided by their
     per-step maximum), NumPy or torch alike: the rows of step t are ``n_active[t]``
-    sequences, longest first. Returns alpha, beta (R, N), c (R,) and, for a dense chain,
-    w = b beta / c (else ``None``). ``last_row`` (B,): each sequence's last row.
+    sequences, longest first. Returns alpha, beta (R, N), c (R,), for a dense chain
+    w = b beta / c (else ``None``), and ``lost``. ``last_row`` (B,): each sequence's last row.
 
     ``trans`` is ``A`` (1 or B, N, N) (one matrix for all: a BLAS product per step) or,
     for a left-to-right chain, its ``(stay, move)`` diagonals. Then each step works on
@@ -268,8 +253,10 @@ def _scaled_recursion(pi, b, last_row, b_idx, trans, n_active, posteriors=True, 
     an elementwise product, the advance the same product shifted by one, whose factor
     into each sequence's first state is zero (the matrix product of the dense chain only
     adds zeros to the same numbers). No checks run inside the loop (it is overhead-bound):
-    a step whose forward mass underflows yields c ~ 0 for that sequence, whose posteriors
-    the caller recomputes in log space. ``work``: see :func:`forward_backward`.
+    ``floor_gap`` (B,) is the least ``sum_t log c_t`` that certifies a sequence; the last
+    value returned, ``lost`` (B,) bool, marks those below it, which get no backward pass
+    and whose posteriors the caller recomputes in log space. ``work``: see
+    :func:`forward_backward`.
     """
     xp = namespace(b)
     R, N = b.shape
@@ -325,12 +312,11 @@ def _scaled_recursion(pi, b, last_row, b_idx, trans, n_active, posteriors=True, 
             # shift would carry a NaN into the next sequence); such a c flags it anyway.
             floor(s)
             xp.divide(a2, s[:, None], out=a2)
+        lost = _lost(c, b_idx, floor_gap, xp)
         if not posteriors:
-            return alpha.reshape(R, N), None, c, None
+            return alpha.reshape(R, N), None, c, None, lost
         # The sequences the caller recomputes get no backward pass (b / c = 0): an overflow
         # in them cannot reach a neighbour through the shift.
-        lost = _zeros(b, (B,)) > 0
-        lost[b_idx[~(c > _UNDERFLOW)]] = True
         b_over_c = xp.divide(b, c[:, None], out=scratch(work, "fb.bc", (R, N), b))
         if bool(lost.any()):
             b_over_c[lost[b_idx]] = 0.0
@@ -346,7 +332,18 @@ def _scaled_recursion(pi, b, last_row, b_idx, trans, n_active, posteriors=True, 
             wt = mul(bc[o:o + k], beta[o:o + k], out=wbuf[:k] if w is None else w[o:o + k])
             backward(wt, n, beta[off[t] * N:off[t] * N + k])
     return (alpha.reshape(R, N), beta.reshape(R, N), c,
-            None if w is None else w.reshape(R, N))
+            None if w is None else w.reshape(R, N), lost)
+
+
+def _lost(c, b_idx, floor_gap, xp):
+    """(B,) bool: the sequences whose ``sum_t log c_t`` is not above ``floor_gap`` (B,)
+    (see ``_SAFE_GAP``; NaN included): the caller recomputes them in log space, and they get
+    no backward pass here (their backward values could overflow)."""
+    B = len(floor_gap)
+    if xp is np:
+        return ~(np.bincount(b_idx, weights=np.log(c), minlength=B) > floor_gap)
+    gap = torch.zeros(B, dtype=c.dtype, device=c.device).index_add_(0, b_idx, c.log())
+    return ~(gap > floor_gap)
 
 
 def _zeros(like, shape):
@@ -365,30 +362,31 @@ def posteriors_discrete_hmm(log_init, log_trans, log_factors, lengths=None,
     emission log-factors enter as ``dist.Unit(log_factor=L)``; ``d logZ / dL = gamma`` and the
     gradient with respect to the (normalised) transition logits is ``xi``. Padded steps get
     zero log-factors (the stochastic matrix then sums them out) and are masked afterwards.
-    Sequences on which Pyro's gradient loses mass (see the comment in the code) are
-    recomputed by :func:`forward_backward`. Slower than :func:`forward_backward` on CPU (log-space parallel scan, O(T N^3) work but
-    logarithmic depth in T); the ``pyro`` E-step backend. ``posteriors=False`` returns the
-    log-likelihood only (no autograd; ``gamma`` and ``xi`` are ``None``).
+    Pyro's scan is not exact where the factors span thousands of nats (see the comments in
+    the code): every sequence's logZ is checked against :func:`forward_backward`'s exact
+    one, which is returned, and the sequences where Pyro's logZ or gradient is wrong get
+    that recursion's posteriors. Slower than :func:`forward_backward` on CPU (log-space
+    parallel scan, O(T N^3) work but logarithmic depth in T); the ``pyro`` E-step backend.
+    ``posteriors=False`` returns the exact log-likelihood only (no Pyro scan then).
     """
     import pyro.distributions as dist
 
     log_init, log_trans, log_factors, lengths = _prepare(log_init, log_trans, log_factors,
                                                          lengths)
+    exact = forward_backward(log_init, log_trans, log_factors, lengths,
+                             posteriors=False).log_likelihood
+    if not posteriors:
+        return Posterior(exact, None, None)
     B, T, N = log_factors.shape
     steps = torch.arange(T, device=log_factors.device)
     mask = (steps[None, :] < lengths[:, None]).to(log_factors.dtype)  # (B, T)
-    with torch.set_grad_enabled(posteriors):
-        L = (log_factors.detach() * mask[..., None]).requires_grad_(posteriors)
+    with torch.enable_grad():
+        L = (log_factors.detach() * mask[..., None]).requires_grad_(True)
         trans = log_trans.detach()[:, None].expand(B, T, N, N).clone()
         trans[:, 0] = log_init.detach()[:, None, :].expand(B, N, N)
-        trans = trans.requires_grad_(posteriors)
-        hmm = dist.DiscreteHMM(
-            torch.zeros(B, N, dtype=L.dtype, device=L.device), trans,
-            dist.Unit(log_factor=L),
-        )
+        hmm = dist.DiscreteHMM(torch.zeros(B, N, dtype=L.dtype, device=L.device),
+                               trans.requires_grad_(True), dist.Unit(log_factor=L))
         logz = hmm.log_prob(torch.empty(B, T, 0, dtype=L.dtype, device=L.device))
-        if not posteriors:
-            return Posterior(logz.detach(), None, None)
         # Differentiate with respect to the logits DiscreteHMM actually uses (it renormalises
         # every row; the gradient through that log-softmax would not be xi).
         norm_trans = hmm.transition_logits
@@ -399,19 +397,20 @@ def posteriors_discrete_hmm(log_init, log_trans, log_factors, lengths=None,
             gamma, xi_t = torch.zeros_like(L), torch.zeros_like(norm_trans)
     gamma = (gamma * mask[..., None]).detach()
     xi = (xi_t[:, 1:] * mask[:, 1:, None, None]).sum(1).detach()
-    # Pyro's log-matmul-exp shifts rows and columns separately and its safe_log clamps the
-    # backward at finfo.eps, so on sequences with a wide range of factors the gradient (not
-    # logZ) loses mass even in float64: posteriors no longer sum to one (seen on 1 of 6
-    # navigation demos). Such sequences are detected and recomputed by the exact recursion.
+    # The scan's log-matmul-exp shifts rows and columns separately, so a product whose
+    # maxima sit at different inner states underflows: on a curvature spike logZ came out
+    # -inf or hundreds of nats low (its gradient then the posterior of the paths it kept).
+    # Its safe_log also clamps the backward at finfo.eps, so the gradient alone can lose
+    # mass (posteriors not summing to one: seen on 1 of 6 navigation demos).
     bad = ((gamma.sum(-1) - 1).abs() > 1e-9) & (mask > 0) & torch.isfinite(logz)[:, None]
     bad = bad.any(-1) | ((xi.sum((-1, -2)) - (lengths - 1)).abs() > 1e-9 * lengths) & \
-        torch.isfinite(logz)
+        torch.isfinite(logz) | ~torch.isclose(logz.detach(), exact, rtol=1e-10, atol=1e-8)
     if bool(bad.any()):
         rows = torch.nonzero(bad)[:, 0]
         ref = forward_backward(log_init[rows], log_trans[rows], log_factors[rows],
                                lengths[rows])
         gamma[rows], xi[rows] = ref.gamma, ref.xi
-    return Posterior(logz.detach(), gamma, xi)
+    return Posterior(exact, gamma, xi)
 
 
 def viterbi(log_init, log_trans, log_factors, lengths=None):

@@ -1,0 +1,94 @@
+"""``log Z`` of a batch of HMMs as a differentiable torch function, exact whatever the range
+of the factors: the likelihood of :meth:`TimeBasedHMMDistribution.log_prob
+<phmm_pyro.distributions.TimeBasedHMMDistribution.log_prob>`.
+
+The value is :func:`~phmm_pyro.ops.hmm.forward_backward`'s (the scaled recursion; each
+sequence it cannot certify recomputed in log space), so ``log_prob`` equals
+:meth:`TimeBasedHMM.score <phmm_pyro.models.TimeBasedHMM.score>` bit for bit. When a
+gradient is wanted, the autograd graph is a parallel scan over time (Pyro's
+``DiscreteHMM`` algorithm: log-matmul-exp of the step matrices in pairs), any order
+differentiable, with two differences from Pyro's. (1) Its log is the exact one (Pyro's
+``safe_log`` clamps the backward at 1/eps, so its gradient, the posteriors, lost mass on
+wide factors). (2) Each sequence's scanned value is checked against the exact one: the
+combine shifts rows and columns separately, so a product whose maxima sit at different inner
+states underflows (on a curvature spike, emissions spread over thousands of nats, Pyro's
+scan gave ``-inf`` or a likelihood hundreds of nats too low); such sequences take the
+differentiable log-space recursion
+(:func:`~phmm_pyro.ops.hmm_log.log_space_log_partition`) instead. Where the value agrees to
+1e-10, the paths the scan lost weigh less than that, and so does their share of the
+gradient.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .hmm import forward_backward
+from .hmm_log import log_space_log_partition
+
+__all__ = ["log_partition"]
+
+
+def log_partition(log_init, log_trans, log_factors, lengths=None):
+    """``log Z`` (B,) of the textbook HMMs ``(log_init, log_trans, log_factors)``, exact and
+    differentiable (to any order) with respect to all three.
+
+    Shapes as :func:`~phmm_pyro.ops.hmm.forward_backward`: ``log_init`` (N,) or (B, N),
+    ``log_trans`` (N, N) or (B, N, N), ``log_factors`` (B, T, N), ``lengths`` (B,) real
+    steps (default T; factors past them are ignored). ``-inf`` where a sequence is
+    impossible (its gradient is then zero). Without a gradient to track (no input requires
+    one, or grad mode is off) only the exact recursion runs.
+    """
+    if log_factors.dim() != 3:
+        raise ValueError(f"expected log_factors of shape (B, T, N), got "
+                         f"{tuple(log_factors.shape)}")
+    B, T, N = log_factors.shape
+    if lengths is None:
+        lengths = torch.full((B,), T, dtype=torch.long, device=log_factors.device)
+    lengths = torch.as_tensor(lengths, device=log_factors.device).long()
+    exact = forward_backward(log_init.detach(), log_trans.detach(), log_factors.detach(),
+                             lengths, posteriors=False).log_likelihood
+    inputs = (log_init, log_trans, log_factors)
+    if not (torch.is_grad_enabled() and any(x.requires_grad for x in inputs)):
+        return exact
+    log_init, log_trans = log_init.expand(B, N), log_trans.expand(B, N, N)
+    scanned = _scan(log_init, log_trans, log_factors, lengths)
+    bad = ~torch.isclose(scanned.detach(), exact, rtol=1e-10, atol=1e-8)
+    if bool(bad.any()):
+        rows = torch.nonzero(bad)[:, 0]
+        scanned = scanned.index_put((rows,), log_space_log_partition(
+            log_init[rows], log_trans[rows], log_factors[rows], lengths[rows]))
+    return scanned + (exact - scanned).detach()
+
+
+def _scan(log_init, log_trans, L, lengths):
+    """``log Z`` (B,) by the pairwise product of the step matrices ``log_trans + L_t``
+    (steps past ``lengths`` are the identity)."""
+    B, T, N = L.shape
+    first = log_init + L[:, 0]
+    if T == 1:
+        return torch.logsumexp(first, -1)
+    eye = torch.eye(N, dtype=torch.bool, device=L.device)
+    identity = torch.zeros(N, N, dtype=L.dtype, device=L.device).masked_fill(~eye, -torch.inf)
+    active = (torch.arange(1, T, device=L.device)[None, :] < lengths[:, None])[..., None, None]
+    M = torch.where(active, log_trans[:, None] + L[:, 1:, None, :], identity)  # (B, T-1, N, N)
+    while M.shape[1] > 1:
+        S = M.shape[1]
+        even = S // 2 * 2
+        xy = _log_matmul_exp(M[:, 0:even:2], M[:, 1:even:2])
+        M = torch.cat([xy, M[:, even:]], 1) if S > even else xy
+    return torch.logsumexp((first[:, :, None] + M[:, 0]).reshape(B, N * N), -1)
+
+
+def _log_matmul_exp(x, y):
+    """``log(exp(x) @ exp(y))`` with rows of ``x`` and columns of ``y`` shifted by their
+    maxima (a constant shift: the gradient is exact); an entry that is zero gives ``-inf``
+    with a zero gradient, a positive one its exact log (no clamp)."""
+    finfo = torch.finfo(x.dtype)
+    xs = x.detach().amax(-1, keepdim=True).clamp_(min=finfo.min)
+    ys = y.detach().amax(-2, keepdim=True).clamp_(min=finfo.min)
+    v = torch.matmul((x - xs).exp(), (y - ys).exp())
+    pos = v > 0
+    lv = torch.where(pos, torch.log(torch.where(pos, v, torch.ones_like(v))),
+                     torch.full_like(v, -torch.inf))
+    return lv + xs + ys
