@@ -101,6 +101,20 @@ def test_posteriors_equal_brute_force_when_a_lost_path_comes_back(method, dense)
     torch.testing.assert_close(only.log_likelihood, post.log_likelihood, rtol=1e-12, atol=0)
 
 
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_factors_above_one_cannot_hide_a_loss(backend):
+    """Unnormalised potentials (initial weights summing to e, transition rows to e^100):
+    the scales' certificate allows for them, and the spiky sequence is still exact."""
+    log_init, log_trans = _chain()
+    log_init, log_trans = log_init + 1.0, log_trans + 100.0
+    L = _spiky()[None]
+    post = forward_backward(log_init, log_trans, L, backend=backend)
+    logz, gamma, xi = _brute(log_init, log_trans, L[0])
+    assert math.isclose(float(post.log_likelihood[0]), logz, rel_tol=1e-10)
+    np.testing.assert_allclose(post.gamma[0].numpy(), gamma, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(post.xi[0].numpy(), xi, rtol=1e-8, atol=1e-12)
+
+
 def test_the_spike_defeats_one_scale_per_step():
     """The case is the one meant: without the log-space fallback the scaled recursion's
     result is far off (its path weights at step 1 differ by more than e^708)."""

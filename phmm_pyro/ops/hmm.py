@@ -151,7 +151,8 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
     m = m.masked_fill_(~torch.isfinite(m), 0.0)
     bP = bP.sub_(m[:, None]).exp_()
     band = _band(A)
-    args = (pi, bP, last_row, b_idx, A if band is None else band, _certified_gap(A, lens))
+    args = (pi, bP, last_row, b_idx, A if band is None else band,
+            _excess(A).expand(B).contiguous())
     if backend == "numpy":
         out = _scaled_recursion(*_to_numpy(args), n_active, posteriors, work)
         alpha, beta, c, w, lost = (None if v is None else torch.from_numpy(v).to(device)
@@ -199,11 +200,10 @@ def forward_backward(log_init, log_trans, log_factors, lengths=None,
 _SAFE_GAP = 600.0
 
 
-def _certified_gap(A, lens):
-    """``-_SAFE_GAP`` (B,), less the log of the largest transition row sum (per step) where
-    a row sums to more than one (then a lost path's factors are bounded by it, not 1)."""
-    excess = torch.log(A.sum(-1).amax(-1)).clamp_min(0.0)  # (1 or B,)
-    return -_SAFE_GAP + excess * lens
+def _excess(A):
+    """(1 or B,): the log of the largest transition row sum where it is above one (then a
+    lost path's factors are bounded by it, not 1), else 0."""
+    return torch.log(A.sum(-1).amax(-1)).clamp_min(0.0)
 
 
 def _to_numpy(args):
@@ -240,7 +240,7 @@ def _band_xi(gamma, lens, stay, move):
     return xi
 
 
-def _scaled_recursion(pi, b, last_row, b_idx, trans, floor_gap, n_active, posteriors=True,
+def _scaled_recursion(pi, b, last_row, b_idx, trans, excess, n_active, posteriors=True,
                       work=None):
     """Scaled recursions on the packed emission factors ``b`` (R, N) (divided by their
     per-step maximum), NumPy or torch alike: the rows of step t are ``n_active[t]``
@@ -253,9 +253,9 @@ def _scaled_recursion(pi, b, last_row, b_idx, trans, floor_gap, n_active, poster
     an elementwise product, the advance the same product shifted by one, whose factor
     into each sequence's first state is zero (the matrix product of the dense chain only
     adds zeros to the same numbers). No checks run inside the loop (it is overhead-bound):
-    ``floor_gap`` (B,) is the least ``sum_t log c_t`` that certifies a sequence; the last
-    value returned, ``lost`` (B,) bool, marks those below it, which get no backward pass
-    and whose posteriors the caller recomputes in log space. ``work``: see
+    ``excess`` (B,): see :func:`_lost`; the last value returned, ``lost`` (B,) bool, marks
+    the sequences the scales do not certify, which get no backward pass and whose
+    posteriors the caller recomputes in log space. ``work``: see
     :func:`forward_backward`.
     """
     xp = namespace(b)
@@ -312,7 +312,7 @@ def _scaled_recursion(pi, b, last_row, b_idx, trans, floor_gap, n_active, poster
             # shift would carry a NaN into the next sequence); such a c flags it anyway.
             floor(s)
             xp.divide(a2, s[:, None], out=a2)
-        lost = _lost(c, b_idx, floor_gap, xp)
+        lost = _lost(c, b_idx, excess, xp)
         if not posteriors:
             return alpha.reshape(R, N), None, c, None, lost
         # The sequences the caller recomputes get no backward pass (b / c = 0): an overflow
@@ -335,15 +335,18 @@ def _scaled_recursion(pi, b, last_row, b_idx, trans, floor_gap, n_active, poster
             None if w is None else w.reshape(R, N), lost)
 
 
-def _lost(c, b_idx, floor_gap, xp):
-    """(B,) bool: the sequences whose ``sum_t log c_t`` is not above ``floor_gap`` (B,)
-    (see ``_SAFE_GAP``; NaN included): the caller recomputes them in log space, and they get
-    no backward pass here (their backward values could overflow)."""
-    B = len(floor_gap)
+def _lost(c, b_idx, excess, xp):
+    """(B,) bool: the sequences whose summed ``min(log c_t - excess, 0)`` is not above
+    ``-_SAFE_GAP`` (NaN included): the caller recomputes them in log space, and they get
+    no backward pass here (their backward values could overflow). A factor above one (an
+    initial distribution or rows summing to more) cannot hide a loss."""
+    B = len(excess)
     if xp is np:
-        return ~(np.bincount(b_idx, weights=np.log(c), minlength=B) > floor_gap)
-    gap = torch.zeros(B, dtype=c.dtype, device=c.device).index_add_(0, b_idx, c.log())
-    return ~(gap > floor_gap)
+        log_c = np.minimum(np.log(c) - excess[b_idx], 0.0)
+        return ~(np.bincount(b_idx, weights=log_c, minlength=B) > -_SAFE_GAP)
+    log_c = torch.clamp_max(c.log() - excess[b_idx], 0.0)
+    gap = torch.zeros(B, dtype=c.dtype, device=c.device).index_add_(0, b_idx, log_c)
+    return ~(gap > -_SAFE_GAP)
 
 
 def _zeros(like, shape):
