@@ -252,12 +252,14 @@ def test_pyro_backend_calls_discrete_hmm_log_prob(navigation, monkeypatch):
     exact = []
     real_fb = hmm_ops.forward_backward
     monkeypatch.setattr(hmm_ops, "forward_backward",
-                        lambda *a, **k: exact.append(1) or real_fb(*a, **k))
+                        lambda *a, **k: exact.append(k.get("posteriors", True)) or
+                        real_fb(*a, **k))
     quiet_fit(TimeBasedHMM(n_states=4, max_iter=3, tol=0.0, backend="pyro"), seqs)
     # One call per E-step (4: three iterations and the final scoring), all 6 demos batched,
-    # and Pyro's gradients were used as they came (no sequence recomputed).
+    # and Pyro's gradients were used as they came: the exact recursion ran only to check
+    # each E-step's logZ (tests/test_underflow.py), no sequence was recomputed.
     assert calls == [(6,)] * 4
-    assert exact == []
+    assert exact == [False] * 4
 
 
 def test_pyro_posteriors_where_its_gradient_loses_mass(navigation):

@@ -370,7 +370,7 @@ def posteriors_discrete_hmm(log_init, log_trans, log_factors, lengths=None,
     one, which is returned, and the sequences where Pyro's logZ or gradient is wrong get
     that recursion's posteriors. Slower than :func:`forward_backward` on CPU (log-space
     parallel scan, O(T N^3) work but logarithmic depth in T); the ``pyro`` E-step backend.
-    ``posteriors=False`` returns the exact log-likelihood only (no Pyro scan then).
+    ``posteriors=False`` returns the (exact) log-likelihood only, no autograd.
     """
     import pyro.distributions as dist
 
@@ -378,18 +378,18 @@ def posteriors_discrete_hmm(log_init, log_trans, log_factors, lengths=None,
                                                          lengths)
     exact = forward_backward(log_init, log_trans, log_factors, lengths,
                              posteriors=False).log_likelihood
-    if not posteriors:
-        return Posterior(exact, None, None)
     B, T, N = log_factors.shape
     steps = torch.arange(T, device=log_factors.device)
     mask = (steps[None, :] < lengths[:, None]).to(log_factors.dtype)  # (B, T)
-    with torch.enable_grad():
-        L = (log_factors.detach() * mask[..., None]).requires_grad_(True)
+    with torch.set_grad_enabled(posteriors):
+        L = (log_factors.detach() * mask[..., None]).requires_grad_(posteriors)
         trans = log_trans.detach()[:, None].expand(B, T, N, N).clone()
         trans[:, 0] = log_init.detach()[:, None, :].expand(B, N, N)
         hmm = dist.DiscreteHMM(torch.zeros(B, N, dtype=L.dtype, device=L.device),
-                               trans.requires_grad_(True), dist.Unit(log_factor=L))
+                               trans.requires_grad_(posteriors), dist.Unit(log_factor=L))
         logz = hmm.log_prob(torch.empty(B, T, 0, dtype=L.dtype, device=L.device))
+        if not posteriors:
+            return Posterior(exact, None, None)
         # Differentiate with respect to the logits DiscreteHMM actually uses (it renormalises
         # every row; the gradient through that log-softmax would not be xi).
         norm_trans = hmm.transition_logits
