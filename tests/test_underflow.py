@@ -269,3 +269,23 @@ def test_e_step_statistics_equal_the_log_space_reference(backend):
         xi += np.exp(la[:-1, :, None] + logA[None] + (lb[1:] + lbk[1:])[:, None, :] - z).sum(0)
     np.testing.assert_allclose(stats.n[0, :, 0].numpy(), counts, rtol=1e-8)
     np.testing.assert_allclose(stats.xi[0].numpy(), xi, rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.slow
+def test_curvature_demo_and_its_prefixes_equal_the_textbook():
+    """The demo that showed it (tests/test_online_features.py's navigation-curvature case):
+    ``log_prob`` of every 5th prefix and ``score`` of the whole demo equal the textbook
+    recursion to 1e-8 (they were -inf on the 10- to 40-sample prefixes, 748 nats low on the
+    whole demo)."""
+    from test_online_features import _exact_stream, _textbook_log_likelihood
+
+    system, d, T, rec, e, feats, _ = _exact_stream(("navigation", "curvature"))
+    thmm = system.library.phmms["turn right"].thmm
+    tau = (d.t - d.t[0]) / T
+    v = torch.as_tensor(np.column_stack([tau, feats]))
+    dist = thmm.distribution()
+    for k in [*range(10, len(tau), 5), len(tau)]:
+        ref = _textbook_log_likelihood(thmm.params_, tau[:k], feats[:k])
+        assert math.isclose(float(dist.log_prob(v[:k])), ref, rel_tol=1e-8), k
+    assert math.isclose(thmm.score(np.column_stack([d.t, feats])),
+                        _textbook_log_likelihood(thmm.params_, tau, feats), rel_tol=1e-8)

@@ -341,10 +341,11 @@ def _lost(c, b_idx, excess, xp):
     no backward pass here (their backward values could overflow). A factor above one (an
     initial distribution or rows summing to more) cannot hide a loss."""
     B = len(excess)
+    over = bool(excess.any())  # rarely: the tHMM's rows are stochastic
     if xp is np:
-        log_c = np.minimum(np.log(c) - excess[b_idx], 0.0)
+        log_c = np.minimum(np.log(c) - excess[b_idx] if over else np.log(c), 0.0)
         return ~(np.bincount(b_idx, weights=log_c, minlength=B) > -_SAFE_GAP)
-    log_c = torch.clamp_max(c.log() - excess[b_idx], 0.0)
+    log_c = torch.clamp_max(c.log() - excess[b_idx] if over else c.log(), 0.0)
     gap = torch.zeros(B, dtype=c.dtype, device=c.device).index_add_(0, b_idx, log_c)
     return ~(gap > -_SAFE_GAP)
 
