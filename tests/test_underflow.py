@@ -140,10 +140,21 @@ def _brute_torch(log_init, log_trans, L):
     return torch.logsumexp(lp, 0)
 
 
-def test_log_partition_gradients_and_hessian_equal_brute_force():
+@pytest.fixture(params=["exact scan", "recursion + checked scan"])
+def path(request, monkeypatch):
+    """Both ways ``log_partition`` computes: small problems' exact scan, and (budget 0) the
+    exact recursion's value with the matmul scan's gradient and its log-space fallback."""
+    if request.param != "exact scan":
+        import phmm_pyro.ops.partition as part
+
+        monkeypatch.setattr(part, "EXACT_SCAN_BUDGET", 0)
+    return request.param
+
+
+def test_log_partition_gradients_and_hessian_equal_brute_force(path):
     """``log_partition`` (the distribution's log_prob): value, gradient with respect to the
     factors and the (unnormalised) transition logits, and the Hessian with respect to the
-    factors (``create_graph``), each equal the brute-force sum's."""
+    factors (``create_graph``), each equal the brute-force sum's, on both paths."""
     log_init, log_trans = _chain()
     L = _spiky().requires_grad_(True)
     lt = log_trans.clone().requires_grad_(True)
@@ -198,7 +209,7 @@ def _textbook(params, x, end=True):
     return float(la[-1] + np.log1p(-A[-1, -1])) if end else float(logsumexp(la))
 
 
-def test_distribution_log_prob_equals_the_textbook_over_batch_and_lengths():
+def test_distribution_log_prob_equals_the_textbook_over_batch_and_lengths(path):
     """``log_prob`` with batch shape (2,), ragged lengths, on spiky sequences and prefixes;
     finite, equal to the textbook recursion to 1e-8, and differentiable in the means."""
     p = _spiky_thmm()

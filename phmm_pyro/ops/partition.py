@@ -2,21 +2,25 @@
 of the factors: the likelihood of :meth:`TimeBasedHMMDistribution.log_prob
 <phmm_pyro.distributions.TimeBasedHMMDistribution.log_prob>`.
 
-The value is :func:`~phmm_pyro.ops.hmm.forward_backward`'s (the scaled recursion; each
-sequence it cannot certify recomputed in log space), so ``log_prob`` equals
-:meth:`TimeBasedHMM.score <phmm_pyro.models.TimeBasedHMM.score>` bit for bit. When a
-gradient is wanted, the autograd graph is a parallel scan over time (Pyro's
-``DiscreteHMM`` algorithm: log-matmul-exp of the step matrices in pairs), any order
-differentiable, with two differences from Pyro's. (1) Its log is the exact one (Pyro's
-``safe_log`` clamps the backward at 1/eps, so its gradient, the posteriors, lost mass on
-wide factors). (2) Each sequence's scanned value is checked against the exact one: the
-combine shifts rows and columns separately, so a product whose maxima sit at different inner
-states underflows (on a curvature spike, emissions spread over thousands of nats, Pyro's
-scan gave ``-inf`` or a likelihood hundreds of nats too low); such sequences take the
-differentiable log-space recursion
-(:func:`~phmm_pyro.ops.hmm_log.log_space_log_partition`) instead. Where the value agrees to
-1e-10, the paths the scan lost weigh less than that, and so does their share of the
-gradient.
+Pyro's ``DiscreteHMM`` multiplies the step matrices in pairs (a parallel scan) by a
+log-matmul-exp that shifts rows and columns separately: a product whose maxima sit at
+different inner states underflows, so on a curvature spike (emissions spread over thousands
+of nats) it gave ``-inf`` or a likelihood hundreds of nats too low, and its ``safe_log``
+clamps the backward at 1/eps (the gradient, the posteriors, lost mass). Here:
+
+- small problems (``B T N^3`` up to :data:`EXACT_SCAN_BUDGET`, e.g. one sequence of a few
+  hundred steps) take the same scan with each entry its own log-sum-exp over the inner
+  state (the log-space recursion's per-entry scale: no path is lost), any order
+  differentiable;
+- larger ones take :func:`~phmm_pyro.ops.hmm.forward_backward`'s value (the scaled
+  recursion, each sequence it cannot certify recomputed in log space: equal to
+  :meth:`TimeBasedHMM.score <phmm_pyro.models.TimeBasedHMM.score>` bit for bit, and a
+  loop over time costs less than the N^3 scan for a batch) and, when a gradient is wanted,
+  a matmul scan with an exact log, each sequence's value checked against that one; where
+  it departs, the differentiable log-space recursion
+  (:func:`~phmm_pyro.ops.hmm_log.log_space_log_partition`). Where the value agrees to
+  1e-10, the paths the scan lost weigh less than that, and so does their share of the
+  gradient.
 """
 
 from __future__ import annotations
@@ -24,9 +28,9 @@ from __future__ import annotations
 import torch
 
 from .hmm import forward_backward
-from .hmm_log import log_space_log_partition
+from .hmm_log import NEG, log_space_log_partition
 
-__all__ = ["log_partition"]
+__all__ = ["EXACT_SCAN_BUDGET", "log_partition"]
 
 
 def log_partition(log_init, log_trans, log_factors, lengths=None):
@@ -46,6 +50,9 @@ def log_partition(log_init, log_trans, log_factors, lengths=None):
     if lengths is None:
         lengths = torch.full((B,), T, dtype=torch.long, device=log_factors.device)
     lengths = torch.as_tensor(lengths, device=log_factors.device).long()
+    if B * T * N ** 3 <= EXACT_SCAN_BUDGET:
+        return _exact_scan(log_init.expand(B, N), log_trans.expand(B, N, N), log_factors,
+                           lengths)
     exact = forward_backward(log_init.detach(), log_trans.detach(), log_factors.detach(),
                              lengths, posteriors=False).log_likelihood
     inputs = (log_init, log_trans, log_factors)
@@ -61,6 +68,41 @@ def log_partition(log_init, log_trans, log_factors, lengths=None):
     return scanned + (exact - scanned).detach()
 
 
+#: Up to this many terms (B T N^3), ``log_partition`` is the exact scan (one sequence of a
+#: few hundred steps: a scan of log2 T levels beats a time loop of T steps).
+EXACT_SCAN_BUDGET = 150_000
+
+
+def _exact_scan(log_init, log_trans, L, lengths):
+    """``log Z`` (B,) by the pairwise product of the step matrices in log space, each entry a
+    log-sum-exp over the inner state with its own shift: no path is lost (the per-entry
+    scale of the log-space recursion), differentiable to any order. ``-inf`` entries are
+    held at :data:`~phmm_pyro.ops.hmm_log.NEG` so that no gradient is NaN."""
+    B, T, N = L.shape
+    first = (log_init + L[:, 0]).clamp_min(NEG)
+    if T > 1:
+        M = _steps(log_trans, L, lengths, NEG).clamp_min(NEG)
+        while M.shape[1] > 1:
+            S = M.shape[1]
+            even = S // 2 * 2
+            xy = torch.logsumexp(M[:, 0:even:2, :, :, None] + M[:, 1:even:2, None, :, :], -2)
+            M = torch.cat([xy.clamp_min(NEG), M[:, even:]], 1) if S > even else \
+                xy.clamp_min(NEG)
+        first = (first[:, :, None] + M[:, 0]).reshape(B, N * N)
+    logz = torch.logsumexp(first, -1)
+    return torch.where(logz > 0.5 * NEG, logz, torch.full_like(logz, -torch.inf))
+
+
+def _steps(log_trans, L, lengths, off):
+    """The step matrices ``log_trans + L_t`` (B, T - 1, N, N), t >= 1; past ``lengths`` the
+    identity (``off`` off the diagonal)."""
+    B, T, N = L.shape
+    eye = torch.eye(N, dtype=torch.bool, device=L.device)
+    identity = torch.zeros(N, N, dtype=L.dtype, device=L.device).masked_fill(~eye, off)
+    active = (torch.arange(1, T, device=L.device)[None, :] < lengths[:, None])[..., None, None]
+    return torch.where(active, log_trans[:, None] + L[:, 1:, None, :], identity)
+
+
 def _scan(log_init, log_trans, L, lengths):
     """``log Z`` (B,) by the pairwise product of the step matrices ``log_trans + L_t``
     (steps past ``lengths`` are the identity)."""
@@ -68,10 +110,7 @@ def _scan(log_init, log_trans, L, lengths):
     first = log_init + L[:, 0]
     if T == 1:
         return torch.logsumexp(first, -1)
-    eye = torch.eye(N, dtype=torch.bool, device=L.device)
-    identity = torch.zeros(N, N, dtype=L.dtype, device=L.device).masked_fill(~eye, -torch.inf)
-    active = (torch.arange(1, T, device=L.device)[None, :] < lengths[:, None])[..., None, None]
-    M = torch.where(active, log_trans[:, None] + L[:, 1:, None, :], identity)  # (B, T-1, N, N)
+    M = _steps(log_trans, L, lengths, -torch.inf)
     while M.shape[1] > 1:
         S = M.shape[1]
         even = S // 2 * 2
