@@ -45,6 +45,7 @@ from ..parametrisation import (
     project,
 )
 from ..parametrisation.dependency import NoDependency
+from ..parametrisation.effects import PATHS
 from .phmm_query import F_BOUND, Parameterisation, bounded_change, parameterise
 from .phmm_state import phmm_from_state, phmm_state_dict
 from .thmm import TimeBasedHMM
@@ -85,6 +86,10 @@ class ParametricHMM:
     kinds : ``effects`` only: what each observed feature is (the encoder's ``kinds(dim)``,
         :data:`~phmm_pyro.parametrisation.effects.KINDS`); ``None``: speed first, then
         signed features (the original layout).
+    path : {"auto", "geometric", "free"}, ``effects`` only: ``geometric``: the duration
+        follows the path length a lateral-slope gain implies
+        (:class:`~phmm_pyro.parametrisation.EffectsLayout`); ``auto``: geometric where the
+        features are a speed and one heading with slope gains, else ``free``.
     """
 
     def __init__(self, thmm: TimeBasedHMM, adapt: Sequence[str] = ADAPTABLE,
@@ -93,8 +98,12 @@ class ParametricHMM:
                  parametrisation: str = "state", signed_floor: float | None = None,
                  theta_words: str = "all", anchor: bool = False,
                  signed_gain: str = "slope", speed: str = "dependency",
-                 kinds: Sequence[str] | None = None):
+                 kinds: Sequence[str] | None = None, path: str = "auto"):
         thmm.check_fitted()
+        if path not in PATHS or (path == "geometric" and parametrisation != "effects"):
+            raise ValueError(f"path must be one of {list(PATHS)} ('geometric' with the "
+                             f"effects parametrisation), got {path!r} with "
+                             f"{parametrisation!r}")
         if speed not in SPEED_MODELS:
             raise ValueError(f"speed must be one of {list(SPEED_MODELS)}, got {speed!r}")
         if speed == "pooled" and parametrisation != "effects":
@@ -111,7 +120,8 @@ class ParametricHMM:
         self.signed_gain = signed_gain
         self.kinds = None if kinds is None else list(kinds)
         self.layout = make_layout(thmm.params_, adapt, parametrisation, self.signed_floor,
-                                  signed_gain, kinds)
+                                  signed_gain, kinds, path, thmm)
+        self.path = getattr(self.layout, "path", "free")  # as resolved by the layout
         if speed == "pooled" and not self.layout.has_speed:
             raise ValueError("speed='pooled' needs a feature of kind 'speed'")
         self.theta_words = theta_words

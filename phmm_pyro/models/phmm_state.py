@@ -42,7 +42,7 @@ def phmm_state_dict(p) -> tuple[dict, dict]:
             "eig_floor": p.eig_floor, "theta_names": p.theta_names,
             "parametrisation": p.parametrisation, "signed_floor": p.signed_floor,
             "signed_gain": p.signed_gain, "theta_words": p.theta_words, "anchor": p.anchor,
-            "speed": p.speed, "design": p.design.state_dict()}
+            "speed": p.speed, "path": p.path, "design": p.design.state_dict()}
     if getattr(p, "kinds", None) is not None:
         meta["kinds"] = list(p.kinds)
     return arrays, meta
@@ -61,7 +61,7 @@ def phmm_from_state(cls, arrays, meta, device=None):
             parametrisation=meta["parametrisation"], signed_floor=float(meta["signed_floor"]),
             signed_gain=meta["signed_gain"], theta_words=meta["theta_words"],
             anchor=bool(meta["anchor"]), speed=meta.get("speed", "dependency"),
-            kinds=meta.get("kinds"))
+            kinds=meta.get("kinds"), path=meta.get("path", "free"))  # files before: free
     p.design = ThetaDesign.from_state(meta["design"])
     dev = p.device
 

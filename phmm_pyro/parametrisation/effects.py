@@ -17,6 +17,18 @@ one with every state's expected duration scaled by the duration ratio, the speed
 the signed feature means scaled by their gains (covariances by the local derivative of the
 same maps), the phase means unchanged.
 
+The path (``path="geometric"``; heading features: one speed and one angle of slope gain):
+a lateral-slope gain ``c`` is a path whose lateral displacement from the start direction is
+``c`` times the trained one at the same forward progress, so its length is
+``L(c) = sum_k w_k sqrt(cos^2 phi_k + c^2 sin^2 phi_k)`` over the trained profile
+(``phi_k`` its heading, ``w_k`` its share of the path length, ``L(1) = 1``). The first
+coordinate is then the log duration ratio less ``log L(c)``, the part of the duration the
+geometry does not explain, and ``decode`` adds ``log L(c)`` back: a dependency model
+linear in the box extrapolates the gain, which is linear in a detour's width, and the path
+length follows from the geometry (a detour's length is convex in its width: linear in
+``log(T_d / T_bar)``, box 5 from boxes 1-3 came out 8 % short). ``path="free"``: the first
+coordinate is the log duration ratio itself (the original layout).
+
 The coordinates are measured on the demos, not read off a per-demo EM adaptation: one EM
 step from lambda_bar mis-estimates such global gains (a fast demo's samples are pulled
 towards the trained model's fast states: the adapted speed gain came out at 0.2 where the
@@ -48,9 +60,10 @@ import torch
 from ..ops.thmm import DTYPE, THMMParams
 from .layouts import ADAPTABLE, check_adapt, log_duration
 
-__all__ = ["EffectsLayout", "KINDS", "profile_speed"]
+__all__ = ["EffectsLayout", "KINDS", "PATHS", "profile_speed"]
 
 KINDS = ("speed", "angle", "signed", "position")
+PATHS = ("auto", "geometric", "free")
 
 
 def profile_speed(thmm, params: THMMParams | None = None) -> float:
@@ -67,7 +80,7 @@ class EffectsLayout:
 
     def __init__(self, bar: THMMParams, adapt: Sequence[str] = ADAPTABLE,
                  signed_floor: float = 0.1, signed_gain: str = "slope",
-                 kinds: Sequence[str] | None = None):
+                 kinds: Sequence[str] | None = None, path: str = "free", profile=None):
         self.adapt = check_adapt(adapt)
         if signed_gain not in ("slope", "scale"):
             raise ValueError(f"signed_gain must be 'slope' or 'scale', got {signed_gain!r}")
@@ -86,9 +99,36 @@ class EffectsLayout:
         # feature column (1-based in the model's dimensions) of each kind
         self.speed_dim = [d + 1 for d, k in enumerate(self.kinds) if k == "speed"]
         self.gain_dims = [d + 1 for d, k in enumerate(self.kinds) if k != "speed"]
+        if path not in PATHS:
+            raise ValueError(f"path must be one of {list(PATHS)}, got {path!r}")
+        geometric_ok = (len(self.speed_dim) == 1 and len(self.gain_dims) == 1
+                        and self._slope(self.gain_dims[0]))
+        if path == "auto":  # geometric where the features and the profile allow it
+            path = "geometric" if geometric_ok and profile is not None else "free"
+        if path == "geometric":
+            if not geometric_ok:
+                raise ValueError("path='geometric' needs one speed and one angle feature "
+                                 f"with slope gains; have kinds {list(self.kinds)} and "
+                                 f"signed_gain={signed_gain!r}")
+            if profile is None:
+                raise ValueError("path='geometric' needs the trained profile (t, mean) of "
+                                 "the tHMM (make_layout(..., thmm=thmm))")
+            self._path_table = path_table(*profile, self.speed_dim[0], self.gain_dims[0],
+                                          bar.means.device)
+        self.path = path
 
     def to(self, device) -> EffectsLayout:
+        if self.path == "geometric":
+            self._path_table = tuple(a.to(device) for a in self._path_table)
         return self
+
+    def log_path_ratio(self, c):
+        """``log L(c)`` (module docstring) for slope gains ``c`` (Q,), torch or NumPy."""
+        w, sin2, cos2 = self._path_table
+        if isinstance(c, np.ndarray):
+            w, sin2, cos2 = (a.cpu().numpy() for a in (w, sin2, cos2))
+            return np.log(np.sqrt(cos2 + c[:, None] ** 2 * sin2) @ w)
+        return torch.log(torch.sqrt(cos2 + c[:, None] ** 2 * sin2) @ w)
 
     @property
     def size(self) -> int:
@@ -106,7 +146,9 @@ class EffectsLayout:
                 else f"position_gain_minus_1[{d}]")
 
     def names(self) -> list[str]:
-        return (["log_duration_ratio"] + ["log_speed_gain"] * len(self.speed_dim)
+        first = ("log_duration_ratio_less_log_path_ratio" if self.path == "geometric"
+                 else "log_duration_ratio")
+        return ([first] + ["log_speed_gain"] * len(self.speed_dim)
                 + [self._gain_name(d) for d in self.gain_dims])
 
     def _slope(self, d: int) -> bool:
@@ -148,7 +190,10 @@ class EffectsLayout:
                 ud, ub = self._u(seq[:, j], j, o), self._u(ref, j, o)
                 c = (float(np.mean(ud * ub)) + self.e2) / (float(np.mean(ub ** 2)) + self.e2)
                 gains.append(max(c, 0.05) - 1.0)
-            rows.append([math.log(T / T_bar), *speed, *gains])
+            log_ratio = math.log(T / T_bar)
+            if self.path == "geometric":
+                log_ratio -= float(self.log_path_ratio(np.array([1.0 + gains[0]]))[0])
+            rows.append([log_ratio, *speed, *gains])
         return torch.as_tensor(np.array(rows), dtype=DTYPE, device=bar.means.device)
 
     def _loadings(self, bar: THMMParams):
@@ -173,6 +218,9 @@ class EffectsLayout:
         N, K = self.N, self.K
         bar_log_dur, h, inside, tan, origin = self._loadings(bar)
         log_dur = bar_log_dur + f[:, :1]  # (Q, N)
+        if self.path == "geometric":
+            c = (1.0 + f[:, 2]).clamp_min(0.05)
+            log_dur = log_dur + self.log_path_ratio(c)[:, None]
         cols = [h[..., :1].expand(Q, N, K, 1)]
         scales = [torch.ones(Q, N, K, 1, dtype=h.dtype, device=h.device)]
         for d in range(1, self.D):
@@ -199,6 +247,23 @@ class EffectsLayout:
         scale = torch.cat(scales, -1)
         covs = bar.covs * (scale[..., :, None] * scale[..., None, :])
         return log_dur, means, covs
+
+
+def path_table(t, mean, speed_dim: int, angle_dim: int, device=None):
+    """``(w, sin^2 phi, cos^2 phi)`` tensors (M,) of a trained profile (``t`` (M,), ``mean``
+    (M, F) from ``thmm.generate``): ``w`` each sample's share of the path length
+    (trapezoid rule on the speed), ``phi`` the angle feature (1-based model dimensions)."""
+    t, mean = np.asarray(t, dtype=np.float64), np.asarray(mean, dtype=np.float64)
+    v = np.maximum(mean[:, speed_dim - 1], 0.0)
+    dt = np.diff(t)
+    w = np.zeros_like(v)
+    w[:-1] += 0.5 * dt * v[:-1]
+    w[1:] += 0.5 * dt * v[1:]
+    if not w.sum() > 0:
+        raise ValueError("the trained profile has no path length (zero speed)")
+    phi = mean[:, angle_dim - 1]
+    return tuple(torch.as_tensor(a, dtype=DTYPE, device=device)
+                 for a in (w / w.sum(), np.sin(phi) ** 2, np.cos(phi) ** 2))
 
 
 def check_kinds(kinds, D: int):

@@ -255,9 +255,13 @@ class RelativeLayout(StateLayout):
 
 def make_layout(bar: THMMParams, adapt: Sequence[str] = ADAPTABLE,
                 parametrisation: str = "state", signed_floor: float = 0.1,
-                signed_gain: str = "slope", kinds: Sequence[str] | None = None):
+                signed_gain: str = "slope", kinds: Sequence[str] | None = None,
+                path: str = "free", thmm=None):
     """The map between tHMM parameters and f for a parametrisation (module docstring);
-    ``kinds`` (``effects`` only): what each observed feature is, as its encoder declares."""
+    ``kinds`` (``effects`` only): what each observed feature is, as its encoder declares;
+    ``path`` (``effects`` only, :class:`~.effects.EffectsLayout`): ``geometric`` (or
+    ``auto`` where the features allow it) needs ``thmm``, whose profile (of ``bar``) gives
+    the path length of a slope gain."""
     if parametrisation == "state":
         return StateLayout(bar, adapt)
     if parametrisation == "relative":
@@ -265,6 +269,7 @@ def make_layout(bar: THMMParams, adapt: Sequence[str] = ADAPTABLE,
     if parametrisation == "effects":
         from .effects import EffectsLayout
 
-        return EffectsLayout(bar, adapt, signed_floor, signed_gain, kinds)
+        profile = None if thmm is None or path == "free" else thmm.generate(params=bar)[:2]
+        return EffectsLayout(bar, adapt, signed_floor, signed_gain, kinds, path, profile)
     raise ValueError(f"unknown parametrisation {parametrisation!r}; expected one of "
                      f"{list(PARAMETRISATIONS)}")
