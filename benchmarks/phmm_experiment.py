@@ -7,7 +7,7 @@
         [theta_words_for=[effects]] [protocols=[paper,new_primitive]] [baselines=true]
         [regeneration=true] [first_implementation=true] [features=heading]
         [time_axis=phase] [n_states=8] [speeds=[dependency,pooled]] [signed_floor=0.03]
-        [reference=demo|task] [features=heading|position|...]
+        [reference=demo|task] [features=heading|position|...] [path=auto|free]
 
 Without options: one seed, every parametrisation x dependency x sharing, the theta words of
 the shared ``effects`` models, and the first implementation's row (state, gmm, no anchor).
@@ -23,6 +23,10 @@ Protocols (DESIGN.md sections 6 and 8):
 - ``siblings``: as ``paper``, with the held-out primitive's closest sibling
   (``go behind the box right``) held out of the shared fit too; ``held_out`` is both
   primitives, so the words and the box reach them only through the other five.
+
+``path=free`` (an ablation): the ``effects`` layout's first coordinate is the log duration
+ratio itself, not what the path length implied by the lateral-slope gain leaves of it
+(``auto``, the library's default: geometric with heading features).
 
 ``reference=task`` measures headings from the training demos' mean start heading (the
 encoder's ``reference`` option) instead of each demo's first 3 cm.
@@ -41,7 +45,12 @@ with mean and max position error (% of path length), end-point error (m) and dur
 (%), plus, for the held-out primitive: the duration ordering fast < none < slow, the same
 for the marginal queries on (fast, slow), the lateral extent over box 0.8, 1, 2, 3, 4, 5
 (increasing?, least-squares slope over the truth's), and the worst single query per
-primitive. A second file ``*_summary.csv`` has mean +- std over seeds, and with
+primitive, with the query it was (``worst_position_query``, ``worst_duration_query``:
+sentence @ box). For ``new_primitive`` the held-out rows also carry the sentence ->
+primitive recognition of every sentence of the held-out primitive with each adverb (after
+and before its name), by the latent and the naive language models fitted on the protocol's
+data: the lowest posterior of the right primitive and the number of sentences naming
+another (``recognised_{latent,naive}_{min_p,wrong}``). A second file ``*_summary.csv`` has mean +- std over seeds, and with
 ``regeneration=true`` ``*_regeneration.csv`` has the bound of regenerating every demo from
 its own adapted parameters.
 """
@@ -92,7 +101,8 @@ DEFAULTS = {"out": "phmm.csv", "seeds": [0], "scenario": "default", "features": 
             "theta_words": ["all", "modifiers", "interactions"],
             "theta_words_for": ["effects"], "baselines": False, "first_implementation": True,
             "protocols": ["paper", "new_primitive"], "regeneration": False,
-            "speeds": ["dependency"], "signed_floor": None, "reference": "demo"}
+            "speeds": ["dependency"], "signed_floor": None, "reference": "demo",
+            "path": "auto"}
 
 
 def sentence(primitive, adverb):
@@ -189,23 +199,54 @@ def regeneration_bound(lib, data, cfg):
     return pd.DataFrame(rows)
 
 
+def query_name(row) -> str:
+    """One query of ``evaluate``'s table: sentence @ box (e.g. ``turn left fast @ 5``)."""
+    adverb = None if row["adverb"] == "none" else row["adverb"]
+    return f"{sentence(row['primitive'], adverb)} @ {row['box_size']:g}"
+
+
 def summarise(sub):
     row = {"n": len(sub)}
     for k in METRICS:
         row[k] = float(sub[k].mean())
-    row["position_error_pct_max"] = float(sub["position_error_pct"].max())
-    row["duration_error_pct_max"] = float(sub["duration_error_pct"].max())
+    for k, short in (("position_error_pct", "position"), ("duration_error_pct", "duration")):
+        worst = sub.loc[sub[k].idxmax()]
+        row[f"{k}_max"] = float(worst[k])
+        row[f"worst_{short}_query"] = query_name(worst)
     return row
+
+
+def recognition(data, primitives):
+    """Sentence -> primitive for every sentence of ``primitives`` with each adverb (after
+    and before the name), by the latent and the naive language model fitted on ``data``'s pairs: the
+    lowest posterior of the right primitive and how many sentences name another one."""
+    from phmm_pyro.language import make_language_model
+
+    symbols, sentences = [d.primitive for d in data], [d.sentence for d in data]
+    out = {}
+    for kind in ("latent", "naive"):
+        lm = make_language_model(kind).fit(symbols, sentences)
+        probs, wrong = [], 0
+        for p in primitives:
+            for s in {sentence(p, a) for a in ADVERBS} | {f"{a} {p}" for a in ADVERBS[1:]}:
+                r = lm.recognize(s)
+                wrong += r.best != p
+                probs.append(dict(zip(r.symbols, r.probabilities, strict=True)).get(p, 0.0))
+        out[f"recognised_{kind}_min_p"] = float(min(probs))
+        out[f"recognised_{kind}_wrong"] = int(wrong)
+    return out
 
 
 def configurations(cfg):
     for par, words, dep, sharing, speed in itertools.product(
             cfg.parametrisations, cfg.theta_words, cfg.dependencies, cfg.sharings, cfg.speeds):
-        if speed != "dependency" and (par != "effects" or dep == "none"):
+        if dep == "none":
+            if (par, words, sharing, speed) != (cfg.parametrisations[0], cfg.theta_words[0],
+                                                cfg.sharings[0], cfg.speeds[0]):
+                continue  # the plain tHMM does not depend on f's parametrisation, theta, ...
+            speed = "dependency"
+        elif speed != "dependency" and par != "effects":
             continue  # the pooled speed replaces an effects coordinate of a dependency
-        if dep == "none" and (par != cfg.parametrisations[0] or words != cfg.theta_words[0]
-                              or sharing != cfg.sharings[0]):
-            continue  # the plain tHMM does not depend on f's parametrisation, theta, sharing
         if words != cfg.theta_words[0] and (sharing != "shared" or par not in
                                             cfg.theta_words_for):
             continue  # theta's words matter to a shared model; ablated on chosen ones
@@ -232,6 +273,7 @@ def run_protocol(protocol, seed, cfg, scen):
     thmms = fit_thmms(seqs, template=template)
     thmm_s = time.perf_counter() - start
     rows = []
+    recognised = recognition(data, held_out) if protocol == "new_primitive" else {}
     for par, words, dep, sharing, anchor, speed in configurations(cfg):
         if protocol == "new_primitive" and sharing == "per_primitive" and dep != "none":
             continue  # three plain demos: a per-primitive dependency has nothing to learn
@@ -241,6 +283,7 @@ def run_protocol(protocol, seed, cfg, scen):
                           vocabulary=vocab, thmms=thmms,
                           phmm_kwargs={"parametrisation": par, "theta_words": words,
                                        "anchor": anchor, "speed": speed,
+                                       "path": cfg.path if par == "effects" else "auto",
                                        "signed_floor": None if cfg.signed_floor is None
                                        else float(cfg.signed_floor)})
         fit_s = time.perf_counter() - start + thmm_s
@@ -253,12 +296,14 @@ def run_protocol(protocol, seed, cfg, scen):
                 "theta_words": (words if anchor else f"{words}, no anchor")
                 if dep != "none" else "-",
                 "dependency": dep, "sharing": sharing, "speed": speed,
+                "path": lib.phmms[HELD_OUT].path if dep != "none" else "-",
                 "reference": cfg.reference, "features": cfg.features, "fit_seconds": fit_s}
         order = orderings(lib, scen)
         for group, sub in (("seen", seen), ("held_out", held), ("extrapolated", extra)):
             row = {**base, "group": group, **summarise(sub)}
             if group == "held_out":
                 row.update(order)
+                row.update(recognised)
             rows.append(row)
         rows += per_primitive_rows(base, seen, held)
         print(f"{protocol} seed={seed} {par}/{words}/{dep}/{sharing}/{speed}: held-out "
@@ -266,7 +311,10 @@ def run_protocol(protocol, seed, cfg, scen):
               f"%, seen {rows[-4]['position_error_pct']:.2f} / "
               f"{rows[-4]['duration_error_pct']:.2f}, ordered {order['durations_ordered']} "
               f"{order['marginal_ordered']}, extent {order['extent_m']} "
-              f"(slope {order['extent_slope_ratio']:.2f}) [{fit_s:.1f} s]", flush=True)
+              f"(slope {order['extent_slope_ratio']:.2f}) [{fit_s:.1f} s]; worst "
+              f"{rows[-3]['position_error_pct_max']:.2f} % ({rows[-3]['worst_position_query']})"
+              f" / {rows[-3]['duration_error_pct_max']:.2f} % "
+              f"({rows[-3]['worst_duration_query']})", flush=True)
     if cfg.baselines:
         from phmm_pyro.baselines import DirectGMR, NearestDemonstration
 
@@ -281,7 +329,7 @@ def run_protocol(protocol, seed, cfg, scen):
             extra = evaluate(gen, scen, data.primitives, (0.8, 4.0, 5.0))
             base = {"protocol": protocol, "scenario": cfg.scenario, "seed": seed,
                     "parametrisation": "-", "theta_words": "-", "dependency": name,
-                    "sharing": "-", "speed": "-", "reference": "-",
+                    "sharing": "-", "speed": "-", "path": "-", "reference": "-",
                     "features": cfg.features, "fit_seconds": np.nan}
             for group, sub in (("seen", seen), ("held_out", held), ("extrapolated", extra)):
                 rows.append({**base, "group": group, **summarise(sub)})
@@ -323,10 +371,10 @@ def main():
             pd.DataFrame(rows).to_csv(out, index=False)
     table = pd.DataFrame(rows)
     keys = ["protocol", "reference", "features", "parametrisation", "theta_words",
-            "dependency", "sharing", "speed", "group"]
+            "dependency", "sharing", "speed", "path", "group"]
     num = [c for c in table.columns if c not in keys + [
         "scenario", "seed", "worst_primitive", "worst_duration_primitive", "extent_m",
-        "true_extent_m"]]
+        "true_extent_m", "worst_position_query", "worst_duration_query"]]
     num = [c for c in num if pd.api.types.is_numeric_dtype(table[c]) or
            pd.api.types.is_bool_dtype(table[c])]
     g = table.groupby(keys, sort=False)[num]

@@ -8,7 +8,12 @@ Prints two Markdown tables, one row per (scenario, configuration): the transfer 
 range on any seed; the extrapolated box sizes). Where the runs carry ``reference`` (the
 encoder's reference direction) a third table compares the references and the ``siblings``
 protocol: seen and held-out errors, the held-out primitive's lateral extent error over box
-0.8-5 (% of the truth's), its slope over the truth's, per protocol.
+0.8-5 (% of the truth's), its slope over the truth's, per protocol. A fourth table has one
+row per (scenario, reference, features, protocol, configuration): the held-out errors, the
+worst single query over the seeds and which it was (sentence @ box, seed), the seeds with
+durations ordered and with the extent increasing, and for ``new_primitive`` the sentence
+recognition (lowest posterior of the right primitive over its sentences with each adverb,
+latent / naive language model, and how many sentences named another primitive).
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ import sys
 
 import pandas as pd
 
-CONFIG = ["parametrisation", "theta_words", "dependency", "sharing", "speed"]
+CONFIG = ["parametrisation", "theta_words", "dependency", "sharing", "speed", "path"]
 
 
 def label(row) -> str:
@@ -32,6 +37,8 @@ def label(row) -> str:
         out += f", theta {row['theta_words']}"
     if row.get("speed") == "pooled":
         out += ", pooled speed"
+    if row.get("path") == "free":
+        out += ", free path"
     return out
 
 
@@ -79,15 +86,58 @@ def reference_table(table) -> list[str]:
     return out
 
 
+def worst(held, col, query) -> str:
+    """The largest ``col`` over the seeds, with its query and seed where recorded."""
+    if col not in held or held[col].isna().all():
+        return "-"
+    row = held.loc[held[col].idxmax()]
+    where = f" ({row[query]}, seed {int(row.seed)})" if query in held and \
+        isinstance(row[query], str) else ""
+    return f"{row[col]:.2f}{where}"
+
+
+def recognised(held) -> str:
+    cols = [f"recognised_{k}_{m}" for k in ("latent", "naive") for m in ("min_p", "wrong")]
+    if any(c not in held for c in cols) or held[cols[0]].isna().all():
+        return "-"
+    return (f"{held[cols[0]].min():.3f} / {held[cols[2]].min():.3f} "
+            f"({int(held[cols[1]].sum())} / {int(held[cols[3]].sum())} wrong)")
+
+
+def protocol_table(table) -> list[str]:
+    out = ["| scenario | reference | features | protocol | system | held out: position / "
+           "duration % | worst query: position % | worst query: duration % | ordered / "
+           "extent increasing (seeds) | recognised: min p latent / naive | seeds |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    keys = ["scenario", "reference", "features", "protocol"] + CONFIG
+    for (scen, ref, feat, prot, *cfg), sub in table.groupby(keys, sort=False, dropna=False):
+        held = sub[sub.group == "held_out"]
+        if held.empty or ref == "-":
+            continue
+        n = held.seed.nunique()
+        order = f"{count(sub, 'durations_ordered')}/{count(sub, 'extent_increasing')} of {n}"
+        out.append(f"| {scen} | {ref} | {feat} | {prot} | "
+                   f"{label(dict(zip(CONFIG, cfg, strict=True)))} | {pair(sub, 'held_out')} | "
+                   f"{worst(held, 'position_error_pct_max', 'worst_position_query')} | "
+                   f"{worst(held, 'duration_error_pct_max', 'worst_duration_query')} | "
+                   f"{order} | {recognised(held)} | {n} |")
+    return out
+
+
 def main(paths):
     frames = []
     for p in paths:
         t = pd.read_csv(p)
         if "speed" not in t:
             t["speed"] = "dependency"
+        if "path" not in t:
+            t["path"] = "-"  # runs before the geometric path
         frames.append(t)
     table = pd.concat(frames, ignore_index=True)
     table["speed"] = table["speed"].fillna("-")
+    table["path"] = table["path"].fillna("-")
+    if "features" in table:  # only heading features have a choice of path
+        table.loc[table.features.fillna("heading") != "heading", "path"] = "-"
     rows, per = [], []
     for (scen, *cfg), sub in table.groupby(["scenario"] + CONFIG, sort=False, dropna=False):
         name = label(dict(zip(CONFIG, cfg, strict=True)))
@@ -122,6 +172,8 @@ def main(paths):
     if "reference" in table:
         print()
         print("\n".join(reference_table(table)))
+        print()
+        print("\n".join(protocol_table(table)))
 
 
 if __name__ == "__main__":

@@ -361,9 +361,12 @@ def test_experiment_and_tables_scripts(tmp_path, monkeypatch, capsys):
     phmm_tables.main([str(out)])
     text = capsys.readouterr().out
     rows = [line for line in text.splitlines() if "pooled speed" in line]
-    # the main table, the worst-primitive table, and the reference table (with its
-    # reference and features columns)
-    assert len(rows) == 3
+    # the main table, the worst-primitive table, the reference table (with its reference
+    # and features columns) and the protocol table (with the worst queries)
+    assert len(rows) == 4
     assert all(line.startswith("| default | effects, gmm_groups") for line in rows[:2])
     assert rows[2].startswith("| default | demo | heading | effects, gmm_groups"), rows[2]
+    assert rows[3].startswith("| default | demo | heading | paper | effects, gmm_groups"), \
+        rows[3]
+    assert f"({HELD_OUT}" in rows[3] and "seed 0)" in rows[3]
     assert " ± " in rows[0] and "5/5/5" not in rows[0] and "1/1/1" in rows[0]
