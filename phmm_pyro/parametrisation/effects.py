@@ -113,21 +113,24 @@ class EffectsLayout:
             if profile is None:
                 raise ValueError("path='geometric' needs the trained profile (t, mean) of "
                                  "the tHMM (make_layout(..., thmm=thmm))")
-            self._path_table = path_table(*profile, self.speed_dim[0], self.gain_dims[0],
-                                          bar.means.device)
+            # the table in NumPy (the master copy: a tensor moved to ``meta`` has no data)
+            # and as tensors on the model's device
+            self._path_np = path_table(*profile, self.speed_dim[0], self.gain_dims[0])
         self.path = path
+        self.to(bar.means.device)
 
     def to(self, device) -> EffectsLayout:
         if self.path == "geometric":
-            self._path_table = tuple(a.to(device) for a in self._path_table)
+            self._path_table = tuple(torch.as_tensor(a, dtype=DTYPE, device=device)
+                                     for a in self._path_np)
         return self
 
     def log_path_ratio(self, c):
         """``log L(c)`` (module docstring) for slope gains ``c`` (Q,), torch or NumPy."""
-        w, sin2, cos2 = self._path_table
         if isinstance(c, np.ndarray):
-            w, sin2, cos2 = (a.cpu().numpy() for a in (w, sin2, cos2))
+            w, sin2, cos2 = self._path_np
             return np.log(np.sqrt(cos2 + c[:, None] ** 2 * sin2) @ w)
+        w, sin2, cos2 = self._path_table
         return torch.log(torch.sqrt(cos2 + c[:, None] ** 2 * sin2) @ w)
 
     @property
@@ -249,9 +252,9 @@ class EffectsLayout:
         return log_dur, means, covs
 
 
-def path_table(t, mean, speed_dim: int, angle_dim: int, device=None):
-    """``(w, sin^2 phi, cos^2 phi)`` tensors (M,) of a trained profile (``t`` (M,), ``mean``
-    (M, F) from ``thmm.generate``): ``w`` each sample's share of the path length
+def path_table(t, mean, speed_dim: int, angle_dim: int):
+    """``(w, sin^2 phi, cos^2 phi)`` float64 arrays (M,) of a trained profile (``t`` (M,),
+    ``mean`` (M, F) from ``thmm.generate``): ``w`` each sample's share of the path length
     (trapezoid rule on the speed), ``phi`` the angle feature (1-based model dimensions)."""
     t, mean = np.asarray(t, dtype=np.float64), np.asarray(mean, dtype=np.float64)
     v = np.maximum(mean[:, speed_dim - 1], 0.0)
@@ -262,8 +265,7 @@ def path_table(t, mean, speed_dim: int, angle_dim: int, device=None):
     if not w.sum() > 0:
         raise ValueError("the trained profile has no path length (zero speed)")
     phi = mean[:, angle_dim - 1]
-    return tuple(torch.as_tensor(a, dtype=DTYPE, device=device)
-                 for a in (w / w.sum(), np.sin(phi) ** 2, np.cos(phi) ** 2))
+    return w / w.sum(), np.sin(phi) ** 2, np.cos(phi) ** 2
 
 
 def check_kinds(kinds, D: int):
