@@ -113,3 +113,20 @@ def test_the_model_file_keeps_the_path_and_older_files_read_as_free(trained):
     old = phmm_from_state(ParametricHMM, arrays, {k: v for k, v in meta.items()
                                                   if k != "path"})
     assert old.path == "free" and old.layout.names()[0] == "log_duration_ratio"
+
+
+@pytest.mark.parametrize("overrides", [["phmm.path=bogus"],
+                                       ["phmm.path=geometric", "features=position"],
+                                       ["phmm.path=geometric", "parametrisation=state"]])
+def test_an_impossible_path_is_refused_when_the_config_is_composed(overrides):
+    """One ConfigError naming phmm.path, before anything is fitted."""
+    from hydra.utils import instantiate
+
+    from phmm_pyro.cli import compose_config
+    from phmm_pyro.cli.train import _phmm_kwargs
+    from phmm_pyro.errors import ConfigError
+
+    cfg = compose_config("train", overrides)
+    with pytest.raises(ConfigError, match="phmm.path="):
+        _phmm_kwargs(cfg, instantiate(cfg.features), dim=2)
+

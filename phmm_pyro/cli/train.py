@@ -74,6 +74,14 @@ def _phmm_kwargs(cfg, features=None, dim: int = 2) -> dict:
     elif kw.get("speed") == "pooled" and not has_speed:
         raise ConfigError(f"phmm.speed=pooled needs a speed feature; features "
                          f"{list(kinds)} have none (use phmm.speed=dependency)")
+    from phmm_pyro.parametrisation.effects import PATHS
+
+    path = kw.get("path", "auto")
+    if path not in PATHS or (path == "geometric" and not (
+            effects and kinds is not None and sorted(kinds) == ["angle", "speed"])):
+        raise ConfigError(f"phmm.path={path} is not possible here: one of {list(PATHS)}; "
+                          f"'geometric' needs parametrisation=effects with one speed and one "
+                          f"angle feature (auto picks it where it applies)")
     return kw
 
 
