@@ -28,13 +28,23 @@ HOMES = {
     "logsumexp": ("ops/backend.py", ("logsumexp", "logaddexp")),
 }
 
+#: modules that share a computation's home: the exact log-space recursions the scaled one
+#: of ops/hmm.py falls back on, and the differentiable log-partition of ``log_prob``
+COMPANIONS = {
+    "forward_recursion": {"ops/hmm_log.py": ("log_space_posteriors", "log_space_log_partition",
+                                             "_log_forward"),
+                          "ops/partition.py": ("log_partition", "_pairwise_scan")},
+}
+
 #: names that, defined anywhere but the home, re-implement the computation
 FORBIDDEN_NAMES = {
     "gaussian_log_density": ("mvn_log_prob", "_log_gauss", "log_gauss", "gaussian_log_prob",
                              "gaussian_weights"),
     "gmr": ("gmr", "gaussian_condition", "GMRConditioner"),
     "forward_recursion": ("forward_backward", "filter_step", "filter_start",
-                          "_recursion_numpy", "_recursion_torch", "_scaled_recursion"),
+                          "_recursion_numpy", "_recursion_torch", "_scaled_recursion",
+                          "log_space_posteriors", "log_space_log_partition", "_log_forward",
+                          "log_partition", "_pairwise_scan", "_exact_scan"),
     "stay_to_transition": ("stay_to_transition", "expected_state_durations",
                            "_remaining_samples", "remaining_steps"),
     "path_length": ("path_length", "_arc_length", "arc_length", "_mean_path_length"),
@@ -191,7 +201,7 @@ def violations(source: str, module: str):
     defs = [n for n in ast.walk(tree)
             if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))]
     for what, (home, _) in HOMES.items():
-        if module == home:
+        if module == home or module in COMPANIONS.get(what, {}):
             continue
         for d in defs:
             if d.name in FORBIDDEN_NAMES[what]:
@@ -226,6 +236,12 @@ def test_every_home_exists_and_defines_its_functions():
         defined = {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}
         missing = set(names) - defined
         assert not missing, f"{what}: {home} lacks {sorted(missing)}"
+    for what, modules in COMPANIONS.items():
+        for module, names in modules.items():
+            tree = ast.parse((PACKAGE / module).read_text())
+            missing = set(names) - {n.name for n in ast.walk(tree)
+                                    if isinstance(n, ast.FunctionDef)}
+            assert not missing, f"{what}: {module} lacks {sorted(missing)}"
 
 
 def test_no_computation_outside_its_home():

@@ -29,14 +29,8 @@ def log_space_posteriors(log_init, log_trans, L, lens, posteriors=True):
     (both ``None`` without ``posteriors``); a sequence impossible under its model gets
     ``-inf`` and zero posteriors."""
     B, T, N = L.shape
-    steps = torch.arange(T, device=L.device)
-    active = steps[None, :] < lens[:, None]
-    la = torch.full_like(L, -math.inf)
-    la[:, 0] = log_init + L[:, 0]
-    for t in range(1, T):
-        nxt = torch.logsumexp(la[:, t - 1, :, None] + log_trans, 1) + L[:, t]
-        la[:, t] = torch.where(active[:, t, None], nxt, la[:, t - 1])
-    logz = torch.logsumexp(la[torch.arange(B), lens - 1], -1)
+    la, active = _log_forward(log_init, log_trans, L, lens)
+    logz = _finite_or_minus_inf(torch.logsumexp(la[torch.arange(B), lens - 1], -1))
     if not posteriors:
         return logz, None, None
     lb = torch.zeros_like(L)
@@ -60,12 +54,24 @@ def log_space_log_partition(log_init, log_trans, L, lens):
     unreachable at a step has a zero gradient); a sequence impossible under its model gives
     ``-inf``. Shapes as :func:`log_space_posteriors`.
     """
-    B, T, N = L.shape
+    la, _ = _log_forward(log_init, log_trans, L, lens)
+    return _finite_or_minus_inf(torch.logsumexp(la[torch.arange(L.shape[0]), lens - 1], -1))
+
+
+def _log_forward(log_init, log_trans, L, lens):
+    """The log-space forward table ``log alpha`` (B, T, N) (past a sequence's length its
+    last value) and the (B, T) mask of real steps. ``-inf`` entries are held at :data:`NEG`,
+    so that no gradient is NaN (a state unreachable at a step has a zero gradient)."""
+    T = L.shape[1]
     active = torch.arange(T, device=L.device)[None, :] < lens[:, None]
     trans = log_trans.clamp_min(NEG)
-    a = (log_init + L[:, 0]).clamp_min(NEG)
+    rows = [(log_init + L[:, 0]).clamp_min(NEG)]
     for t in range(1, T):
-        nxt = (torch.logsumexp(a[:, :, None] + trans, 1) + L[:, t]).clamp_min(NEG)
-        a = torch.where(active[:, t, None], nxt, a)
-    logz = torch.logsumexp(a, -1)
+        nxt = (torch.logsumexp(rows[-1][:, :, None] + trans, 1) + L[:, t]).clamp_min(NEG)
+        rows.append(torch.where(active[:, t, None], nxt, rows[-1]))
+    return torch.stack(rows, 1), active
+
+
+def _finite_or_minus_inf(logz):
+    """``-inf`` for the sequences whose log Z is the :data:`NEG` stand-in (impossible)."""
     return torch.where(logz > 0.5 * NEG, logz, torch.full_like(logz, -math.inf))

@@ -78,18 +78,11 @@ def _exact_scan(log_init, log_trans, L, lengths):
     log-sum-exp over the inner state with its own shift: no path is lost (the per-entry
     scale of the log-space recursion), differentiable to any order. ``-inf`` entries are
     held at :data:`~phmm_pyro.ops.hmm_log.NEG` so that no gradient is NaN."""
-    B, T, N = L.shape
-    first = (log_init + L[:, 0]).clamp_min(NEG)
-    if T > 1:
-        M = _steps(log_trans, L, lengths, NEG).clamp_min(NEG)
-        while M.shape[1] > 1:
-            S = M.shape[1]
-            even = S // 2 * 2
-            xy = torch.logsumexp(M[:, 0:even:2, :, :, None] + M[:, 1:even:2, None, :, :], -2)
-            M = torch.cat([xy.clamp_min(NEG), M[:, even:]], 1) if S > even else \
-                xy.clamp_min(NEG)
-        first = (first[:, :, None] + M[:, 0]).reshape(B, N * N)
-    logz = torch.logsumexp(first, -1)
+    def exact(x, y):
+        return torch.logsumexp(x[..., :, :, None] + y[..., None, :, :], -2).clamp_min(NEG)
+
+    logz = _pairwise_scan((log_init + L[:, 0]).clamp_min(NEG),
+                          _steps(log_trans, L, lengths, NEG).clamp_min(NEG), exact)
     return torch.where(logz > 0.5 * NEG, logz, torch.full_like(logz, -torch.inf))
 
 
@@ -105,16 +98,22 @@ def _steps(log_trans, L, lengths, off):
 
 def _scan(log_init, log_trans, L, lengths):
     """``log Z`` (B,) by the pairwise product of the step matrices ``log_trans + L_t``
-    (steps past ``lengths`` are the identity)."""
-    B, T, N = L.shape
-    first = log_init + L[:, 0]
-    if T == 1:
+    (steps past ``lengths`` are the identity), each product a shifted matmul."""
+    return _pairwise_scan(log_init + L[:, 0], _steps(log_trans, L, lengths, -torch.inf),
+                          _log_matmul_exp)
+
+
+def _pairwise_scan(first, M, combine):
+    """``logsumexp(first @ M_1 @ ... @ M_{T-1})`` (B,) in the log semiring: ``first``
+    (B, N), the step matrices ``M`` (B, T - 1, N, N) multiplied in pairs (log2 T levels) by
+    ``combine(x, y)`` (log of the product of exp(x) and exp(y))."""
+    B, N = first.shape
+    if M.shape[1] == 0:
         return torch.logsumexp(first, -1)
-    M = _steps(log_trans, L, lengths, -torch.inf)
     while M.shape[1] > 1:
         S = M.shape[1]
         even = S // 2 * 2
-        xy = _log_matmul_exp(M[:, 0:even:2], M[:, 1:even:2])
+        xy = combine(M[:, 0:even:2], M[:, 1:even:2])
         M = torch.cat([xy, M[:, even:]], 1) if S > even else xy
     return torch.logsumexp((first[:, :, None] + M[:, 0]).reshape(B, N * N), -1)
 
