@@ -4,10 +4,12 @@ keep it under 500 lines)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.signal import savgol_filter
 
-__all__ = ["curvature_turns", "smooth_positions"]
+__all__ = ["curvature_turns", "heading_branches", "smooth_positions"]
 
 
 def smooth_positions(t, xy, window: float | None, polyorder: int = 3) -> np.ndarray:
@@ -58,3 +60,36 @@ def curvature_turns(dphi, moving, step, t, smoothing, polyorder):
     zero = inseg & (seg_len[np.where(inseg, nxt, 0)] <= 0) & moving
     out[zero] = seg_turn[nxt[zero]]
     return out
+
+
+def heading_branches(pxy, psi, e_ref, distance):
+    """``psi`` moved by whole turns onto the branch of a noise-robust heading (3-D encoding:
+    ``InvariantEncoder.branch_distance``).
+
+    ``psi`` (T - 1,) are the per-step relative headings of the planar (horizontal) positions
+    ``pxy`` (T, 2), measured from the direction ``e_ref``. At low speed a step's direction is
+    noise, and a noisy step that reverses adds a turn of about pi to the accumulated heading:
+    two of them leave every later step one full turn (2 pi) off, the same direction but,
+    to an HMM averaging headings over demos, a different value. The robust heading is that of
+    chords: causally, from the last anchor (the start, then the end of the previous chord)
+    to the first point at least ``distance`` away, accumulated chord to chord from
+    ``e_ref`` (0 before the first chord). Each step keeps its own direction (so decoding is
+    unchanged) on the branch nearest the robust heading. ``distance <= 0``: ``psi``
+    unchanged.
+    """
+    if distance <= 0 or psi.size == 0:
+        return psi
+    robust = np.empty(psi.shape[0])
+    ax, ay = float(pxy[0, 0]), float(pxy[0, 1])
+    ex, ey = float(e_ref[0]), float(e_ref[1])
+    acc = 0.0
+    xs, ys = pxy[1:, 0].tolist(), pxy[1:, 1].tolist()
+    for k in range(psi.shape[0]):
+        cx, cy = xs[k] - ax, ys[k] - ay
+        n = math.hypot(cx, cy)
+        if n >= distance:
+            cx, cy = cx / n, cy / n
+            acc += math.atan2(ex * cy - ey * cx, ex * cx + ey * cy)
+            ex, ey, ax, ay = cx, cy, xs[k], ys[k]
+        robust[k] = acc
+    return psi - 2 * np.pi * np.round((psi - robust) / (2 * np.pi))

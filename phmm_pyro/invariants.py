@@ -46,7 +46,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ._encoder_state import _settings_from_state, _settings_state
-from ._smoothing import curvature_turns, smooth_positions
+from ._smoothing import curvature_turns, heading_branches, smooth_positions
 from .ops.kinematics import path_length
 
 __all__ = [
@@ -188,6 +188,11 @@ class InvariantEncoder:
         rotation of the whole demo (docs/design.md, "Reference direction").
     task_heading : float or None
         Radians; the task frame's reference heading (``reference="task"``).
+    branch_distance : float
+        ``features="heading"``: travel (m; at most a tenth of the path) of the chords whose
+        accumulated heading picks each step's whole turn (``_smoothing.heading_branches``),
+        so that noisy slow steps cannot leave the rest of a demo 2 pi off; decoding is
+        unchanged. 0 (default): off.
     """
 
     features: str = "heading"
@@ -198,6 +203,7 @@ class InvariantEncoder:
     min_speed: float = 1e-6
     reference: str = "demo"
     task_heading: float | None = None
+    branch_distance: float = 0.0
 
     def __post_init__(self):
         _check_kind(self.features)
@@ -207,6 +213,8 @@ class InvariantEncoder:
             raise ValueError(f"reference must be one of {REFERENCES}, got {self.reference!r}")
         if self.task_heading is not None and not np.isfinite(self.task_heading):
             raise ValueError(f"task_heading must be finite, got {self.task_heading!r}")
+        if not (np.isfinite(self.branch_distance) and self.branch_distance >= 0):
+            raise ValueError(f"branch_distance must be >= 0, got {self.branch_distance!r}")
 
     def fit_reference(self, paths) -> InvariantEncoder:
         """With ``reference="task"`` and no ``task_heading``: this encoder with
@@ -229,6 +237,10 @@ class InvariantEncoder:
             raise ValueError("reference='task' needs task_heading: fit it to the training "
                              "demonstrations with fit_reference(paths)")
         return float(self.task_heading)
+
+    def _branches(self, p, psi, e_ref):
+        dist = min(self.branch_distance, 0.1 * path_length(p))
+        return heading_branches(p[:, :2], psi, e_ref, dist) if dist > 0 else psi
 
     def state_dict(self) -> tuple[dict, dict]:
         """``({}, settings)``: an encoder has no fitted arrays; its settings (every field)
@@ -298,7 +310,7 @@ class InvariantEncoder:
         if self.features != "heading":
             dphi = curvature_turns(dphi, moving, step, t, self.smoothing, self.polyorder)
         if self.features == "heading":
-            f = np.cumsum(dphi)
+            f = self._branches(p, np.cumsum(dphi), e_ref)
             f = np.append(f, f[-1])
         elif self.features == "curvature":
             f = np.where(step > 0, dphi / safe[:, 0], 0.0)
@@ -333,7 +345,7 @@ class InvariantEncoder:
         e_prev = np.vstack([e_ref, e[:-1]])
         cross = e_prev[:, 0] * e[:, 1] - e_prev[:, 1] * e[:, 0]
         dphi = np.arctan2(cross, (e_prev * e).sum(axis=1))
-        psi = np.cumsum(dphi)
+        psi = self._branches(p, np.cumsum(dphi), e_ref)
         el_raw = np.arctan2(d[:, 2], horiz)
         jdx = np.maximum.accumulate(np.where(moving, np.arange(len(v)), -1))
         el = np.where(jdx >= 0, el_raw[np.maximum(jdx, 0)], reference_elevation(p,

@@ -173,17 +173,11 @@ def _own_demo_error(system, demos):
 @pytest.mark.slow
 @pytest.mark.parametrize("data", ("navigation", "reach3d"))
 @pytest.mark.parametrize("features", FEATURES)
-def test_features_matrix_larger(features, data, tmp_path, request):
+def test_features_matrix_larger(features, data, tmp_path):
     """8 demos per primitive, 6 states: every supported option generates its own demos
     within 10 % of their path length (RMS position error along the phase)."""
     if (data, features) in REFUSED:
         pytest.skip("refused at config time (test_features_matrix)")
-    if (data, features) == ("reach3d", "direction3d"):
-        # conf/features/direction3d.yaml's 5 % moving threshold (chosen for the 1 % round
-        # trip, test_three_d.py) lets the slow start's noisy directions into the model:
-        # 'reach forward' comes out 44 % off (5 % with a 20 % threshold); the same on main.
-        request.applymarker(pytest.mark.xfail(strict=True, reason="direction3d's 5 % "
-                                              "moving threshold on reach3d"))
     cfg, system = _train([f"features={features}", "evaluate=false", "n_states=6",
                           "thmm.max_iter=30", f"data={data}", "data.n_per_primitive=8"],
                          tmp_path)

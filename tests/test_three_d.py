@@ -70,10 +70,13 @@ def test_3d_heading_round_trip_exact_without_smoothing(reach):
 
 
 def test_3d_heading_round_trip_within_one_percent_of_path_length(reach):
-    """With the direction3d config (0.25 s smoothing, 5 % moving threshold) and 1 mm noise,
-    every demo decodes within 1 % of its path length of the recorded positions."""
+    """With the direction3d config (0.25 s smoothing, 5 % moving threshold, whole turns
+    from 2 cm chords) and 1 mm noise, every demo decodes within 1 % of its path length of
+    the recorded positions."""
     cfg = compose_config("train", ["features=direction3d"])
     enc = instantiate(cfg.features)
+    # the encoder of test_3d_heading_branches_follow_the_chords
+    assert (enc.smoothing, enc.moving_fraction, enc.branch_distance) == (0.25, 0.05, 0.02)
     worst = 0.0
     for d in reach:
         z = enc.encode(d.t, d.pos)
@@ -180,3 +183,61 @@ def test_3d_scenario_through_the_command_line(tmp_path):
         cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert list(pd.read_csv(tmp_path / "t.csv").columns) == ["t", "x", "y", "z", "speed"]
+
+
+def _turns_off(mids):
+    """Demos whose mid-demo heading is more than pi from their primitive's median."""
+    return sum(int((np.abs(np.asarray(v) - np.median(v)) > np.pi).sum()) for v in mids.values())
+
+
+def test_3d_heading_branches_follow_the_chords(reach):
+    """direction3d's branch_distance: the slow start's noisy steps no longer leave demos a
+    whole turn off (without it, some reach3d demos are), the headings change by whole
+    turns only (decoding unchanged), and the mid-demo heading matches the path's own
+    direction there (raw positions, relative to the first 3 cm), on its branch."""
+    from dataclasses import replace
+
+    from phmm_pyro.invariants import reference_heading
+
+    enc = InvariantEncoder("heading", smoothing=0.25, moving_fraction=0.05,
+                           branch_distance=0.02)  # conf/features/direction3d.yaml
+    off = replace(enc, branch_distance=0.0)
+    mids, mids_off = {}, {}
+    for d in list(reach)[::2]:
+        a, b = enc.encode(d.t, d.pos), off.encode(d.t, d.pos)
+        m = len(d) // 2
+        mids.setdefault(d.primitive, []).append(a.values[m, 1])
+        mids_off.setdefault(d.primitive, []).append(b.values[m, 1])
+        turns = (a.values[:, 1] - b.values[:, 1]) / (2 * np.pi)
+        np.testing.assert_allclose(turns, np.round(turns), atol=1e-9)
+        np.testing.assert_array_equal(a.values[:, [0, 2]], b.values[:, [0, 2]])
+        np.testing.assert_allclose(enc.decode_values(a.t, a.values, a.start),
+                                   off.decode_values(b.t, b.values, b.start), atol=1e-9)
+        chord = d.pos[m + 5, :2] - d.pos[m - 5, :2]
+        truth = np.angle(np.exp(1j * (np.arctan2(chord[1], chord[0])
+                                      - reference_heading(d.pos[:, :2]))))
+        assert abs(a.values[m, 1] - truth) < 0.3, d.demo_id
+    assert _turns_off(mids_off) > 0 and _turns_off(mids) == 0
+
+
+def test_heading_branches_remove_noise_turns_keep_real_ones():
+    from phmm_pyro._smoothing import heading_branches
+
+    e_ref = np.array([1.0, 0.0])
+    # a straight line along x: a noise loop leaves psi one turn up from step 10 on
+    line = np.stack([np.linspace(0, 1, 101), np.zeros(101)], 1)
+    psi = np.zeros(100)
+    psi[10:] += 2 * np.pi
+    np.testing.assert_allclose(heading_branches(line, psi, e_ref, 0.02), 0.0, atol=1e-12)
+    # a real turn of 3 pi (1.5 laps of a 0.1 m circle) keeps its whole turns
+    ang = np.linspace(0, 3 * np.pi, 301)
+    circle = 0.1 * np.stack([np.sin(ang), 1 - np.cos(ang)], 1)
+    true_psi = ang[1:]
+    np.testing.assert_allclose(heading_branches(circle, true_psi, e_ref, 0.02), true_psi)
+    np.testing.assert_array_equal(heading_branches(circle, true_psi, e_ref, 0.0), true_psi)
+    with pytest.raises(ValueError, match="branch_distance"):
+        InvariantEncoder("heading", branch_distance=-1.0)
+    state = InvariantEncoder("heading", branch_distance=0.02).state_dict()
+    assert InvariantEncoder.from_state(*state).branch_distance == 0.02
+    old = {k: v for k, v in state[1].items() if k != "branch_distance"}  # older model files
+    assert InvariantEncoder.from_state({}, old).branch_distance == 0.0
