@@ -264,3 +264,19 @@ def test_python_api_fit_takes_the_encoders_kinds_for_effects():
     assert not phmm.layout.has_speed
     res = system.generate("turn left", {"box_size": 2.0})
     assert np.isfinite(res.positions).all() and res.duration > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed,rate,noise", [(5, 100.0, 0.002), (3, 50.0, 0.003)])
+def test_direction3d_on_other_reach3d_data(seed, rate, noise, tmp_path):
+    """direction3d on reach3d data of another seed, rate and noise (the default's: seed 0,
+    50 Hz, 1 mm), default model: the own demos within 10 %, as in the larger matrix (with
+    the heading's branches off they came out 28 % and 21 % off, benchmarks/direction3d_check.py
+    at 12 demos per primitive and 8 states)."""
+    cfg, system = _train(["features=direction3d", "evaluate=false", "n_states=6",
+                          "thmm.max_iter=30", "data=reach3d", "data.n_per_primitive=8",
+                          f"seed={seed}", f"+data.rate={rate}", f"+data.noise={noise}"],
+                         tmp_path)
+    demos = _demos(cfg)
+    assert np.median(np.diff(demos[0].t)) == pytest.approx(1 / rate)  # reached the generator
+    assert _own_demo_error(system, demos) < 0.10
