@@ -160,21 +160,18 @@ def _scalar(system, r, d, names, cal):
     """The Laplace posterior at one temperature for every feature, the largest of the
     calibrated ones (what one scalar calibrated for every feature gives: the smallest tau
     covering every feature), at ``r``'s MAP: the comparison with per-feature taus."""
-    from phmm_pyro.describe import env_uncertainty
-    from phmm_pyro.system.uncertainty import env_box
-
-    lib = system.library
-    z = lib.encoder.encode(d.t, d.pos)
-    seq = np.column_stack([d.t, z.values])
-    unknown = {n: np.array(env_box(system.env_ranges, n)) for n in names}
-    return env_uncertainty(lib.phmms[r.primitive], seq, r.theta[: len(lib.vocabulary)],
-                           lib.env_names, {}, unknown, r.env, calibration=cal,
-                           temperature=max(cal.temperature.values()))
+    return _posterior(system, r, d, names, cal, temperature=max(cal.temperature.values()))
 
 
 def _nuts(system, r, d, names, cal):
     """NUTS at the calibrated temperature (the largest of the features') on the recognised
     primitive (the Laplace path's MAP as the start), 100 draws after 100 warm-up steps."""
+    return _posterior(system, r, d, names, cal, method="nuts")
+
+
+def _posterior(system, r, d, names, cal, **options):
+    """``env_uncertainty`` of demo ``d`` under the primitive ``r`` recognised, every feature in
+    ``names`` unknown over its prior box, from ``r``'s MAP."""
     from phmm_pyro.describe import env_uncertainty
     from phmm_pyro.system.uncertainty import env_box
 
@@ -183,8 +180,7 @@ def _nuts(system, r, d, names, cal):
     seq = np.column_stack([d.t, z.values])
     unknown = {n: np.array(env_box(system.env_ranges, n)) for n in names}
     return env_uncertainty(lib.phmms[r.primitive], seq, r.theta[: len(lib.vocabulary)],
-                           lib.env_names, {}, unknown, r.env, calibration=cal,
-                           method="nuts")
+                           lib.env_names, {}, unknown, r.env, calibration=cal, **options)
 
 
 SUMMARY = ["coverage", "mean_width", "map_mae", "mean_mae", "temperature", "cal_coverage",
