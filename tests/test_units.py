@@ -132,7 +132,13 @@ def test_describe_and_recognize_agree_on_scaled_inputs(base_data, systems, scale
                                    [a.probabilities[p] for p in base.primitives], atol=1e-6)
         u = base.describe((d.t, d.pos))  # the box estimated: the same estimate
         v = other.describe((d.t * T, d.pos * L))
-        assert v.env == pytest.approx(u.env, rel=1e-6)
+        # The same maximum: the log-likelihoods to 1e-10 (the scaled inputs, 1e-12 s is not
+        # exact in binary, already move it by ~1e-12 relative; L-BFGS-B stops at a relative
+        # decrease below 1e-12); where the likelihood is flat about the maximum (one demo
+        # here: 8e-11 nats, 45 ulp, over 2e-6 of box size) that leaves the arg max to ~1e-5,
+        # and the two runs stop at either end of it.
+        assert v.log_likelihood == pytest.approx(u.log_likelihood, rel=1e-10)
+        assert v.env == pytest.approx(u.env, rel=1e-5)
     d = base_data.by_primitive("turn left")[0]
     ra = recognize_trajectory(OnlineRecognizer(base, env=d.env), d.t, d.pos)
     rb = recognize_trajectory(OnlineRecognizer(other, env=d.env), d.t * T, d.pos * L)
