@@ -35,8 +35,8 @@ phmm:
   speed: dependency     # dependency | pooled (effects only: one speed effect of the modifiers
                         # for all primitives, partially pooled intercepts) | auto (pooled with
                         # effects, else dependency)
-  path: auto            # auto (effects with heading features: the duration follows the path
-                        # length the lateral-slope gain implies) | free (the dependency's own)
+  path: auto            # auto (effects, heading features, pooled speed: the duration follows
+                        # the path length the lateral-slope gain implies) | geometric | free
   relevance: 2.0
   duration_bound: 1.5
   eig_floor: 0.1

@@ -98,8 +98,12 @@ def test_the_model_file_keeps_the_path_and_older_files_read_as_free(trained):
 
     thmm, seqs, _ = trained
     theta = np.array([[1.0], [2.0], [3.0], [5.0]])
-    p = ParametricHMM(thmm, parametrisation="effects", signed_floor=0.03).fit(seqs, theta)
-    assert p.path == "geometric"  # the default, auto, with heading features
+    p = ParametricHMM(thmm, parametrisation="effects", signed_floor=0.03,
+                      path="geometric").fit(seqs, theta)
+    assert p.path == "geometric"
+    # auto: geometric only with the pooled speed (model=generalized's); with the
+    # dependency's own speed, free
+    assert ParametricHMM(thmm, parametrisation="effects", signed_floor=0.03).path == "free"
     assert ParametricHMM(thmm, parametrisation="state").path == "free"
     with pytest.raises(ValueError, match="path must be one of"):
         ParametricHMM(thmm, parametrisation="state", path="geometric")

@@ -88,8 +88,11 @@ class ParametricHMM:
         signed features (the original layout).
     path : {"auto", "geometric", "free"}, ``effects`` only: ``geometric``: the duration
         follows the path length a lateral-slope gain implies
-        (:class:`~phmm_pyro.parametrisation.EffectsLayout`); ``auto``: geometric where the
-        features are a speed and one heading with slope gains, else ``free``.
+        (:class:`~phmm_pyro.parametrisation.EffectsLayout`); ``auto``: geometric with
+        ``speed="pooled"`` where the features are a speed and one heading with slope gains,
+        else ``free`` (with the dependency's own speed the geometric path made a few-demo
+        primitive's durations worse: 8.9 % mean against under 8 % free,
+        tests/test_transfer.py::test_new_primitive_from_three_plain_demos).
     """
 
     def __init__(self, thmm: TimeBasedHMM, adapt: Sequence[str] = ADAPTABLE,
@@ -119,6 +122,8 @@ class ParametricHMM:
                                   if signed_floor is None else signed_floor)
         self.signed_gain = signed_gain
         self.kinds = None if kinds is None else list(kinds)
+        if path == "auto" and speed != "pooled":
+            path = "free"
         self.layout = make_layout(thmm.params_, adapt, parametrisation, self.signed_floor,
                                   signed_gain, kinds, path, thmm)
         self.path = getattr(self.layout, "path", "free")  # as resolved by the layout
