@@ -2,7 +2,7 @@
 continuous features.
 
     python benchmarks/env_posterior.py out=env_posterior.csv [n_train=25] [n_test=9]
-        [cases=box,box_mass] [scenario=default] [seeds=[0]] [max_per_primitive=12]
+        [cases=box,box_mass] [scenario=default] [seeds=[0]] [max_per_primitive=25]
         [folds=3] [nuts=0]
 
 For each case and seed s, trains the default system (``phmm-train``'s ``model=generalized``,
@@ -42,7 +42,7 @@ import torch
 from omegaconf import OmegaConf
 
 DEFAULTS = {"out": None, "n_train": 25, "n_test": 9, "cases": "box,box_mass",
-            "scenario": "default", "seeds": [0], "max_per_primitive": 12, "folds": 3,
+            "scenario": "default", "seeds": [0], "max_per_primitive": 25, "folds": 3,
             "nuts": 0}
 SCENARIOS = ("default", "perturbed", "reach3d")
 

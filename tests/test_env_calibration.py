@@ -43,10 +43,10 @@ def _scipy_coverage(pieces, truths, k, tau):
 
 def test_each_feature_gets_the_smallest_temperature_covering_it():
     """Two features of different identifiability: the temperatures differ (about the
-    spread each needs), each is the smallest of the grid whose intervals cover 90 % of that
-    feature's truths (by scipy's truncated normal), and the coverage reported per feature
-    is the one at its own temperature."""
-    from phmm_pyro.infer.env_posterior import TEMPERATURES, choose_temperature
+    spread each needs), each the smallest (to the search's 1 %) whose intervals cover 90 %
+    of that feature's truths (by scipy's truncated normal), and the coverage reported per
+    feature is the one at its own temperature."""
+    from phmm_pyro.infer.env_posterior import choose_temperature
 
     pieces, truths = _pieces()
     tau, cov, wid = choose_temperature(pieces, truths)
@@ -56,8 +56,7 @@ def test_each_feature_gets_the_smallest_temperature_covering_it():
         assert NEEDED[k] / 4 < tau[k] < NEEDED[k] * 4, tau
         assert cov[k] == pytest.approx(_scipy_coverage(pieces, truths, k, tau[k]), abs=1e-12)
         assert cov[k] >= 0.9
-        i = TEMPERATURES.index(float(tau[k]))
-        assert i > 0 and _scipy_coverage(pieces, truths, k, TEMPERATURES[i - 1]) < 0.9
+        assert _scipy_coverage(pieces, truths, k, tau[k] / 1.01) < 0.9
     # one scalar for both (the smallest covering every feature) widens the first feature's
     # intervals: what per-feature calibration removes
     from phmm_pyro.infer.env_posterior import coverage

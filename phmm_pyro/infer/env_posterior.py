@@ -237,26 +237,43 @@ def coverage(pieces, truths, temperature, level: float = LEVEL):
 TEMPERATURES = tuple(float(t) for t in np.logspace(0, 4, 49))
 
 
-def choose_temperature(pieces, truths, level: float = LEVEL, temperatures=TEMPERATURES):
-    """Per feature, the smallest temperature of ``temperatures`` whose ``level`` intervals
-    cover that feature's truth on at least ``level`` of the held-out motions (the largest
-    given if none does). Feature k's interval depends on tau_k alone
-    (:func:`laplace_marginals`), so the search is one per feature and exact. Returns
-    ``(temperature (U,), coverage (U,), mean width (U,))``, the last two at it."""
+def choose_temperature(pieces, truths, level: float = LEVEL, temperatures=TEMPERATURES,
+                       rel_tol: float = 0.01):
+    """Per feature, the smallest temperature whose ``level`` intervals cover that feature's
+    truth on at least ``level`` of the held-out motions: the first of the grid
+    ``temperatures`` that does, refined by bisection in log tau between it and the grid
+    point below until the two are within ``rel_tol`` (the grid's own step, 21 %, put the
+    choice up to a tenth of a standard deviation above the smallest; the largest given if
+    none covers, the first if it already does). Feature k's interval depends on tau_k
+    alone (:func:`laplace_marginals`), so every feature is searched at once and the search
+    is exact. Returns ``(temperature (U,), coverage (U,), mean width (U,))``, the last two
+    at it."""
     if not len(pieces):
         raise ValueError("no held-out motion to calibrate the temperature on")
     temps = np.asarray(temperatures, dtype=np.float64)
     U = len(pieces[0].map)
-    tau = np.full(U, temps[-1])
+    hi = np.full(U, temps[-1])
+    lo = np.full(U, np.nan)  # the grid point below the first that covers (nan: none)
     todo = np.ones(U, bool)
+    prev = None
     for t in temps:
         cov, _ = coverage(pieces, truths, t, level)
         hit = todo & (cov.mean(0) >= level)
-        tau[hit], todo = t, todo & ~hit
+        hi[hit] = t
+        if prev is not None:
+            lo[hit] = prev
+        todo &= ~hit
+        prev = t
         if not todo.any():
             break
-    cov, wid = coverage(pieces, truths, tau, level)
-    return tau, cov.mean(0), wid.mean(0)
+    refine = np.isfinite(lo)
+    while refine.any() and (hi[refine] / lo[refine]).max() > 1 + rel_tol:
+        mid = np.where(refine, np.sqrt(np.where(refine, lo, 1.0) * hi), hi)
+        ok = coverage(pieces, truths, mid, level)[0].mean(0) >= level
+        hi = np.where(refine & ok, mid, hi)
+        lo = np.where(refine & ~ok, mid, lo)
+    cov, wid = coverage(pieces, truths, hi, level)
+    return hi, cov.mean(0), wid.mean(0)
 
 
 def _temperature_entry(t, features) -> dict:

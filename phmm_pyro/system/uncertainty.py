@@ -39,9 +39,16 @@ from ..infer.env_posterior import (
 from ..infer.map import grid_points, score_env
 from ..phmm import fit_dependency
 
-__all__ = ["PAD", "calibrate_env_posterior", "calibration_from_pieces", "describe_words",
+__all__ = ["MAX_PER_PRIMITIVE", "PAD", "calibrate_env_posterior", "calibration_from_pieces", "describe_words",
            "env_box", "fold_phmms", "held_out_pieces", "nuts_temperature", "posterior_summary",
            "with_env_calibration"]
+
+MAX_PER_PRIMITIVE = 25
+"""Held-out demos scored per primitive by the calibration (all of them up to this many,
+spread over the folds). A temperature is a 90 % quantile of the held-out errors, set by the
+largest tenth of them, so it needs many: with 12 per primitive the coverage on new demos
+was 94-96 % on average and up to 98 % (docs/design.md, "Calibrating on enough demos"). The
+cost is one MAP and one Hessian each."""
 
 PAD = 0.25
 """The prior box of an unknown feature: its training range widened by this fraction on
@@ -89,7 +96,8 @@ def describe_words(phmm, sequence, candidates, env_fixed, low, high, n_grid: int
     return candidates[int(np.argmax(best))]
 
 
-def held_out_pieces(system, dataset, folds: int = 3, max_per_primitive: int = 12,
+def held_out_pieces(system, dataset, folds: int = 3,
+                    max_per_primitive: int = MAX_PER_PRIMITIVE,
                     seed: int = 0) -> tuple[list, np.ndarray, int]:
     """The Laplace pieces of the held-out demos' env posteriors (module docstring):
     ``(pieces, truths (N, U), number of folds)``; every feature of the library unknown."""
@@ -130,7 +138,8 @@ def held_out_pieces(system, dataset, folds: int = 3, max_per_primitive: int = 12
     return pieces, np.array(truths, dtype=np.float64).reshape(len(pieces), len(names)), int(k)
 
 
-def calibrate_env_posterior(system, dataset, folds: int = 3, max_per_primitive: int = 12,
+def calibrate_env_posterior(system, dataset, folds: int = 3,
+                            max_per_primitive: int = MAX_PER_PRIMITIVE,
                             seed: int = 0, level: float = LEVEL) -> EnvCalibration | None:
     """The likelihood temperature of each feature of the env posterior, calibrated on
     held-out folds (module docstring); None when the model has no environment feature.
