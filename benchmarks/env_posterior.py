@@ -3,7 +3,7 @@ continuous features.
 
     python benchmarks/env_posterior.py out=env_posterior.csv [n_train=25] [n_test=9]
         [cases=box,box_mass] [scenario=default] [seeds=[0]] [max_per_primitive=25]
-        [folds=3] [nuts=0]
+        [folds=10] [nuts=0]
 
 For each case and seed s, trains the default system (``phmm-train``'s ``model=generalized``,
 :func:`default_model.default_settings`: per-demo reference) on the navigation data of
@@ -42,7 +42,7 @@ import torch
 from omegaconf import OmegaConf
 
 DEFAULTS = {"out": None, "n_train": 25, "n_test": 9, "cases": "box,box_mass",
-            "scenario": "default", "seeds": [0], "max_per_primitive": 25, "folds": 3,
+            "scenario": "default", "seeds": [0], "max_per_primitive": 25, "folds": 10,
             "nuts": 0}
 SCENARIOS = ("default", "perturbed", "reach3d")
 

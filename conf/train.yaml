@@ -48,7 +48,7 @@ cv_folds: 5             # stratified k-fold by demonstration within each primiti
 verbose: false          # true: EM progress bars
 # calibrate the environment posterior of describe uncertainty=true on held-out folds (a
 # likelihood temperature per feature, stored in the model file); false: skip (describe refuses
-# uncertainty=true); or {folds: 3, max_per_primitive: 25, seed: 0}
+# uncertainty=true); or {folds: 10, max_per_primitive: 25, seed: 0}
 env_calibration: true
 paper_figures: false    # experiment=paper turns it on
 hydra:

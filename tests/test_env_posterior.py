@@ -125,7 +125,8 @@ def test_calibration_is_stored_and_round_trips(fitted):
     assert cal is not None and cal.features == ["box_size"] and cal.method == "laplace"
     assert list(cal.temperature) == ["box_size"]
     assert np.isfinite(cal.temperature["box_size"]) and cal.temperature["box_size"] > 0
-    assert cal.n_demos == 12 and cal.folds == 3
+    # 6 of each primitive's 9 demos scored; fewer demos than the 10 folds: one fold per demo
+    assert cal.n_demos == 12 and cal.folds == 9
     back = MotionLanguageSystem.load(path)
     assert back.env_posterior == cal
     assert back.env_posterior.temperature == cal.temperature
@@ -274,6 +275,21 @@ def test_calibration_refits_on_folds_without_touching_the_model(fitted):
     assert torch.equal(p.parameters(p.theta_[:3]).params.means, before)
     other = refit[PRIMS[0]].parameters(p.theta_[:3]).params.means
     assert not torch.allclose(other, before)
+
+
+def test_held_out_demos_are_spread_over_the_folds_and_capped(fitted):
+    """Every demo up to max_per_primitive is scored once, taken from the folds in turn; a
+    primitive with fewer demos than folds gets one fold per demo."""
+    from phmm_pyro.system.uncertainty import held_out_pieces
+
+    system, train, _ = fitted
+    boxes = sorted(d.env["box_size"] for d in train)
+    pieces, truths, k = held_out_pieces(system, train, folds=10, max_per_primitive=25)
+    assert k == 9 and len(pieces) == len(train) == 18
+    assert sorted(truths[:, 0]) == boxes  # each demo once
+    pieces, truths, k = held_out_pieces(system, train, folds=3, max_per_primitive=4)
+    assert k == 3 and len(pieces) == 8
+    assert all(np.isfinite(p.map).all() for p in pieces)
 
 
 @pytest.mark.slow

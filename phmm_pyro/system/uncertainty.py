@@ -2,7 +2,8 @@
 time, stored with the model, used by ``describe(uncertainty=True)``.
 
 Calibration (:func:`calibrate_env_posterior`): the demonstrations of every primitive are
-split into ``folds`` folds; for each fold, the dependency models (shared or per primitive)
+split into ``folds`` folds (:data:`FOLDS`; a primitive with fewer demos: one fold per
+demo); for each fold, the dependency models (shared or per primitive)
 are refitted on the samples of f of the other folds (a cheap refit of only what the env
 posterior depends on the demo through: the tHMMs lambda_bar, fitted on many demos, are
 kept), and each held-out demo's env posterior is approximated by a Laplace approximation
@@ -39,9 +40,17 @@ from ..infer.env_posterior import (
 from ..infer.map import grid_points, score_env
 from ..phmm import fit_dependency
 
-__all__ = ["MAX_PER_PRIMITIVE", "PAD", "calibrate_env_posterior", "calibration_from_pieces", "describe_words",
+__all__ = ["FOLDS", "MAX_PER_PRIMITIVE", "PAD", "calibrate_env_posterior", "calibration_from_pieces", "describe_words",
            "env_box", "fold_phmms", "held_out_pieces", "nuts_temperature", "posterior_summary",
            "with_env_calibration"]
+
+FOLDS = 10
+"""Folds of the calibration. Each held-out demo is scored under the dependency refitted
+without its fold, so its errors are those of a model fitted on (folds - 1) / folds of the
+data: with 3 folds (two thirds) the position and state parametrisations' temperatures came
+out 1.6-2x those of 10 folds and varied up to 2x between random splits (coverage on new
+demos up to 98 %); with 10 folds, up to 1.35x; the default model's the same to +-1 point
+(docs/design.md, "Calibrating on enough demos"). A refit is cheap: the dependency alone."""
 
 MAX_PER_PRIMITIVE = 25
 """Held-out demos scored per primitive by the calibration (all of them up to this many,
@@ -96,7 +105,7 @@ def describe_words(phmm, sequence, candidates, env_fixed, low, high, n_grid: int
     return candidates[int(np.argmax(best))]
 
 
-def held_out_pieces(system, dataset, folds: int = 3,
+def held_out_pieces(system, dataset, folds: int = FOLDS,
                     max_per_primitive: int = MAX_PER_PRIMITIVE,
                     seed: int = 0) -> tuple[list, np.ndarray, int]:
     """The Laplace pieces of the held-out demos' env posteriors (module docstring):
@@ -106,17 +115,25 @@ def held_out_pieces(system, dataset, folds: int = 3,
     rng = np.random.default_rng(seed)
     low = np.array([env_box(system.env_ranges, n)[0] for n in names])
     high = np.array([env_box(system.env_ranges, n)[1] for n in names])
-    split = {}
+    split, scored = {}, {}
     for name, p in lib.phmms.items():
         n = len(p.f_)
         order = rng.permutation(n)
-        split[name] = np.array_split(order, folds) if n >= folds else [order]
+        split[name] = np.array_split(order, max(1, min(folds, n)))
+        # the demos scored: max_per_primitive of them, taken from the folds in turn
+        turns = sorted((i, c, int(j)) for c, part in enumerate(split[name])
+                       for i, j in enumerate(part))
+        scored[name] = {j for _, _, j in turns[:max_per_primitive]}
     k = max(len(s) for s in split.values())
     candidates = {n: np.unique(p.theta_[:, :len(lib.vocabulary)], axis=0)
                   for n, p in lib.phmms.items()}
     pieces, truths = [], []
     nan_env = np.full(len(names), np.nan)
     for fold in range(k):
+        held = {n: [int(j) for j in (split[n][fold] if fold < len(split[n]) else [])
+                    if int(j) in scored[n]] for n in lib.phmms}
+        if not any(held.values()):
+            continue
         keep = {n: np.setdiff1d(np.arange(len(p.f_)), split[n][fold]
                                 if fold < len(split[n]) else [])
                 for n, p in lib.phmms.items()}
@@ -126,9 +143,7 @@ def held_out_pieces(system, dataset, folds: int = 3,
         refit = fold_phmms(lib.phmms, keep, lib.sharing, lib.holdout)
         for name in lib.phmms:
             demos = dataset.by_primitive(name)
-            held = split[name][fold] if fold < len(split[name]) else []
-            quota = int(np.ceil(max_per_primitive / k))
-            for j in list(held)[:quota]:
+            for j in held[name]:
                 d = demos[int(j)]
                 seq = _sequence(lib, d)
                 words = describe_words(refit[name], seq, candidates[name], nan_env, low, high)
@@ -138,7 +153,7 @@ def held_out_pieces(system, dataset, folds: int = 3,
     return pieces, np.array(truths, dtype=np.float64).reshape(len(pieces), len(names)), int(k)
 
 
-def calibrate_env_posterior(system, dataset, folds: int = 3,
+def calibrate_env_posterior(system, dataset, folds: int = FOLDS,
                             max_per_primitive: int = MAX_PER_PRIMITIVE,
                             seed: int = 0, level: float = LEVEL) -> EnvCalibration | None:
     """The likelihood temperature of each feature of the env posterior, calibrated on
