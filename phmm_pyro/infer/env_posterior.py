@@ -252,26 +252,20 @@ def choose_temperature(pieces, truths, level: float = LEVEL, temperatures=TEMPER
         raise ValueError("no held-out motion to calibrate the temperature on")
     temps = np.asarray(temperatures, dtype=np.float64)
     U = len(pieces[0].map)
-    hi = np.full(U, temps[-1])
-    lo = np.full(U, np.nan)  # the grid point below the first that covers (nan: none)
+    first = np.full(U, len(temps) - 1)  # per feature, the first grid point that covers
     todo = np.ones(U, bool)
-    prev = None
-    for t in temps:
-        cov, _ = coverage(pieces, truths, t, level)
-        hit = todo & (cov.mean(0) >= level)
-        hi[hit] = t
-        if prev is not None:
-            lo[hit] = prev
-        todo &= ~hit
-        prev = t
+    for i, t in enumerate(temps):
+        hit = todo & (coverage(pieces, truths, t, level)[0].mean(0) >= level)
+        first[hit], todo = i, todo & ~hit
         if not todo.any():
             break
-    refine = np.isfinite(lo)
-    while refine.any() and (hi[refine] / lo[refine]).max() > 1 + rel_tol:
-        mid = np.where(refine, np.sqrt(np.where(refine, lo, 1.0) * hi), hi)
+    hi = temps[first]
+    # bisect where a grid point below does not cover; elsewhere lo = hi stays put
+    lo = np.where((first > 0) & ~todo, temps[np.maximum(first - 1, 0)], hi)
+    while (hi / lo).max() > 1 + rel_tol:
+        mid = np.sqrt(lo * hi)
         ok = coverage(pieces, truths, mid, level)[0].mean(0) >= level
-        hi = np.where(refine & ok, mid, hi)
-        lo = np.where(refine & ~ok, mid, lo)
+        hi, lo = np.where(ok, mid, hi), np.where(ok, lo, mid)
     cov, wid = coverage(pieces, truths, hi, level)
     return hi, cov.mean(0), wid.mean(0)
 

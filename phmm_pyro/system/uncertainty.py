@@ -40,8 +40,8 @@ from ..infer.env_posterior import (
 from ..infer.map import grid_points, score_env
 from ..phmm import fit_dependency
 
-__all__ = ["FOLDS", "MAX_PER_PRIMITIVE", "PAD", "calibrate_env_posterior", "calibration_from_pieces", "describe_words",
-           "env_box", "fold_phmms", "held_out_pieces", "nuts_temperature", "posterior_summary",
+__all__ = ["FOLDS", "MAX_PER_PRIMITIVE", "PAD", "calibrate_env_posterior",
+           "calibration_from_pieces", "describe_words", "env_box", "fold_phmms", "held_out_pieces", "nuts_temperature", "posterior_summary",
            "with_env_calibration"]
 
 FOLDS = 10
@@ -49,8 +49,8 @@ FOLDS = 10
 without its fold, so its errors are those of a model fitted on (folds - 1) / folds of the
 data: with 3 folds (two thirds) the position and state parametrisations' temperatures came
 out 1.6-2x those of 10 folds and varied up to 2x between random splits (coverage on new
-demos up to 98 %); with 10 folds, up to 1.35x; the default model's the same to +-1 point
-(docs/design.md, "Calibrating on enough demos"). A refit is cheap: the dependency alone."""
+demos up to 98 %); with 10 folds they varied at most 1.35x between splits, and the default
+model's coverage was the same to +-1 point (docs/design.md, "Calibrating on enough demos"). A refit is cheap: the dependency alone."""
 
 MAX_PER_PRIMITIVE = 25
 """Held-out demos scored per primitive by the calibration (all of them up to this many,
@@ -130,13 +130,12 @@ def held_out_pieces(system, dataset, folds: int = FOLDS,
     pieces, truths = [], []
     nan_env = np.full(len(names), np.nan)
     for fold in range(k):
-        held = {n: [int(j) for j in (split[n][fold] if fold < len(split[n]) else [])
-                    if int(j) in scored[n]] for n in lib.phmms}
+        out = {n: [int(j) for j in split[n][fold]] if fold < len(split[n]) else []
+               for n in lib.phmms}
+        held = {n: [j for j in out[n] if j in scored[n]] for n in lib.phmms}
         if not any(held.values()):
             continue
-        keep = {n: np.setdiff1d(np.arange(len(p.f_)), split[n][fold]
-                                if fold < len(split[n]) else [])
-                for n, p in lib.phmms.items()}
+        keep = {n: np.setdiff1d(np.arange(len(p.f_)), out[n]) for n, p in lib.phmms.items()}
         if any(len(v) < 2 for v in keep.values()):
             keep = {n: (v if len(v) >= 2 else np.arange(len(lib.phmms[n].f_)))
                     for n, v in keep.items()}
@@ -144,7 +143,7 @@ def held_out_pieces(system, dataset, folds: int = FOLDS,
         for name in lib.phmms:
             demos = dataset.by_primitive(name)
             for j in held[name]:
-                d = demos[int(j)]
+                d = demos[j]
                 seq = _sequence(lib, d)
                 words = describe_words(refit[name], seq, candidates[name], nan_env, low, high)
                 lap = env_laplace(refit[name], seq, words, nan_env, low, high)
